@@ -1,0 +1,10 @@
+"""The one exception type for bad input.
+
+Anything a user can get wrong (a missing file, a negative baseline, an
+unknown water type) raises :class:`InputError` with a message of one line.
+The command line turns it into that line on stderr and exit code 2.
+"""
+
+
+class InputError(ValueError):
+    """Bad input from the user; the message is shown as is, on one line."""

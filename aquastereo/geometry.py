@@ -1,0 +1,240 @@
+"""Stereo geometry: disparity, depth and range; warping; occlusion; LR consistency.
+
+All functions take NumPy arrays (H x W, or H x W x 3 images) unless they say
+torch; disparity follows ``x_right = x_left - d`` and is NaN where unknown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .sample import Calibration
+
+#: A channel differing by more than this (sRGB, [0, 1]) is a broken pixel.
+BREAK_THRESHOLD = 0.1
+
+
+def disparity_to_depth(disparity: np.ndarray, calib: Calibration) -> np.ndarray:
+    """Planar depth z (metres) from left disparity: ``z = fx * b / (d + doffs)``.
+
+    Non-positive ``d + doffs`` and NaN give NaN.
+    """
+    d = np.asarray(disparity, dtype=np.float64) + calib.doffs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(d > 0, calib.fx * calib.baseline / d, np.nan)
+    return z.astype(np.float32)
+
+
+def depth_to_disparity(depth: np.ndarray, calib: Calibration) -> np.ndarray:
+    """Left disparity (pixels) from planar depth z (metres); NaN where z <= 0."""
+    z = np.asarray(depth, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(z > 0, calib.fx * calib.baseline / z - calib.doffs, np.nan)
+    return d.astype(np.float32)
+
+
+def ray_norm(height: int, width: int, calib: Calibration) -> np.ndarray:
+    """Per-pixel ``sqrt(1 + ((u-cx)/fx)^2 + ((v-cy)/fy)^2)``: range over depth. H x W."""
+    u = (np.arange(width, dtype=np.float64) - calib.cx) / calib.fx
+    v = (np.arange(height, dtype=np.float64) - calib.cy) / calib.fy
+    return np.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
+
+
+def depth_to_range(depth: np.ndarray, calib: Calibration) -> np.ndarray:
+    """Distance along each pixel's ray from planar depth. H x W -> H x W."""
+    depth = np.asarray(depth, dtype=np.float32)
+    return depth * ray_norm(depth.shape[0], depth.shape[1], calib)
+
+
+def range_to_depth(rng: np.ndarray, calib: Calibration) -> np.ndarray:
+    """Planar depth from the distance along each pixel's ray. H x W -> H x W."""
+    rng = np.asarray(rng, dtype=np.float32)
+    return rng / ray_norm(rng.shape[0], rng.shape[1], calib)
+
+
+def backward_warp(image: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """Sample the right view at ``x - d``: the right image seen from the left.
+
+    Args:
+        image: B x C x H x W right-view tensor.
+        disparity: B x 1 x H x W left disparity (NaN allowed; gives NaN out).
+
+    Returns:
+        B x C x H x W; pixels sampled outside the image are NaN.
+    """
+    b, _, h, w = image.shape
+    xs = torch.arange(w, dtype=image.dtype, device=image.device).view(1, 1, 1, w)
+    ys = torch.arange(h, dtype=image.dtype, device=image.device).view(1, 1, h, 1)
+    x_src = xs - disparity
+    grid_x = 2.0 * (x_src + 0.5) / w - 1.0
+    grid_y = (2.0 * (ys + 0.5) / h - 1.0).expand_as(grid_x)
+    grid = torch.stack([grid_x[:, 0], grid_y[:, 0]], dim=-1)
+    finite = torch.isfinite(grid).all(dim=-1, keepdim=True)
+    out = F.grid_sample(
+        image, torch.where(finite, grid, torch.zeros_like(grid)),
+        mode="bilinear", padding_mode="border", align_corners=False,
+    )
+    inside = finite[..., 0] & (x_src[:, 0] >= -0.5) & (x_src[:, 0] <= w - 0.5)
+    return torch.where(inside[:, None], out, torch.full_like(out, float("nan")))
+
+
+def warp_right_to_left(right: np.ndarray, disparity: np.ndarray) -> np.ndarray:
+    """NumPy twin of :func:`backward_warp` for one H x W x C image."""
+    img = torch.from_numpy(np.ascontiguousarray(right, dtype=np.float32)).permute(2, 0, 1)[None]
+    disp = torch.from_numpy(np.ascontiguousarray(disparity, dtype=np.float32))[None, None]
+    return backward_warp(img, disp)[0].permute(1, 2, 0).numpy()
+
+
+def occlusion_mask(disparity: np.ndarray) -> np.ndarray:
+    """Left pixels hidden in the right view, found from the left disparity alone.
+
+    A left pixel at x lands at ``x - d`` in the right view; it is occluded when
+    another left pixel further right (x' > x) lands within half a pixel of it
+    and is nearer the camera (larger disparity). Scanning each row from the
+    right with a running minimum of the landing position finds exactly those.
+
+    Returns an H x W bool mask, True where occluded. NaN disparity is neither
+    occluded nor occluding.
+    """
+    disp = np.asarray(disparity, dtype=np.float64)
+    h, w = disp.shape
+    x = np.arange(w, dtype=np.float64)[None, :]
+    land = np.where(np.isfinite(disp), x - disp, np.inf)
+    # Minimum landing position over strictly-right pixels, via a reversed cumulative min.
+    rev = np.minimum.accumulate(land[:, ::-1], axis=1)[:, ::-1]
+    right_min = np.concatenate([rev[:, 1:], np.full((h, 1), np.inf)], axis=1)
+    return np.isfinite(disp) & (right_min < land + 0.5)
+
+
+@dataclass(frozen=True)
+class LRConsistency:
+    """How well the right view, warped by the disparity, reproduces the left.
+
+    ``warp_error``: mean absolute difference over the pixels counted (sRGB [0, 1]).
+    ``break_px``: per 100 counted pixels, how many differ by more than
+    :data:`BREAK_THRESHOLD` in any channel. ``n``: pixels counted.
+    """
+
+    warp_error: float
+    break_px: float
+    n: int
+
+    def to_dict(self) -> dict[str, float]:
+        return {"warp_error": self.warp_error, "break_px": self.break_px, "n": self.n}
+
+
+def lr_consistency(
+    left: np.ndarray,
+    right: np.ndarray,
+    disparity: np.ndarray,
+    valid: np.ndarray | None = None,
+) -> LRConsistency:
+    """Warp error and Break px of a pair (see :class:`LRConsistency`).
+
+    Counts pixels with finite disparity, inside ``valid`` when given (use it
+    for disocclusions found by the renderer), not occluded according to
+    :func:`occlusion_mask`, and whose warp lands inside the right image.
+
+    Args:
+        left, right: H x W x 3 sRGB in [0, 1].
+        disparity: H x W left disparity.
+        valid: optional H x W bool.
+    """
+    warped = warp_right_to_left(right, disparity)
+    mask = np.isfinite(disparity) & ~occlusion_mask(disparity) & np.isfinite(warped).all(axis=2)
+    if valid is not None:
+        mask &= np.asarray(valid, dtype=bool)
+    n = int(mask.sum())
+    if n == 0:
+        return LRConsistency(float("nan"), float("nan"), 0)
+    diff = np.abs(warped[mask] - np.asarray(left, dtype=np.float32)[mask])
+    return LRConsistency(
+        warp_error=float(diff.mean()),
+        break_px=float(100.0 * np.mean((diff > BREAK_THRESHOLD).any(axis=1))),
+        n=n,
+    )
+
+
+def right_view_disparity(
+    disparity: np.ndarray, max_ratio: float = 1.1, max_span: float = 4.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The right view's disparity, by rasterising the left disparity row by row.
+
+    Neighbouring left pixels on one surface (depth ratio below ``max_ratio``,
+    as the mesh's cut test) form a segment that lands at ``x - d`` in the
+    right view; segments are scanned into right pixel centres with linear
+    interpolation and a z-buffer (the largest disparity, the nearest surface,
+    wins). Segments longer than ``max_span`` right pixels are grazing and cut.
+    Right pixels no segment covers are disoccluded.
+
+    Args:
+        disparity: H x W left disparity (NaN unknown).
+
+    Returns:
+        ``(d_right, x_left)``: H x W right disparity (NaN where disoccluded) and,
+        per right pixel, the sub-pixel left column it sees (NaN where none);
+        a right pixel at ``u`` sees left column ``u + d_right``.
+    """
+    d = np.asarray(disparity, dtype=np.float64)
+    h, w = d.shape
+    d0, d1 = d[:, :-1], d[:, 1:]
+    x0 = np.arange(w - 1, dtype=np.float64)[None, :]
+    xr0, xr1 = x0 - d0, x0 + 1 - d1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        same = np.isfinite(d0) & np.isfinite(d1) & (np.maximum(d0, d1) <= max_ratio * np.minimum(d0, d1))
+    span = xr1 - xr0
+    ok = same & (span > 0) & (span <= max_span)
+    rows, cols = np.nonzero(ok)
+    a, b = xr0[rows, cols], xr1[rows, cols]
+    da, db = d0[rows, cols], d1[rows, cols]
+    best = np.full(h * w, -np.inf)
+    xsrc = np.full(h * w, np.nan)
+    for k in range(int(np.ceil(max_span)) + 1):
+        u = np.ceil(a) + k  # right pixel centres at integer u inside [a, b]
+        inside = (u <= b) & (u >= 0) & (u <= w - 1)
+        t = (u - a) / (b - a)
+        du = da + t * (db - da)
+        flat = rows * w + u.astype(np.int64)
+        sel = np.flatnonzero(inside)
+        np.maximum.at(best, flat[sel], du[sel])
+    # Second pass: recover the source column of the winning segment at each pixel.
+    for k in range(int(np.ceil(max_span)) + 1):
+        u = np.ceil(a) + k
+        inside = (u <= b) & (u >= 0) & (u <= w - 1)
+        t = (u - a) / (b - a)
+        du = da + t * (db - da)
+        flat = rows * w + u.astype(np.int64)
+        sel = np.flatnonzero(inside)
+        win = sel[du[sel] >= best[flat[sel]]]
+        xsrc[flat[win]] = cols[win] + t[win]
+    d_right = np.where(np.isfinite(best), best, np.nan).reshape(h, w).astype(np.float32)
+    return d_right, xsrc.reshape(h, w).astype(np.float32)
+
+
+def fill_disparity_holes(disparity: np.ndarray) -> np.ndarray:
+    """Fill NaN disparity along each row with the farther (smaller) of the nearest known values.
+
+    Holes in ground truth are mostly occluded background, so the farther side
+    is the better guess. Used only to give a renderer a closed surface; the
+    ground truth keeps its NaN. Rows with no known value take the image's
+    smallest disparity.
+    """
+    d = np.asarray(disparity, dtype=np.float32)
+    known = np.isfinite(d)
+    if known.all():
+        return d.copy()
+    h, w = d.shape
+    idx = np.where(known, np.arange(w)[None, :], -1)
+    left_idx = np.maximum.accumulate(idx, axis=1)
+    idx_r = np.where(known, np.arange(w)[None, :], w)
+    right_idx = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    lv = np.where(left_idx >= 0, d[rows, np.clip(left_idx, 0, w - 1)], np.inf)
+    rv = np.where(right_idx < w, d[rows, np.clip(right_idx, 0, w - 1)], np.inf)
+    fill = np.minimum(lv, rv)
+    fill = np.where(np.isfinite(fill), fill, np.nanmin(d))
+    return np.where(known, d, fill).astype(np.float32)

@@ -1,0 +1,69 @@
+"""8/16-bit images and the sRGB transfer function (through colour-science)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import colour
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from ..errors import InputError
+
+
+def srgb_to_linear(image: np.ndarray) -> np.ndarray:
+    """Display sRGB in [0, 1] to scene-linear (IEC 61966-2-1 EOTF)."""
+    return np.asarray(colour.cctf_decoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
+
+
+def linear_to_srgb(image: np.ndarray) -> np.ndarray:
+    """Scene-linear to display sRGB in [0, 1], clipping out-of-gamut values."""
+    return np.asarray(colour.cctf_encoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
+
+
+def _open(path: str | Path) -> Image.Image:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"image not found: {path}")
+    try:
+        img = Image.open(path)
+        img.load()
+    except (UnidentifiedImageError, OSError) as exc:
+        raise InputError(f"cannot read image {path}: {exc}") from None
+    return img
+
+
+def read_image(path: str | Path, channels: str = "convert") -> np.ndarray:
+    """Read an 8- or 16-bit image as float32 RGB in [0, 1], H x W x 3.
+
+    ``channels="convert"`` turns grayscale into three equal channels and drops
+    an alpha channel; ``"strict"`` refuses anything that is not RGB.
+    """
+    img = _open(path)
+    if channels == "strict" and img.mode not in ("RGB",):
+        raise InputError(f"{path}: expected an RGB image, got mode {img.mode}")
+    if img.mode in ("I;16", "I;16B", "I;16L", "I"):
+        arr = np.asarray(img, dtype=np.float32) / 65535.0
+        return np.repeat(arr[..., None], 3, axis=2)
+    return np.asarray(img.convert("RGB"), dtype=np.float32) / 255.0
+
+
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    """Quantise [0, 1] floats to 8 bits, rounding to nearest (NaN -> 0)."""
+    return np.round(np.clip(np.nan_to_num(image, nan=0.0), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def write_png(path: str | Path, srgb: np.ndarray) -> None:
+    """Write display sRGB in [0, 1] (H x W x 3 or H x W) as an 8-bit PNG."""
+    Image.fromarray(to_uint8(srgb)).save(path, format="PNG", optimize=False)
+
+
+def write_mask(path: str | Path, mask: np.ndarray) -> None:
+    """Write a bool mask as an 8-bit PNG (255 = True)."""
+    Image.fromarray(np.where(np.asarray(mask, dtype=bool), 255, 0).astype(np.uint8), mode="L").save(path, format="PNG")
+
+
+def read_mask(path: str | Path) -> np.ndarray:
+    """Read a mask PNG: pixels above half intensity are True."""
+    arr = np.asarray(_open(path).convert("L"))
+    return arr >= 128

@@ -1,0 +1,10 @@
+"""Where source stereo pairs come from: the embedded Middlebury pair, procedural scenes, folders.
+
+A source spec is a string: ``middlebury-motorcycle``, ``procedural`` (or
+``procedural:HxW``), or ``folder:PATH``. :func:`open_source` resolves it to a
+:class:`Source`, whose :meth:`Source.get` returns a :class:`StereoSample`.
+"""
+
+from .base import Source, open_source, resize_sample
+
+__all__ = ["Source", "open_source", "resize_sample"]

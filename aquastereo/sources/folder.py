@@ -1,0 +1,100 @@
+"""Pairs from a folder, in one of two layouts.
+
+Layout ``split`` (by pattern)::
+
+    PATH/left/<stem>.png  PATH/right/<stem>.png  PATH/disparity/<stem>.pfm|.png
+    PATH/calib.txt (Middlebury) or PATH/calibration.json, shared; or
+    PATH/calib/<stem>.txt|.json per pair
+
+Layout ``scenes`` (Middlebury)::
+
+    PATH/<scene>/im0.png im1.png disp0.pfm|disp0GT.pfm calib.txt
+
+Disparity ``.png`` files are read as KITTI uint16/256; ``.pfm`` as float
+with inf/NaN unknown.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import InputError
+from ..io import read_calib, read_image, read_kitti_disparity, read_pfm
+from ..sample import Calibration, StereoSample
+from .base import Source
+
+_IMAGE_EXT = (".png", ".jpg", ".jpeg", ".ppm", ".tif", ".tiff")
+
+
+def _read_calibration(path: Path) -> Calibration:
+    if path.suffix == ".json":
+        try:
+            return Calibration.from_dict(json.loads(path.read_text()))
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}: invalid JSON ({exc.msg})") from None
+    return read_calib(path)[0]
+
+
+def _read_disparity(path: Path):
+    return read_kitti_disparity(path) if path.suffix == ".png" else read_pfm(path)
+
+
+def _first(folder: Path, stem: str, exts: tuple[str, ...]) -> Path | None:
+    for ext in exts:
+        p = folder / f"{stem}{ext}"
+        if p.is_file():
+            return p
+    return None
+
+
+class FolderSource(Source):
+    def __init__(self, path: str) -> None:
+        self.root = Path(path)
+        self.spec = f"folder:{path}"
+        if not self.root.is_dir():
+            raise InputError(f"source folder not found: {self.root}")
+        self.items: list[tuple[str, Path, Path, Path, Path]] = []
+        if (self.root / "left").is_dir():
+            self._scan_split()
+        else:
+            self._scan_scenes()
+        if not self.items:
+            raise InputError(
+                f"{self.root}: no pairs found; expected left/ right/ disparity/ folders with matching"
+                " names and calib.txt/calibration.json, or scene folders with im0.png im1.png disp0.pfm calib.txt"
+            )
+        self.size = len(self.items)
+
+    def _scan_split(self) -> None:
+        shared = _first(self.root, "calib", (".txt", ".json")) or _first(self.root, "calibration", (".json", ".txt"))
+        for left in sorted(p for p in (self.root / "left").iterdir() if p.suffix.lower() in _IMAGE_EXT):
+            stem = left.stem
+            right = _first(self.root / "right", stem, _IMAGE_EXT)
+            disp = _first(self.root / "disparity", stem, (".pfm", ".png"))
+            calib = _first(self.root / "calib", stem, (".txt", ".json")) or shared
+            missing = [n for n, p in (("right", right), ("disparity", disp), ("calibration", calib)) if p is None]
+            if missing:
+                raise InputError(f"{self.root}: pair {stem!r} has no {', '.join(missing)} file")
+            self.items.append((stem, left, right, disp, calib))
+
+    def _scan_scenes(self) -> None:
+        for scene in sorted(p for p in self.root.iterdir() if p.is_dir()):
+            files = [scene / "im0.png", scene / "im1.png",
+                     _first(scene, "disp0GT", (".pfm",)) or _first(scene, "disp0", (".pfm",)), scene / "calib.txt"]
+            if not (scene / "im0.png").exists():
+                continue
+            missing = [str(f.name) for f in files if f is None or not f.is_file()] if files[2] else ["disp0.pfm"]
+            if missing:
+                raise InputError(f"{scene}: missing {', '.join(missing)}")
+            self.items.append((scene.name, *files))
+
+    def get(self, index: int) -> StereoSample:
+        stem, left, right, disp, calib = self.items[index]
+        return StereoSample(
+            left=read_image(left), right=read_image(right), disparity=_read_disparity(disp),
+            calibration=_read_calibration(calib), id=stem, source=self.spec,
+        )
+
+    def reference(self, index: int) -> str:
+        return f"{self.spec}#{self.items[index][0]}"

@@ -1,0 +1,86 @@
+"""Round trips of every file format, byte order and invalid marker."""
+
+import numpy as np
+import pytest
+
+from aquastereo.errors import InputError
+from aquastereo.io import (
+    linear_to_srgb, read_calib, read_exr, read_image, read_kitti_disparity, read_mask, read_pfm,
+    srgb_to_linear, write_calib, write_exr, write_kitti_disparity, write_mask, write_pfm, write_png,
+)
+from aquastereo.sample import Calibration
+
+
+@pytest.mark.parametrize("little", [True, False])
+@pytest.mark.parametrize("shape", [(5, 7), (4, 6, 3)])
+def test_pfm_round_trip_both_byte_orders(tmp_path, little, shape):
+    a = np.random.default_rng(0).normal(size=shape).astype(np.float32)
+    a.flat[3] = np.nan
+    a.flat[4] = np.inf
+    write_pfm(tmp_path / "a.pfm", a, little_endian=little)
+    assert np.array_equal(read_pfm(tmp_path / "a.pfm"), a, equal_nan=True)
+
+
+def test_pfm_rows_are_bottom_up_on_disk(tmp_path):
+    # A hand-made big-endian file: the first stored row is the image's bottom row.
+    body = np.array([[1, 2], [3, 4]], dtype=">f4")  # stored rows: bottom (1,2) then top (3,4)
+    (tmp_path / "h.pfm").write_bytes(b"Pf\n2 2\n1.0\n" + body.tobytes())
+    assert np.array_equal(read_pfm(tmp_path / "h.pfm"), [[3, 4], [1, 2]])
+
+
+def test_pfm_truncated_is_input_error(tmp_path):
+    (tmp_path / "t.pfm").write_bytes(b"Pf\n4 4\n-1.0\n" + b"\0" * 10)
+    with pytest.raises(InputError, match="truncated"):
+        read_pfm(tmp_path / "t.pfm")
+
+
+def test_kitti_png_round_trip_and_zero_invalid(tmp_path):
+    d = np.round(np.random.default_rng(1).uniform(0.5, 200, (6, 9)) * 256) / 256
+    d[2, 3] = np.nan
+    write_kitti_disparity(tmp_path / "d.png", d)
+    back = read_kitti_disparity(tmp_path / "d.png")
+    assert np.isnan(back[2, 3])
+    assert np.allclose(back, d, equal_nan=True, atol=0)
+    from PIL import Image
+
+    raw = np.asarray(Image.open(tmp_path / "d.png"))
+    assert raw.dtype == np.uint16 and raw[2, 3] == 0 and raw[0, 0] == int(round(d[0, 0] * 256))
+
+
+def test_exr_round_trip_is_exact(tmp_path):
+    x = np.random.default_rng(2).uniform(0, 8, (5, 7, 3)).astype(np.float32)
+    write_exr(tmp_path / "x.exr", x)
+    assert np.array_equal(read_exr(tmp_path / "x.exr"), x)
+
+
+def test_srgb_transfer_matches_the_standard():
+    # IEC 61966-2-1: linear 0.0031308 is the knee; sRGB 0.5 is linear 0.21404.
+    assert srgb_to_linear(np.array([0.5]))[0] == pytest.approx(0.214041, abs=1e-5)
+    assert linear_to_srgb(np.array([0.0031308]))[0] == pytest.approx(0.04045, abs=1e-5)
+    x = np.linspace(0, 1, 101)
+    assert np.allclose(linear_to_srgb(srgb_to_linear(x)), x, atol=1e-6)
+
+
+def test_png_and_mask_round_trip(tmp_path):
+    img = np.random.default_rng(3).integers(0, 256, (4, 5, 3)).astype(np.float32) / 255
+    write_png(tmp_path / "i.png", img)
+    assert np.array_equal(read_image(tmp_path / "i.png"), img)
+    m = np.random.default_rng(4).random((4, 5)) > 0.5
+    write_mask(tmp_path / "m.png", m)
+    assert np.array_equal(read_mask(tmp_path / "m.png"), m)
+
+
+def test_calib_txt_round_trip_in_millimetres(tmp_path):
+    c = Calibration(fx=3979.911, fy=3979.911, cx=1244.772, cy=1019.507, baseline=0.193001, doffs=124.343)
+    write_calib(tmp_path / "calib.txt", c, ndisp=270)
+    text = (tmp_path / "calib.txt").read_text()
+    assert "baseline=193.001" in text
+    back, extra = read_calib(tmp_path / "calib.txt")
+    assert back.to_dict() == pytest.approx(c.to_dict())
+    assert extra["ndisp"] == 270
+
+
+def test_missing_files_are_input_errors(tmp_path):
+    for reader in (read_pfm, read_exr, read_image, read_kitti_disparity, read_calib):
+        with pytest.raises(InputError, match="not found"):
+            reader(tmp_path / "nope")
