@@ -1,0 +1,23 @@
+"""What `aquastereo info` reports: versions, the Mitsuba variant and libLLVM, weights found."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+
+def collect_info() -> dict[str, Any]:
+    from .generate import package_versions
+    from .render.variant import select_variant
+
+    out: dict[str, Any] = dict(package_versions())
+    try:
+        v = select_variant()
+        out["mitsuba variant"] = v.variant
+        out["libLLVM"] = v.llvm_path or "not found"
+        out["variant reason"] = v.reason
+    except Exception as exc:  # noqa: BLE001 - info must report, not fail
+        out["mitsuba variant"] = f"unavailable ({exc})"
+    weights = os.environ.get("AQUASTEREO_WEIGHTS")
+    out["weights dir"] = weights if weights else "not set (AQUASTEREO_WEIGHTS)"
+    return out

@@ -1,0 +1,158 @@
+"""From a :class:`WaterCondition` to the per-band :class:`WaterOptics`.
+
+Band weighting (stated once, used everywhere):
+
+- a, b, c: ``x_c = ∫ S_c E x dλ / ∫ S_c E dλ`` with E the light at the camera
+  (daylight attenuated to the depth and/or the rig's lights). Linear, so
+  c = a + b holds exactly per band; albedo is b_c / c_c.
+- sun_at_depth: ``∫ S_c D65 exp(-Kd depth) dλ / ∫ S_c D65 dλ``, exact.
+- kd: the effective Kd over [0, depth], ``-ln(sun_at_depth) / depth``, so
+  that sun_at_depth = exp(-kd depth) per band; at depth 0 the D65-weighted
+  mean of Kd(λ).
+- beta_d, beta_b: the Akkaynak & Treibitz (2018) secant integrals
+  (:mod:`aquastereo.media.seathru`) for a white target at
+  :data:`REFERENCE_RANGE_M`; :func:`beta_d_at` and :func:`beta_b_at` give
+  them at any range.
+- b_inf: ``∫ S_c E b/c dλ / ∫ S_c D65 dλ``: in the units where a white
+  Lambertian target lit by the surface daylight is 1, so that the analytic
+  renderer uses ``I = J exp(-beta_d r) + b_inf (1 - exp(-beta_b r))`` with
+  ``J = clean linear image * sun_at_depth`` (``* light_at_camera`` when the
+  rig's lights are on). ``b_inf / light_at_camera`` is the veil relative to
+  a white target at the camera under the same light.
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from aquastereo.media import seathru, spectra
+from aquastereo.media.condition import CUSTOM, WaterCondition
+from aquastereo.media.optics import WaterOptics
+
+#: The range (m) at which the reported beta_d and beta_b are taken.
+REFERENCE_RANGE_M = 1.0
+
+
+def _rgb(x) -> tuple[float, float, float]:
+    return tuple(float(v) for v in np.asarray(x).reshape(3))  # type: ignore[return-value]
+
+
+@lru_cache(maxsize=4096)
+def _spectra(cond: WaterCondition) -> dict[str, Any]:
+    """Every spectrum of the condition on the grid (see :func:`spectral_iops`)."""
+    wl = spectra.WAVELENGTHS_NM
+    if cond.water_type == CUSTOM:
+        a, b_ref, kd_table = spectra.custom_spectra(cond.custom_iops)
+        source, notes = "user", ()
+    else:
+        a, b_ref, kd_table, source, notes = spectra.jerlov_spectra(cond.water_type, cond.iop_source)
+    b = b_ref * cond.turbidity
+    c = a + b
+    kd = spectra.kd_spectrum(a, b_ref, cond.turbidity, cond.g, cond.sun_zenith_deg, kd_table)
+    day = spectra.daylight()
+    sun = day * np.exp(-kd * cond.depth_m)
+    light = np.zeros_like(day)
+    if "sun" in cond.lights:
+        light = light + sun
+    if "spot" in cond.lights:
+        light = light + spectra.spot_light(cond.spot_power)
+    return {
+        "wavelength_nm": wl, "a": a, "b": b, "b_ref": b_ref, "c": c, "kd": kd,
+        "daylight": day, "sun": sun, "light": light,
+        "sensitivity": spectra.camera_sensitivity(cond.camera),
+        "source": source, "warnings": tuple(notes),
+    }
+
+
+def spectral_iops(cond: WaterCondition) -> dict[str, Any]:
+    """The condition's spectra on the 400-700 nm grid, for plots and records.
+
+    Keys: wavelength_nm (nm); a, b (turbidity applied), c, kd (1/m); light
+    (relative spectral power at the camera; D65 at the surface has its own
+    scale); sensitivity (N, 3); source (the jerlov source used, or "user");
+    warnings (provenance notes). Arrays are copies.
+    """
+    s = _spectra(cond)
+    out = {k: (np.array(v) if isinstance(v, np.ndarray) else v) for k, v in s.items() if k != "b_ref"}
+    out["warnings"] = list(s["warnings"])
+    return out
+
+
+def _weight(s: dict[str, Any]) -> np.ndarray:
+    """S_c E (N, 3); falls back to S_c D65 when no light reaches the camera."""
+    w = s["sensitivity"] * s["light"][:, None]
+    if not np.all(seathru.integrate(s["wavelength_nm"], w) > 0):
+        w = s["sensitivity"] * s["daylight"][:, None]
+    return w
+
+
+def _b_shape(s: dict[str, Any]) -> np.ndarray:
+    # beta_B is independent of b's scale; at turbidity 0 keep the source's shape.
+    return s["b"] if np.any(s["b"] > 0) else s["b_ref"]
+
+
+def beta_d_at(cond: WaterCondition, range_m) -> np.ndarray:
+    """beta_D per band for a white target at each range (m), 1/m, shape (R, 3)."""
+    s = _spectra(cond)
+    return seathru.beta_d(s["wavelength_nm"], _weight(s), s["c"], range_m)
+
+
+def beta_b_at(cond: WaterCondition, range_m) -> np.ndarray:
+    """beta_B per band at each range (m), 1/m, shape (R, 3)."""
+    s = _spectra(cond)
+    light = s["light"] if np.any(s["light"] > 0) else s["daylight"]
+    return seathru.beta_b(s["wavelength_nm"], s["sensitivity"], light, _b_shape(s), s["c"], range_m)
+
+
+@lru_cache(maxsize=4096)
+def _resolve(cond: WaterCondition) -> WaterOptics:
+    s = _spectra(cond)
+    wl, sens = s["wavelength_nm"], s["sensitivity"]
+    w = _weight(s)
+    a, b, c = (seathru.band_mean(wl, w, s[k]) for k in ("a", "b", "c"))
+    c = a + b   # identical to the integral of c up to rounding; make it exact
+    day_w = sens * s["daylight"][:, None]
+    sun_at_depth = seathru.integrate(wl, day_w * np.exp(-s["kd"] * cond.depth_m)[:, None]) / seathru.integrate(wl, day_w)
+    if cond.depth_m > 0:
+        kd = -np.log(sun_at_depth) / cond.depth_m
+    else:
+        kd = seathru.band_mean(wl, day_w, s["kd"])
+    light_at_camera = seathru.integrate(wl, sens * s["light"][:, None]) / seathru.integrate(wl, day_w)
+    forward = s["a"] + (1.0 - max(cond.g, 0.0)) * s["b"]
+    return WaterOptics(
+        a=_rgb(a), b=_rgb(b), c=_rgb(c),
+        albedo=_rgb(np.divide(b, c, out=np.zeros(3), where=c > 0)),
+        g=cond.g,
+        kd=_rgb(kd),
+        sun_at_depth=_rgb(sun_at_depth),
+        beta_d=_rgb(beta_d_at(cond, REFERENCE_RANGE_M)[0]),
+        beta_b=_rgb(beta_b_at(cond, REFERENCE_RANGE_M)[0]),
+        b_inf=_rgb(seathru.b_inf(wl, sens, s["light"], s["b"], s["c"], s["daylight"])),
+        camera=cond.camera,
+        warnings=s["warnings"],
+        light_at_camera=_rgb(light_at_camera),
+        beta_d_forward=_rgb(seathru.beta_d(wl, w, forward, REFERENCE_RANGE_M)[0]),
+        reference_range_m=REFERENCE_RANGE_M,
+        iop_source=s["source"],
+    )
+
+
+def resolve_optics(cond: WaterCondition) -> WaterOptics:
+    """The per-band optics of ``cond`` (cached per condition).
+
+    Provenance notes (jerlov's ProvenanceWarning messages and any substitution
+    made here) are in ``WaterOptics.warnings`` and are also issued once, as
+    ``jerlov.ProvenanceWarning``, when a condition is first resolved.
+    """
+    hits = _resolve.cache_info().hits
+    optics = _resolve(cond)
+    if _resolve.cache_info().hits == hits and optics.warnings:
+        from jerlov import ProvenanceWarning
+
+        for message in optics.warnings:
+            warnings.warn(message, ProvenanceWarning, stacklevel=2)
+    return optics

@@ -1,0 +1,184 @@
+"""The main job end to end: determinism, resume after SIGKILL, bad input, check."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aquastereo.cli import main
+from aquastereo.io.check import check_dataset
+from aquastereo.io.store import read_manifest
+
+CLI = [sys.executable, "-m", "aquastereo.cli"]
+FAST = ["--renderer", "analytic", "--source", "procedural:48x64"]
+
+
+def run_cli(*args, **kw):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run(CLI + list(args), capture_output=True, text=True, env=env, **kw)
+
+
+def sample_bytes(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted((root / "samples").rglob("*")) if p.is_file()}
+
+
+def test_same_command_twice_gives_identical_files(tmp_path):
+    for name in ("a", "b"):
+        assert main(["generate", "--out", str(tmp_path / name), "--num", "3", "--seed", "7", *FAST]) == 0
+    a, b = sample_bytes(tmp_path / "a"), sample_bytes(tmp_path / "b")
+    assert a.keys() == b.keys() and len(a) == 3 * 9
+    assert all(a[k] == b[k] for k in a)
+    strip = lambda lines: [{k: v for k, v in line.items() if k != "timings"} for line in lines]  # noqa: E731
+    assert strip(read_manifest(tmp_path / "a")) == strip(read_manifest(tmp_path / "b"))
+    assert (tmp_path / "a" / "contact_sheet.png").read_bytes() == (tmp_path / "b" / "contact_sheet.png").read_bytes()
+
+
+def test_different_seed_gives_different_conditions(tmp_path):
+    main(["generate", "--out", str(tmp_path / "a"), "--num", "2", "--seed", "1", *FAST])
+    main(["generate", "--out", str(tmp_path / "b"), "--num", "2", "--seed", "2", *FAST])
+    ca = [line["condition"] for line in read_manifest(tmp_path / "a")]
+    cb = [line["condition"] for line in read_manifest(tmp_path / "b")]
+    assert ca != cb
+
+
+def test_sigkill_then_rerun_completes_without_partials(tmp_path):
+    out = tmp_path / "ds"
+    args = ["generate", "--out", str(out), "--num", "8", "--source", "procedural:96x128", "--renderer", "analytic"]
+    proc = subprocess.Popen(CLI + args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(read_manifest(out)) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = len(read_manifest(out))
+    assert 2 <= killed_at < 8, "the run should have been killed part-way"
+    r = run_cli(*args)
+    assert r.returncode == 0, r.stderr
+    assert "resuming" in r.stderr
+    lines = read_manifest(out)
+    assert [line["id"] for line in lines] == [f"{i:06d}" for i in range(8)]
+    report = check_dataset(out)
+    assert report.ok, report.problems
+    assert not (out / ".partial").exists() or not any((out / ".partial").iterdir())
+
+
+def test_check_finds_corruption_and_orphans(tmp_path):
+    out = tmp_path / "ds"
+    main(["generate", "--out", str(out), "--num", "2", *FAST])
+    assert check_dataset(out).ok
+    target = out / "samples" / "000001" / "left.png"
+    target.write_bytes(target.read_bytes()[:-10] + b"0123456789")
+    (out / "samples" / "stray").mkdir()
+    report = check_dataset(out, recompute_lr=False)
+    assert any("checksum mismatch" in p and "000001" in p for p in report.problems)
+    assert any("orphan" in p for p in report.problems)
+    assert run_cli("check", str(out)).returncode == 1
+
+
+def test_sweep_keeps_geometry_and_other_parameters(tmp_path):
+    out = tmp_path / "sw"
+    assert main(["generate", "--out", str(out), "--num", "1", "--water", "IB", "--depth-m", "4",
+                 "--sweep", "turbidity=0,1,3", *FAST]) == 0
+    lines = read_manifest(out)
+    assert [line["condition"]["turbidity"] for line in lines] == [0.0, 1.0, 3.0]
+    others = [{k: v for k, v in line["condition"].items() if k != "turbidity"} for line in lines]
+    assert others[0] == others[1] == others[2]
+    disp = {line["files"]["disparity.pfm"]["sha256"] for line in lines}
+    assert len(disp) == 1  # same geometry
+    # more turbidity, more veiling light: the mean brightness of the far wall rises
+    meta = [json.loads((out / "samples" / line["id"] / "meta.json").read_text()) for line in lines]
+    assert meta[0]["optics"]["b"][1] == 0.0 and meta[2]["optics"]["b"][1] > meta[1]["optics"]["b"][1]
+
+
+BAD = [
+    (["--num", "0"], "--num"),
+    (["--water", "XII"], "water"),
+    (["--prompt", "no-such-prompt"], "prompt"),
+    (["--sweep", "colour=1,2"], "colour"),
+    (["--sweep", "turbidity=1,-1"], "turbidity"),
+    (["--sweep", "depth_m=-2"], "depth"),
+    (["--depth-m", "-1"], "depth"),
+    (["--source", "folder:/nonexistent/x"], "not found"),
+    (["--source", "nonsense"], "unknown source"),
+]
+
+
+@pytest.mark.parametrize("extra,word", BAD)
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, extra, word):
+    out = tmp_path / "never"
+    r = run_cli("generate", "--out", str(out), "--renderer", "analytic", *extra)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and "Traceback" not in r.stderr and word.lower() in lines[0].lower(), r.stderr
+    assert not out.exists()
+
+
+def _write_folder(root: Path, left, right, disp, calib_text="cam0=[100 0 20; 0 100 15; 0 0 1]\nbaseline=100\n"):
+    from aquastereo.io import write_pfm, write_png
+
+    for sub in ("left", "right", "disparity"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    write_png(root / "left" / "p.png", left)
+    write_png(root / "right" / "p.png", right)
+    write_pfm(root / "disparity" / "p.pfm", disp)
+    (root / "calib.txt").write_text(calib_text)
+
+
+@pytest.mark.parametrize("case,word", [
+    ("size", "differ in size"), ("shape", "shape"), ("nan", "no valid pixel"),
+    ("negative", "negative"), ("baseline", "baseline"), ("focal", "focal"), ("unreadable", "cannot read"),
+])
+def test_bad_folder_sources(tmp_path, case, word):
+    img = np.random.default_rng(0).random((30, 40, 3)).astype(np.float32)
+    disp = np.full((30, 40), 4.0, np.float32)
+    right, calib = img, "cam0=[100 0 20; 0 100 15; 0 0 1]\nbaseline=100\n"
+    if case == "size":
+        right = img[:, :38]
+    elif case == "shape":
+        disp = disp[:20]
+    elif case == "nan":
+        disp = disp * np.nan
+    elif case == "negative":
+        disp = -disp
+    elif case == "baseline":
+        calib = "cam0=[100 0 20; 0 100 15; 0 0 1]\nbaseline=0\n"
+    elif case == "focal":
+        calib = "cam0=[-100 0 20; 0 100 15; 0 0 1]\nbaseline=100\n"
+    src = tmp_path / "src"
+    _write_folder(src, img, right, disp, calib)
+    if case == "unreadable":
+        (src / "left" / "p.png").write_bytes(b"not a png")
+    out = tmp_path / "out"
+    r = run_cli("generate", "--out", str(out), "--renderer", "analytic", "--source", f"folder:{src}")
+    assert r.returncode == 2 and word in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not out.exists()
+
+
+def test_output_folder_guards(tmp_path):
+    out = tmp_path / "ds"
+    assert main(["generate", "--out", str(out), "--num", "1", *FAST]) == 0
+    before = sample_bytes(out)
+    r = run_cli("generate", "--out", str(out), "--num", "1", "--seed", "99", *FAST)
+    assert r.returncode == 2 and "different dataset" in r.stderr
+    assert sample_bytes(out) == before
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("precious")
+    r = run_cli("generate", "--out", str(other), "--num", "1", *FAST)
+    assert r.returncode == 2 and "not empty" in r.stderr
+    assert (other / "notes.txt").read_text() == "precious" and len(list(other.iterdir())) == 1
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+def test_unwritable_output(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    r = run_cli("generate", "--out", str(ro / "ds"), "--num", "1", *FAST)
+    assert r.returncode == 2 and "cannot write" in r.stderr
