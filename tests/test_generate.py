@@ -182,3 +182,10 @@ def test_unwritable_output(tmp_path):
     ro.chmod(0o500)
     r = run_cli("generate", "--out", str(ro / "ds"), "--num", "1", *FAST)
     assert r.returncode == 2 and "cannot write" in r.stderr
+
+
+def test_workers_write_the_same_bytes(tmp_path):
+    args = ["--num", "3", "--seed", "3", *FAST]
+    assert main(["generate", "--out", str(tmp_path / "one"), *args]) == 0
+    assert main(["generate", "--out", str(tmp_path / "two"), "--workers", "2", *args]) == 0
+    assert sample_bytes(tmp_path / "one") == sample_bytes(tmp_path / "two")

@@ -1,0 +1,144 @@
+"""Depth to mesh: lift the left disparity through the calibration and
+triangulate the pixel grid.
+
+One vertex per pixel with a finite, positive ``d + doffs``, placed at the
+pixel centre's ray in the LEFT camera frame (x right, y down, z forward,
+metres): ``z = fx b / (d + doffs)``, ``x = (u - cx) z / fx``,
+``y = (v - cy) z / fy``. Each 2 x 2 block of pixels gives two triangles,
+split along the diagonal whose two depths are closer (so a corner of an
+object is not bridged). A triangle is cut (left out) when
+
+- its depths differ by more than ``ratio`` (``max z / min z``): a depth
+  discontinuity, which would otherwise become a rubber sheet between a
+  foreground object and the background; or
+- it is seen at a grazing angle: the angle between its normal and the left
+  camera's ray to its centroid exceeds ``grazing_deg`` (such faces are
+  stretched over many depth samples and are usually discontinuities that the
+  ratio test missed).
+
+Faces are wound so that their normals point towards the camera (Mitsuba's
+area emitters emit on the front side only). UVs map each vertex to its own
+pixel centre in the left image, in trimesh's (OpenGL) convention:
+``u = (x + 0.5) / W``, ``v = 1 - (y + 0.5) / H``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from ..errors import InputError
+from ..sample import Calibration
+
+
+def lift_disparity(disparity: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray]:
+    """Points of the left camera frame for every pixel, and which are valid.
+
+    Args:
+        disparity: H x W left disparity (pixels), NaN unknown.
+        calib: the pair's calibration (``doffs`` honoured).
+
+    Returns:
+        (points H x W x 3 float64, valid H x W bool); invalid points are NaN.
+    """
+    disp = np.asarray(disparity, dtype=np.float64)
+    if disp.ndim != 2:
+        raise InputError(f"disparity must be H x W, got shape {disp.shape}")
+    h, w = disp.shape
+    dd = disp + calib.doffs
+    valid = np.isfinite(dd) & (dd > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(valid, calib.fx * calib.baseline / np.where(valid, dd, 1.0), np.nan)
+    u = np.arange(w, dtype=np.float64)[None, :]
+    v = np.arange(h, dtype=np.float64)[:, None]
+    x = (u - calib.cx) / calib.fx * z
+    y = (v - calib.cy) / calib.fy * z
+    return np.stack([x, y, z], axis=-1), valid
+
+
+def disparity_to_mesh(
+    disparity: np.ndarray,
+    calib: Calibration,
+    ratio: float = 1.1,
+    grazing_deg: float = 85.0,
+) -> trimesh.Trimesh:
+    """A triangle mesh of the surface seen by the left camera.
+
+    Args:
+        disparity: H x W left disparity (pixels), NaN or inf unknown.
+        calib: the pair's calibration.
+        ratio: cut triangles whose ``max z / min z`` exceeds this (> 1).
+        grazing_deg: cut triangles seen at more than this angle from their
+            normal (degrees, in (0, 90]).
+
+    Returns:
+        ``trimesh.Trimesh`` (not processed: vertices are never merged or
+        reordered) with one vertex per valid pixel in row-major order,
+        ``mesh.visual.uv`` (N x 2, see the module docstring) and
+        ``mesh.metadata["pixel_yx"]`` (N x 2 int, each vertex's pixel) and
+        ``mesh.metadata["image_size"]`` ((H, W)).
+    """
+    if not ratio > 1.0:
+        raise InputError(f"mesh cut ratio must be > 1, got {ratio}")
+    if not 0.0 < grazing_deg <= 90.0:
+        raise InputError(f"grazing angle must be in (0, 90] degrees, got {grazing_deg}")
+    points, valid = lift_disparity(disparity, calib)
+    h, w = valid.shape
+    index = np.full((h, w), -1, dtype=np.int64)
+    n = int(valid.sum())
+    if n == 0:
+        raise InputError("disparity has no valid pixel to build a mesh from")
+    index[valid] = np.arange(n)
+    vertices = points[valid]
+    ys, xs = np.nonzero(valid)
+    uv = np.stack([(xs + 0.5) / w, 1.0 - (ys + 0.5) / h], axis=1)
+
+    faces = _grid_faces(index, points[..., 2])
+    faces = _cut(faces, vertices, ratio, grazing_deg)
+    mesh = trimesh.Trimesh(
+        vertices=vertices,
+        faces=faces,
+        visual=trimesh.visual.TextureVisuals(uv=uv),
+        process=False,
+        validate=False,
+    )
+    mesh.metadata["pixel_yx"] = np.stack([ys, xs], axis=1)
+    mesh.metadata["image_size"] = (h, w)
+    return mesh
+
+
+def _grid_faces(index: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Two triangles per 2 x 2 pixel block whose vertices exist, normals towards the camera."""
+    a, b = index[:-1, :-1], index[:-1, 1:]  # (y, x), (y, x+1)
+    c, d = index[1:, :-1], index[1:, 1:]  # (y+1, x), (y+1, x+1)
+    za, zb, zc, zd = z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]
+    with np.errstate(invalid="ignore"):
+        # Split along a-d when those two are closer in depth than b-c.
+        split_ad = np.abs(np.log(za / zd)) < np.abs(np.log(zb / zc))
+    split_ad = np.where(np.isfinite(za) & np.isfinite(zd) & ~(np.isfinite(zb) & np.isfinite(zc)), True, split_ad)
+    split_ad = np.where(np.isfinite(zb) & np.isfinite(zc) & ~(np.isfinite(za) & np.isfinite(zd)), False, split_ad)
+    # Winding (a, c, b) has normal -z in a frame with x right, y down: towards the camera.
+    tris = [
+        np.stack([a, c, d], -1)[split_ad],
+        np.stack([a, d, b], -1)[split_ad],
+        np.stack([a, c, b], -1)[~split_ad],
+        np.stack([b, c, d], -1)[~split_ad],
+    ]
+    faces = np.concatenate(tris, axis=0)
+    return faces[(faces >= 0).all(axis=1)]
+
+
+def _cut(faces: np.ndarray, vertices: np.ndarray, ratio: float, grazing_deg: float) -> np.ndarray:
+    """Faces that pass the depth-ratio and grazing-angle tests."""
+    if faces.size == 0:
+        return faces.reshape(0, 3)
+    tri = vertices[faces]  # F x 3 x 3
+    z = tri[..., 2]
+    keep = z.max(axis=1) <= ratio * z.min(axis=1)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ray = tri.mean(axis=1)
+    cos = np.abs((normal * ray).sum(axis=1)) / (
+        np.linalg.norm(normal, axis=1) * np.linalg.norm(ray, axis=1) + 1e-300
+    )
+    keep &= cos >= np.cos(np.deg2rad(grazing_deg))
+    return faces[keep]

@@ -1,0 +1,652 @@
+"""Render a stereo pair through the water with Mitsuba (volumetric path tracing).
+
+Geometry
+    The left disparity is lifted to one mesh (:func:`~aquastereo.render.mesh.disparity_to_mesh`)
+    in the left camera frame (x right, y down, z forward, metres), which is
+    also Mitsuba's world frame here. Two rectified pinhole cameras see it: the
+    left at the origin, the right at ``(baseline, 0, 0)``, both looking along
+    +z, with the calibration's ``fx, cx, cy`` (``perspective`` sensor, ``fov``
+    from ``fx``, ``principal_point_offset_x/y`` for an off-centre principal
+    point). The pair is consistent by construction. Mitsuba's ``look_at``
+    puts the camera's local +x at image left; building ``to_world`` with
+    ``up = -y`` turns it into our x right, y down, and nothing outside this
+    module sees that flip. ``fx`` and ``fy`` must agree (square pixels).
+
+    ``doffs`` is honoured as in Middlebury's rig: the right camera's principal
+    point is ``cx + doffs``. The mesh is lifted with ``z = fx b / (d + doffs)``,
+    so the rendered pair's disparity is the input disparity itself
+    (:attr:`PairRender.disparity`), and the clean and underwater pairs of a
+    sample share one ground truth.
+
+Water
+    The cameras sit inside a ``homogeneous`` medium: ``sigma_t`` = the beam
+    attenuation ``c`` per band, ``albedo = b / c``, Henyey-Greenstein phase
+    with the condition's ``g``. A large horizontal ``rectangle`` with a
+    ``null`` BSDF is the water surface, ``interior`` = the water (its normal
+    points up, -y), placed 0.1 m above the highest of the camera and the
+    mesh; the water is unbounded sideways and below. The camera looks
+    horizontally.
+
+Lighting (how the clean image's light is treated)
+    The clean image's scene-linear values are taken as the surface's radiance
+    under terrestrial daylight: its shading and shadows are baked in and are
+    not re-lit. Under water:
+
+    - ``"sun"`` in ``lights``: the surface *emits* ``J = clean * sun_at_depth``
+      per band (an ``area`` emitter with a ``bitmap`` texture on the mesh, UVs
+      at the left image's pixel centres), and its BSDF is black so the sun is
+      not counted twice. A ``directional`` sun at in-water zenith
+      ``sun_zenith_deg`` (travelling down, +y, tilted towards +z, i.e. from
+      behind the cameras) lights the water column through the surface, so
+      the medium in-scatters (backscatter, forward scatter). The modelled
+      surface sits just above the scene, ``h`` above the cameras, not at the
+      true depth (rendering the whole water column would be slow and noisy),
+      so its irradiance is raised to make up for the water left out:
+      ``E = pi * sun_at_depth * exp(Kd h)``. Kd, the attenuation of *total*
+      downwelling light, is used and not the beam's ``c / cos zenith``: the
+      light reaching depth includes what the water scattered forward, and
+      raising by ``c`` would make the multiply scattered light, and so the
+      veil, grow with ``h``, i.e. with how tall the scene happens to be.
+    - ``"spot"`` in ``lights``: two ``spot`` lights on the rig, 0.25 m beside
+      each camera, looking forward (cutoff 45 deg), each of intensity
+      ``pi * spot_power`` (a white Lambertian surface 1 m in front of one,
+      facing it, would have radiance ``spot_power`` in clear water). They
+      light a ``diffuse`` BSDF whose reflectance is the clean linear image
+      clamped to ``<= 0.95``.
+    - ``"sun+spot"``: the two are rendered as separate passes and summed
+      (light transport is linear in the emitters). This keeps the sun out of
+      the diffuse BSDF (its share is already in the emission) while the spots
+      still reflect off it.
+
+    A spot inside the medium makes fireflies even at high spp; the
+    edge-aware :func:`~aquastereo.render.denoise.denoise` helps.
+
+Range and validity
+    A separate pass renders the mesh alone with the ``aov`` integrator
+    (``depth``, ``shape_index``, ``uv``) and a box pixel filter: range
+    along each ray (Mitsuba's ``depth`` counts from the near-clip point, so
+    ``near_clip * ray_norm`` is added back), the fraction of the pixel that
+    sees the mesh, and the texture coordinate (the right view's texture
+    guide for the denoiser). Right-view pixels are valid where at least half
+    the pixel sees the mesh and the disparity measured from their own range
+    agrees (within 1 px) with the left disparity at the pixel they map to:
+    disoccluded pixels see through the cuts of the mesh (nothing, or a
+    surface further back) and fail.
+
+Timing the bare renders (benchmarks)
+    ``scenes = build_view_scenes(mesh, texture, calib, H, W, optics, "left", ...)``
+    gives plain dicts ``{"sun": ..., "spot": ..., "aov": ...}`` (the passes
+    the lights need, plus ``"aov"``); time
+    ``mi.render(mi.load_dict(scenes[k]), spp=spp)`` for each radiance pass
+    (the radiance is their sum) and for ``"aov"`` with ``aov_spp``.
+    Call :func:`~aquastereo.render.variant.select_variant` first (the dicts
+    hold a ``mi.Mesh`` built for the current variant).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from ..errors import InputError
+from ..geometry import ray_norm
+from ..media.optics import WaterOptics
+from ..sample import Calibration
+from .denoise import denoise as denoise_image
+from .mesh import disparity_to_mesh, lift_disparity
+from .variant import select_variant
+
+LIGHTS = ("sun", "sun+spot", "spot")
+
+#: Camera near clip (m); Mitsuba's depth AOV counts from it, corrected below.
+NEAR_CLIP = 1e-3
+#: The modelled water surface lies this far above the highest camera or mesh point (m).
+SURFACE_MARGIN = 0.1
+#: Half-size of the water-surface rectangle (m).
+SURFACE_HALF_SIZE = 1.0e3
+#: Spot lights sit this far beside the outer side of each camera (m).
+SPOT_OFFSET = 0.25
+SPOT_CUTOFF_DEG = 45.0
+SPOT_BEAM_DEG = 35.0
+#: Largest diffuse reflectance given to the mesh under spot lights.
+MAX_REFLECTANCE = 0.95
+#: Right-view disparity must agree with the left's within this (px) to be valid.
+VALID_TOLERANCE_PX = 1.0
+
+
+@dataclass
+class PairRender:
+    """A rendered stereo pair and what it was rendered from.
+
+    Attributes:
+        left, right: H x W x 3 float32 linear radiance.
+        left_range, right_range: H x W float32 range along each ray (m), NaN
+            where the pixel sees no surface.
+        right_valid: H x W bool, right-view pixels that see the mesh where
+            the left view saw it (not disoccluded).
+        disparity: H x W float32 left disparity of the rendered pair
+            (``fx b / z - doffs``: the input's), NaN where the mesh has no vertex.
+        right_disparity: H x W float32 disparity measured from the right
+            view's own range (``fx b / z - doffs`` at right pixels), NaN where none.
+        left_coverage, right_coverage: H x W float32 fraction of each pixel
+            that sees the mesh.
+        timings: seconds per stage ("mesh", "scene_build", "render_left",
+            "render_right", "aov", "denoise", "total").
+        variant: the Mitsuba variant used.
+        settings: the render settings to record (spp, lights, seeds, sun
+            irradiance, surface height, mesh size ...).
+    """
+
+    left: np.ndarray
+    right: np.ndarray
+    left_range: np.ndarray
+    right_range: np.ndarray
+    right_valid: np.ndarray
+    disparity: np.ndarray
+    right_disparity: np.ndarray
+    left_coverage: np.ndarray
+    right_coverage: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+    variant: str = ""
+    settings: dict[str, Any] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- scene parts
+
+
+#: Denoise of the veil pass: wide window, guided by range alone.
+VEIL_KERNEL, VEIL_SIGMA_SPACE, VEIL_SIGMA_RANGE = 15, 5.0, 0.05
+
+
+def view_calibration(calib: Calibration, view: str) -> Calibration:
+    """One camera's own intrinsics: the right camera's principal point is at ``cx + doffs``."""
+    shift = calib.doffs if view == "right" else 0.0
+    return Calibration(fx=calib.fx, fy=calib.fy, cx=calib.cx + shift, cy=calib.cy, baseline=calib.baseline, doffs=0.0)
+
+
+def _check_square_pixels(calib: Calibration) -> None:
+    if abs(calib.fx - calib.fy) > 1e-3 * calib.fx:
+        raise InputError(
+            f"the Mitsuba renderer needs square pixels (fx == fy), got fx={calib.fx} fy={calib.fy}"
+        )
+
+
+def sensor_dict(
+    calib: Calibration, height: int, width: int, view: str, spp: int, seed: int,
+    medium_id: str | None = "water",
+) -> dict[str, Any]:
+    """A ``perspective`` sensor for one view of the rectified rig (box pixel filter)."""
+    import mitsuba as mi
+
+    _check_square_pixels(calib)
+    if view not in ("left", "right"):
+        raise InputError(f"view must be 'left' or 'right', got {view!r}")
+    x0 = 0.0 if view == "left" else float(calib.baseline)
+    cx = view_calibration(calib, view).cx
+    origin = [x0, 0.0, 0.0]
+    sensor = {
+        "type": "perspective",
+        "fov": math.degrees(2.0 * math.atan(width / (2.0 * calib.fx))),
+        "fov_axis": "x",
+        # Offsets are fractions of the film; pixel centre cx lies at (cx + 0.5) / W.
+        "principal_point_offset_x": 0.5 - (cx + 0.5) / width,
+        "principal_point_offset_y": 0.5 - (calib.cy + 0.5) / height,
+        "near_clip": NEAR_CLIP,
+        "far_clip": 1.0e5,
+        # up = -y: Mitsuba's local +x (image left) becomes world -x, so world +x is image right.
+        "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=[x0, 0.0, 1.0], up=[0.0, -1.0, 0.0]),
+        "film": {
+            "type": "hdrfilm",
+            "width": int(width),
+            "height": int(height),
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+            "component_format": "float32",
+        },
+        "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed) % 2**32},
+    }
+    if medium_id is not None:
+        sensor["medium"] = {"type": "ref", "id": medium_id}
+    return sensor
+
+
+def medium_dict(optics: WaterOptics) -> dict[str, Any]:
+    """The water as a ``homogeneous`` medium (sigma_t = c, albedo = b / c, HG phase).
+
+    RGB values in Mitsuba's RGB variants must lie in [0, 1], so sigma_t is
+    given normalised to its largest band with that band's value as ``scale``.
+    """
+    c_max = max(float(v) for v in optics.c)
+    scale = c_max if c_max > 0 else 1.0
+    return {
+        "type": "homogeneous",
+        "sigma_t": {"type": "rgb", "value": [float(v) / scale for v in optics.c]},
+        "albedo": {"type": "rgb", "value": [float(min(max(v, 0.0), 1.0)) for v in optics.albedo]},
+        "phase": {"type": "hg", "g": float(optics.g)},
+        "scale": scale,
+    }
+
+
+def surface_dict(surface_y: float) -> dict[str, Any]:
+    """The water surface: a large ``null``-BSDF rectangle at ``y = surface_y``, water below."""
+    import mitsuba as mi
+
+    to_world = mi.ScalarTransform4f().look_at(
+        origin=[0.0, surface_y, 0.0], target=[0.0, surface_y - 1.0, 0.0], up=[0.0, 0.0, 1.0]
+    ) @ mi.ScalarTransform4f().scale([SURFACE_HALF_SIZE, SURFACE_HALF_SIZE, 1.0])
+    return {
+        "type": "rectangle",
+        "to_world": to_world,  # local +z (the normal) -> world -y: up
+        "bsdf": {"type": "null"},
+        "interior": {"type": "ref", "id": "water"},
+    }
+
+
+def sun_direction(sun_zenith_deg: float) -> list[float]:
+    """Travel direction of the sunlight in the camera frame: down (+y), tilted towards +z."""
+    t = math.radians(sun_zenith_deg)
+    return [0.0, math.cos(t), math.sin(t)]
+
+
+def sun_irradiance(optics: WaterOptics, sun_zenith_deg: float, depth_below_surface: float) -> list[float]:
+    """Directional irradiance at the modelled surface: ``pi * sun_at_depth * exp(Kd h)`` (module docstring).
+
+    ``sun_zenith_deg`` is already in Kd (Gordon's 1 / mu_w); kept for the record.
+    """
+    return [math.pi * float(s) * math.exp(float(kd) * depth_below_surface)
+            for s, kd in zip(optics.sun_at_depth, optics.kd)]
+
+
+def spot_dicts(calib: Calibration, spot_power: float) -> dict[str, dict[str, Any]]:
+    """Two forward-looking ``spot`` lights beside the cameras."""
+    import mitsuba as mi
+
+    out = {}
+    for name, x in (("spot_left", -SPOT_OFFSET), ("spot_right", calib.baseline + SPOT_OFFSET)):
+        out[name] = {
+            "type": "spot",
+            "to_world": mi.ScalarTransform4f().look_at(origin=[x, 0.0, 0.0], target=[x, 0.0, 1.0], up=[0.0, -1.0, 0.0]),
+            "intensity": {"type": "rgb", "value": [math.pi * float(spot_power)] * 3},
+            "cutoff_angle": SPOT_CUTOFF_DEG,
+            "beam_width": SPOT_BEAM_DEG,
+        }
+    return out
+
+
+def _bitmap_texture(image: np.ndarray) -> dict[str, Any]:
+    import mitsuba as mi
+
+    return {
+        "type": "bitmap",
+        "bitmap": mi.Bitmap(np.ascontiguousarray(image, dtype=np.float32)),
+        "raw": True,  # scene-linear already: no sRGB decoding
+        "filter_type": "bilinear",
+        "wrap_mode": "clamp",
+    }
+
+
+def mitsuba_mesh(
+    mesh: trimesh.Trimesh, name: str, bsdf: dict[str, Any], emitter: dict[str, Any] | None = None,
+):
+    """A ``mi.Mesh`` filled from the trimesh (positions, faces, UVs), with its BSDF and emitter."""
+    import mitsuba as mi
+
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    if emitter is not None:
+        props["emitter"] = mi.load_dict(emitter)
+    vertices = np.asarray(mesh.vertices, dtype=np.float32)
+    faces = np.asarray(mesh.faces, dtype=np.uint32)
+    if len(faces) == 0:
+        raise InputError("the mesh has no triangles left after cutting discontinuities")
+    uv = np.asarray(mesh.visual.uv, dtype=np.float32).copy()
+    uv[:, 1] = 1.0 - uv[:, 1]  # trimesh's v points up; Mitsuba's bitmap has v = 0 at the top row
+    m = mi.Mesh(name, len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=True, props=props)
+    params = mi.traverse(m)
+    params["vertex_positions"] = np.ravel(vertices)
+    params["faces"] = np.ravel(faces)
+    params["vertex_texcoords"] = np.ravel(uv)
+    params.update()
+    return m
+
+
+#: The modelled surface is at least this many beam attenuation lengths above the cameras
+#: (capped at SURFACE_MAX_M), so the scattered light field there has built up and the
+#: veil does not depend on how tall the scene is.
+SURFACE_OPTICAL_DEPTH, SURFACE_MAX_M = 3.0, 20.0
+
+
+def surface_height(mesh: trimesh.Trimesh, optics: WaterOptics | None = None) -> float:
+    """y of the modelled water surface: above the cameras and every mesh vertex (y down).
+
+    With ``optics``, also at least ``SURFACE_OPTICAL_DEPTH / min(c)`` metres up.
+    """
+    top = min(0.0, float(np.min(mesh.vertices[:, 1]))) if len(mesh.vertices) else 0.0
+    y = top - SURFACE_MARGIN
+    if optics is not None:
+        c_min = min(float(v) for v in optics.c)
+        floor = SURFACE_MAX_M if c_min <= 0 else min(SURFACE_OPTICAL_DEPTH / c_min, SURFACE_MAX_M)
+        y = min(y, -floor)
+    return y
+
+
+def build_view_scenes(
+    mesh: trimesh.Trimesh,
+    texture: np.ndarray,
+    calib: Calibration,
+    height: int,
+    width: int,
+    optics: WaterOptics,
+    view: str,
+    lights: str = "sun",
+    sun_zenith_deg: float = 30.0,
+    spot_power: float = 1.0,
+    spp: int = 16,
+    seed: int = 0,
+    max_depth: int = 16,
+    aov_spp: int = 16,
+) -> dict[str, dict[str, Any]]:
+    """Plain scene dicts for one view: the radiance passes ``lights`` needs, and ``"aov"``.
+
+    Args:
+        mesh: from :func:`disparity_to_mesh` (left camera frame).
+        texture: H x W x 3 scene-linear clean LEFT image (the mesh's UVs map into it).
+        calib: intrinsics, baseline and ``doffs`` (the right principal point is ``cx + doffs``).
+        height, width: image size.
+        optics: the resolved water optics.
+        view: "left" or "right".
+        lights: "sun", "sun+spot" or "spot".
+        sun_zenith_deg: in-water sun zenith (degrees, < 90).
+        spot_power: scale of the spot lights.
+        spp: samples per pixel of the radiance passes; ``aov_spp`` of the AOV pass.
+        seed: sampler seed (each view and pass derives its own from it).
+        max_depth: volpath's longest path.
+
+    Returns:
+        ``{"surface": dict, "veil": dict, "spot": dict, "aov": dict}`` restricted
+        to the passes needed ("surface" and "veil" for the sun, "spot" for the
+        rig's lights); render each with ``mi.render(mi.load_dict(d))``; the
+        view's radiance is the sum of the radiance passes, the "aov" image
+        holds range (1 channel), coverage (1) and uv (2).
+    """
+    if lights not in LIGHTS:
+        raise InputError(f"lights must be one of {', '.join(LIGHTS)}, got {lights!r}")
+    if not 0.0 <= sun_zenith_deg < 90.0:
+        raise InputError(f"sun zenith must be in [0, 90) degrees, got {sun_zenith_deg}")
+    texture = np.asarray(texture, dtype=np.float32)
+    if texture.shape != (height, width, 3):
+        raise InputError(f"texture has shape {texture.shape}, expected {(height, width, 3)}")
+    select_variant()
+    view_index = 0 if view == "left" else 1
+    surface_y = surface_height(mesh, optics)
+    texture = np.clip(np.nan_to_num(texture, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
+
+    def base(pass_index: int) -> dict[str, Any]:
+        return {
+            "type": "scene",
+            "integrator": {"type": "volpath", "max_depth": int(max_depth)},
+            "water": medium_dict(optics),
+            "sensor": sensor_dict(calib, height, width, view, spp, seed * 16 + view_index * 4 + pass_index),
+            "water_surface": surface_dict(surface_y),
+        }
+
+    scenes: dict[str, dict[str, Any]] = {}
+    if "sun" in lights:
+        # Two passes, summed: the surface's own (emitted) light through the water,
+        # and the veil, sunlight scattered by the water. They are denoised apart:
+        # the veil varies smoothly with range, so it can be averaged widely.
+        scene = base(0)
+        emission = texture * np.asarray(optics.sun_at_depth, dtype=np.float32)[None, None, :]
+        scene["surface_mesh"] = mitsuba_mesh(
+            mesh, "surface_mesh", {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+            {"type": "area", "radiance": _bitmap_texture(emission)},
+        )
+        scenes["surface"] = scene
+        scene = base(3)
+        scene["surface_mesh"] = mitsuba_mesh(
+            mesh, "surface_mesh", {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+        )
+        scene["sun"] = {
+            "type": "directional",
+            "direction": sun_direction(sun_zenith_deg),
+            "irradiance": {"type": "rgb", "value": sun_irradiance(optics, sun_zenith_deg, -surface_y)},
+        }
+        scenes["veil"] = scene
+    if "spot" in lights:
+        scene = base(1)
+        reflectance = np.clip(texture, 0.0, MAX_REFLECTANCE)
+        scene["surface_mesh"] = mitsuba_mesh(
+            mesh, "surface_mesh", {"type": "diffuse", "reflectance": _bitmap_texture(reflectance)}
+        )
+        scene.update(spot_dicts(calib, spot_power))
+        scenes["spot"] = scene
+    scenes["aov"] = {
+        "type": "scene",
+        "integrator": {"type": "aov", "aovs": "dd.y:depth,cov:shape_index,tex:uv"},
+        "sensor": sensor_dict(calib, height, width, view, aov_spp, seed * 16 + view_index * 4 + 2, medium_id=None),
+        "surface_mesh": mitsuba_mesh(mesh, "surface_mesh", {"type": "diffuse"}),
+    }
+    return scenes
+
+
+def build_view_scene(*args: Any, pass_name: str | None = None, **kwargs: Any) -> dict[str, Any]:
+    """One scene dict of :func:`build_view_scenes` (same arguments).
+
+    Without ``pass_name`` it is the radiance pass of ``lights`` "spot"; the
+    sun has two ("surface", "veil"), so name one or use
+    :func:`build_view_scenes`. ``pass_name="aov"`` gives the AOV pass.
+    """
+    scenes = build_view_scenes(*args, **kwargs)
+    radiance = [k for k in scenes if k != "aov"]
+    if pass_name is None:
+        if len(radiance) != 1:
+            raise InputError(f"these lights render several passes; name one of {', '.join(radiance)} or use build_view_scenes")
+        pass_name = radiance[0]
+    if pass_name not in scenes:
+        raise InputError(f"no pass {pass_name!r}; this scene has {', '.join(scenes)}")
+    return scenes[pass_name]
+
+
+# ----------------------------------------------------------------------------- rendering
+
+
+def _render(scene_dict: dict[str, Any], spp: int) -> np.ndarray:
+    import mitsuba as mi
+
+    return np.array(mi.render(mi.load_dict(scene_dict), spp=int(spp)), dtype=np.float32)
+
+
+def _decode_aov(aov: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(range with NaN where no surface, coverage in [0, 1], uv H x W x 2) from the AOV image."""
+    h, w = aov.shape[:2]
+    coverage = np.clip(aov[..., 1], 0.0, 1.0)  # shape_index is 1 on the (only) mesh, 0 on a miss
+    hit = coverage > 1e-6
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_t = np.where(hit, aov[..., 0] / np.where(hit, coverage, 1.0), np.nan)
+        uv = np.where(hit[..., None], aov[..., 2:4] / np.where(hit, coverage, 1.0)[..., None], np.nan)
+    rng = mean_t + NEAR_CLIP * ray_norm(h, w, calib)
+    return rng.astype(np.float32), coverage.astype(np.float32), uv.astype(np.float32)
+
+
+def _sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of an H x W x 3 texture at Mitsuba UVs (v = 0 at the top row)."""
+    from scipy.ndimage import map_coordinates
+
+    h, w = texture.shape[:2]
+    ok = np.isfinite(uv).all(axis=2)
+    x = np.where(ok, uv[..., 0] * w - 0.5, 0.0)
+    y = np.where(ok, uv[..., 1] * h - 0.5, 0.0)
+    out = np.stack(
+        [map_coordinates(texture[..., k], [y, x], order=1, mode="nearest") for k in range(3)], axis=2
+    )
+    return np.where(ok[..., None], out, 0.0).astype(np.float32)
+
+
+def right_view_consistency(left_disparity: np.ndarray, right_disparity: np.ndarray) -> np.ndarray:
+    """|d_right - d_left(x_r + d_right)| per right pixel (linear interpolation along the row).
+
+    NaN where either is unknown or the mapped position leaves the image.
+    """
+    dl = np.asarray(left_disparity, dtype=np.float64)
+    dr = np.asarray(right_disparity, dtype=np.float64)
+    h, w = dr.shape
+    xs = np.arange(w, dtype=np.float64)[None, :] + dr
+    x0 = np.floor(xs)
+    frac = xs - x0
+    out = np.full((h, w), np.nan)
+    ok = np.isfinite(xs) & (x0 >= 0) & (x0 <= w - 1)
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    i0 = np.clip(np.where(ok, x0, 0).astype(np.int64), 0, w - 1)
+    i1 = np.clip(i0 + 1, 0, w - 1)
+    a = dl[rows, i0]
+    b = dl[rows, i1]
+    # Interpolate only between known neighbours; next to a hole use the nearer known one.
+    interp = np.where(np.isfinite(a) & np.isfinite(b), a * (1 - frac) + b * frac, np.where(frac < 0.5, a, b))
+    interp = np.where(np.isfinite(interp), interp, np.where(np.isfinite(a), a, b))
+    out[ok] = np.abs(dr[ok] - interp[ok])
+    return out
+
+
+def render_pair(
+    left_linear: np.ndarray,
+    disparity: np.ndarray,
+    calib: Calibration,
+    optics: WaterOptics,
+    lights: str = "sun",
+    sun_zenith_deg: float = 30.0,
+    spot_power: float = 1.0,
+    spp: int = 16,
+    seed: int = 0,
+    denoise: bool = True,
+    aov_spp: int = 16,
+    max_depth: int = 16,
+    mesh_ratio: float = 1.1,
+    mesh_grazing_deg: float = 85.0,
+) -> PairRender:
+    """Render the left and right views of the lifted left disparity through the water.
+
+    Args:
+        left_linear: H x W x 3 float32 scene-linear clean left image.
+        disparity: H x W left disparity (pixels), NaN unknown.
+        calib: the source calibration (see the module docstring for ``doffs``).
+        optics: resolved :class:`~aquastereo.media.optics.WaterOptics`.
+        lights: "sun", "sun+spot" or "spot".
+        sun_zenith_deg: in-water sun zenith, degrees.
+        spot_power: spot light scale.
+        spp: samples per pixel of each radiance pass.
+        seed: base seed of the samplers.
+        denoise: apply the range-guided joint bilateral filter.
+        aov_spp: samples per pixel of the range/coverage pass.
+        max_depth: volpath's longest path.
+        mesh_ratio, mesh_grazing_deg: the mesh cuts (see :func:`disparity_to_mesh`).
+
+    Returns:
+        :class:`PairRender`.
+    """
+    t_start = time.perf_counter()
+    disparity = np.asarray(disparity, dtype=np.float32)
+    if disparity.ndim != 2:
+        raise InputError(f"disparity must be H x W, got shape {disparity.shape}")
+    h, w = disparity.shape
+    left_linear = np.asarray(left_linear, dtype=np.float32)
+    if left_linear.shape != (h, w, 3):
+        raise InputError(f"left image has shape {left_linear.shape}, expected {(h, w, 3)} (the disparity's size)")
+    if lights not in LIGHTS:
+        raise InputError(f"lights must be one of {', '.join(LIGHTS)}, got {lights!r}")
+    if spp < 1:
+        raise InputError(f"spp must be >= 1, got {spp}")
+    _check_square_pixels(calib)
+    info = select_variant()
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    mesh = disparity_to_mesh(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg)
+    points, valid = lift_disparity(disparity, calib)
+    fb = calib.fx * calib.baseline
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rendered_disp = np.where(valid, fb / points[..., 2] - calib.doffs, np.nan).astype(np.float32)
+    timings["mesh"] = time.perf_counter() - t0
+
+    views: dict[str, dict[str, np.ndarray]] = {}
+    timings["scene_build"] = 0.0
+    timings["aov"] = 0.0
+    for view in ("left", "right"):
+        t0 = time.perf_counter()
+        scenes = build_view_scenes(
+            mesh, left_linear, calib, h, w, optics, view, lights, sun_zenith_deg, spot_power,
+            spp, seed, max_depth, aov_spp,
+        )
+        timings["scene_build"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        passes = {name: _render(scene, spp)[..., :3] for name, scene in scenes.items() if name != "aov"}
+        timings[f"render_{view}"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rng, coverage, uv = _decode_aov(_render(scenes["aov"], aov_spp), view_calibration(calib, view))
+        timings["aov"] += time.perf_counter() - t0
+        views[view] = {"passes": passes, "range": rng, "coverage": coverage, "uv": uv}
+
+    norm = ray_norm(h, w, view_calibration(calib, "right"))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        right_z = views["right"]["range"] / norm
+        right_disp = np.where(np.isfinite(right_z) & (right_z > 0), fb / right_z - calib.doffs, np.nan)
+    right_disp = right_disp.astype(np.float32)
+    mismatch = right_view_consistency(rendered_disp, right_disp)
+    right_valid = (views["right"]["coverage"] >= 0.5) & np.isfinite(mismatch) & (mismatch <= VALID_TOLERANCE_PX)
+
+    t0 = time.perf_counter()
+    textures = {"left": left_linear, "right": _sample_texture(left_linear, views["right"]["uv"])}
+    images = {}
+    for view in ("left", "right"):
+        total = np.zeros((h, w, 3), dtype=np.float32)
+        for name, img in views[view]["passes"].items():
+            if denoise and name == "veil":
+                # Sunlight scattered by the water depends on range, not on texture: average widely.
+                img = denoise_image(img, views[view]["range"], kernel_size=VEIL_KERNEL,
+                                    sigma_space=VEIL_SIGMA_SPACE, sigma_range=VEIL_SIGMA_RANGE)
+            elif denoise:
+                img = denoise_image(img, views[view]["range"], guide_image=textures[view])
+            total += img
+        images[view] = total
+    left_img, right_img = images["left"], images["right"]
+    timings["denoise"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+
+    surface_y = surface_height(mesh, optics)
+    settings = {
+        "renderer": "mitsuba",
+        "variant": info.variant,
+        "spp": int(spp),
+        "aov_spp": int(aov_spp),
+        "max_depth": int(max_depth),
+        "seed": int(seed),
+        "lights": lights,
+        "sun_zenith_deg": float(sun_zenith_deg),
+        "spot_power": float(spot_power),
+        "denoise": bool(denoise),
+        "surface_depth_m": float(-surface_y),
+        "sun_irradiance": sun_irradiance(optics, sun_zenith_deg, -surface_y) if "sun" in lights else None,
+        "mesh_vertices": int(len(mesh.vertices)),
+        "mesh_faces": int(len(mesh.faces)),
+        "mesh_ratio": float(mesh_ratio),
+        "mesh_grazing_deg": float(mesh_grazing_deg),
+        "doffs": float(calib.doffs),
+    }
+    return PairRender(
+        left=left_img.astype(np.float32),
+        right=right_img.astype(np.float32),
+        left_range=views["left"]["range"],
+        right_range=views["right"]["range"],
+        right_valid=right_valid,
+        disparity=rendered_disp,
+        right_disparity=right_disp,
+        left_coverage=views["left"]["coverage"],
+        right_coverage=views["right"]["coverage"],
+        timings=timings,
+        variant=info.variant,
+        settings=settings,
+    )

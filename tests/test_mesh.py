@@ -1,0 +1,83 @@
+"""Depth to mesh: vertices at pixel centres, cuts at depth steps and grazing faces."""
+
+import numpy as np
+import pytest
+
+from aquastereo.errors import InputError
+from aquastereo.render.mesh import disparity_to_mesh
+from aquastereo.sample import Calibration
+
+CAL = Calibration(fx=50.0, fy=50.0, cx=11.3, cy=7.6, baseline=0.2)
+
+
+def test_vertex_count_is_finite_pixels():
+    d = np.full((12, 16), 5.0, np.float32)
+    d[2, 3] = np.nan
+    d[5, 7:10] = np.inf
+    d[8, 1] = -1.0  # behind the camera: no vertex
+    mesh = disparity_to_mesh(d, CAL)
+    assert len(mesh.vertices) == np.isfinite(d).sum() - 1
+    assert (mesh.metadata["pixel_yx"][:, 0] != 8).any()
+
+
+def test_flat_plane_exact_depth_and_pixel_centres():
+    h, w = 10, 14
+    d = np.full((h, w), 4.0, np.float32)
+    mesh = disparity_to_mesh(d, CAL)
+    z_true = CAL.fx * CAL.baseline / 4.0
+    v = np.asarray(mesh.vertices)
+    np.testing.assert_allclose(v[:, 2], z_true, rtol=1e-12)
+    ys, xs = np.mgrid[0:h, 0:w]
+    # Each vertex projects back to its own pixel centre.
+    np.testing.assert_allclose(CAL.fx * v[:, 0] / v[:, 2] + CAL.cx, xs.ravel(), atol=1e-9)
+    np.testing.assert_allclose(CAL.fy * v[:, 1] / v[:, 2] + CAL.cy, ys.ravel(), atol=1e-9)
+    assert len(mesh.faces) == 2 * (h - 1) * (w - 1)
+    # Normals face the camera (-z), so one-sided emitters shine at it.
+    assert (mesh.face_normals[:, 2] < -0.999).all()
+    uv = np.asarray(mesh.visual.uv)
+    np.testing.assert_allclose(uv[:, 0], (xs.ravel() + 0.5) / w)
+    np.testing.assert_allclose(uv[:, 1], 1.0 - (ys.ravel() + 0.5) / h)
+
+
+def test_depth_step_is_cut():
+    d = np.full((12, 16), 4.0, np.float32)
+    d[3:9, 5:11] = 8.0  # a box twice as near
+    mesh = disparity_to_mesh(d, CAL)
+    z = np.asarray(mesh.vertices)[:, 2][mesh.faces]
+    # No triangle spans the step: each has one depth only.
+    assert np.allclose(z.max(axis=1), z.min(axis=1))
+    # Both the box and the background are still meshed.
+    assert np.isclose(z, CAL.fx * CAL.baseline / 8.0).all(axis=1).sum() == 2 * 5 * 5
+    assert len(mesh.faces) > 2 * 5 * 5 + 100
+
+
+def test_grazing_faces_are_cut():
+    h, w = 8, 40
+    # A plane almost along the rays: disparity rising fast across the image.
+    d = np.tile((0.3 + 0.4 * np.arange(w, dtype=np.float32))[None, :], (h, 1))
+    kept_all = disparity_to_mesh(d, CAL, ratio=1e6, grazing_deg=90.0)
+    cut = disparity_to_mesh(d, CAL, ratio=1e6, grazing_deg=85.0)
+    assert len(cut.faces) < len(kept_all.faces)
+    tri = np.asarray(cut.vertices)[cut.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ray = tri.mean(axis=1)
+    cos = np.abs((n * ray).sum(1)) / np.linalg.norm(n, axis=1) / np.linalg.norm(ray, axis=1)
+    assert (np.degrees(np.arccos(cos)) <= 85.0 + 1e-6).all()
+    tri_all = np.asarray(kept_all.vertices)[kept_all.faces]
+    n_all = np.cross(tri_all[:, 1] - tri_all[:, 0], tri_all[:, 2] - tri_all[:, 0])
+    ray_all = tri_all.mean(axis=1)
+    cos_all = np.abs((n_all * ray_all).sum(1)) / np.linalg.norm(n_all, axis=1) / np.linalg.norm(ray_all, axis=1)
+    assert (np.degrees(np.arccos(cos_all)) > 85.0).sum() == len(kept_all.faces) - len(cut.faces)
+
+
+def test_doffs_is_honoured():
+    cal = Calibration(fx=50.0, fy=50.0, cx=8.0, cy=6.0, baseline=0.2, doffs=2.0)
+    mesh = disparity_to_mesh(np.full((4, 4), 3.0, np.float32), cal)
+    np.testing.assert_allclose(np.asarray(mesh.vertices)[:, 2], 50.0 * 0.2 / 5.0)
+
+
+def test_bad_input():
+    with pytest.raises(InputError):
+        disparity_to_mesh(np.full((4, 4), np.nan, np.float32), CAL)
+    with pytest.raises(InputError):
+        disparity_to_mesh(np.ones((4, 4), np.float32), CAL, ratio=0.5)

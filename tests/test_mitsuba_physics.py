@@ -1,0 +1,93 @@
+"""Scattering physics of the Mitsuba renderer, checked against closed-form expectations."""
+
+import numpy as np
+import pytest
+
+mi = pytest.importorskip("mitsuba")
+
+from aquastereo.geometry import fill_disparity_holes, lr_consistency, occlusion_mask  # noqa: E402
+from aquastereo.io import linear_to_srgb, srgb_to_linear  # noqa: E402
+from aquastereo.media import WaterCondition, resolve_optics  # noqa: E402
+from aquastereo.media.optics import WaterOptics  # noqa: E402
+from aquastereo.render.mesh import disparity_to_mesh  # noqa: E402
+from aquastereo.render.mitsuba_render import build_view_scenes, render_pair  # noqa: E402
+from aquastereo.render.variant import select_variant  # noqa: E402
+from aquastereo.sample import Calibration  # noqa: E402
+from aquastereo.sources import open_source, resize_sample  # noqa: E402
+
+
+def water(c, albedo, g=0.9) -> WaterOptics:
+    b = tuple(ci * ai for ci, ai in zip(c, albedo))
+    a = tuple(ci - bi for ci, bi in zip(c, b))
+    return WaterOptics(a=a, b=b, c=c, albedo=albedo, g=g, kd=a, sun_at_depth=(1.0, 1.0, 1.0),
+                       beta_d=c, beta_b=c, b_inf=(0.0, 0.0, 0.0), camera="test")
+
+
+def _render_pass(name, tex, d, cal, optics, spp):
+    mesh = disparity_to_mesh(d, cal)
+    h, w = d.shape
+    scenes = build_view_scenes(mesh, tex, cal, h, w, optics, "left", "sun", 30.0, 1.0, spp)
+    return np.array(mi.render(mi.load_dict(scenes[name]), spp=spp))[..., :3]
+
+
+def test_backscatter_rises_with_range_and_levels_off():
+    """A black plane in sunlit scattering water: the veil grows as 1 - exp(-c r) and saturates.
+
+    The view is narrow (rays stay near the camera's depth): the sunlight in the
+    water brightens towards the surface, so rays that climb would see more.
+    """
+    select_variant()
+    cal = Calibration(fx=128.0, fy=128.0, cx=7.5, cy=1.5, baseline=0.1)
+    # g = 0.5: a milder phase function keeps the Monte Carlo noise of this check small
+    optics = water(c=(1.0, 1.0, 1.0), albedo=(0.8, 0.8, 0.8), g=0.5)
+    black = np.zeros((4, 16, 3), np.float32)
+    veil = []
+    for z in (0.25, 1.0, 3.0, 8.0, 20.0):
+        d = np.full((4, 16), cal.fx * cal.baseline / z, np.float32)
+        veil.append(_render_pass("veil", black, d, cal, optics, 1024)[1:3, 1:15].mean())
+    veil = np.array(veil)
+    assert np.all(np.diff(veil[:4]) > 0), veil  # rises with range
+    # levels off: from 8 m to 20 m (8 more optical depths) it changes by < 5 % of its value
+    assert abs(veil[4] - veil[3]) < 0.05 * veil[3], veil
+    # and follows the single-parameter shape: by 3 optical depths it is > 85 % of the far value
+    assert veil[2] > 0.85 * veil[4]
+
+
+def test_forward_scattering_makes_effective_attenuation_close_to_a():
+    """With HG g = 0.9, light from a wide emissive plane decays with range nearer a than c."""
+    select_variant()
+    cal = Calibration(fx=4.0, fy=4.0, cx=7.5, cy=7.5, baseline=0.1)  # wide view: the plane fills it
+    c, alb = 0.5, 0.8
+    optics = water(c=(c, c, c), albedo=(alb, alb, alb), g=0.9)
+    tex = np.full((16, 16, 3), 1.0, np.float32)
+    centre = []
+    for z in (1.0, 3.0):
+        d = np.full((16, 16), cal.fx * cal.baseline / z, np.float32)
+        centre.append(_render_pass("surface", tex, d, cal, optics, 256)[6:10, 6:10].mean())
+    beta_eff = -np.log(centre[1] / centre[0]) / 2.0
+    a = c * (1 - alb)
+    assert a < beta_eff < c
+    assert abs(beta_eff - a) < abs(beta_eff - c), (beta_eff, a, c)
+
+
+def test_motorcycle_pair_at_demo_spp_is_lr_consistent_after_denoise():
+    """The demo's settings (scale 0.5, 16 spp, denoise) in clear water IB at 5 m: Break px <= 2."""
+    s = resize_sample(open_source("middlebury-motorcycle").get(0), 0.5)
+    optics = resolve_optics(WaterCondition(water_type="IB", depth_m=5.0))
+    r = render_pair(srgb_to_linear(s.left), fill_disparity_holes(s.disparity), s.calibration, optics,
+                    lights="sun", spp=16, seed=1, denoise=True)
+    gain = 0.9 / np.percentile(np.nan_to_num(r.left).max(axis=2), 99.5)
+    q = lambda x: np.round(linear_to_srgb(np.nan_to_num(x) * gain) * 255) / 255  # noqa: E731
+    # left pixels that the right view sees (coverage and disparity agree there)
+    xr = np.round(np.arange(s.width)[None, :] - np.nan_to_num(s.disparity, nan=1e9)).astype(int)
+    inside = (xr >= 0) & (xr < s.width)
+    rows = np.broadcast_to(np.arange(s.height)[:, None], xr.shape)
+    seen = np.zeros(xr.shape, bool)
+    seen[inside] = r.right_valid[rows[inside], xr[inside]]
+    valid = np.isfinite(s.disparity) & ~occlusion_mask(s.disparity) & seen
+    lr = lr_consistency(q(r.left), q(r.right), s.disparity, valid)
+    assert lr.n > 0.6 * s.disparity.size
+    assert lr.break_px <= 2.0, lr
+    # the rendered pair keeps the source's disparity (doffs honoured by the right camera)
+    finite = np.isfinite(s.disparity)
+    assert np.allclose(r.disparity[finite], s.disparity[finite], atol=1e-3)
