@@ -30,7 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate(sub)
     _add_check(sub)
     # --- evaluate verb (owned by the evaluation work) ---
+    _add_evaluate(sub)
     # --- end evaluate verb ---
+    _add_predict(sub)
+    _add_train(sub)
     return parser
 
 
@@ -55,10 +58,20 @@ def main(argv: list[str] | None = None) -> int:
 
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="versions, Mitsuba variant, LLVM, weights found")
+    p.add_argument("--checkpoint", default=None, help="describe a matcher checkpoint (architecture, parameters, training)")
+    p.add_argument("--model", default=None, help="parameter count of a freshly built variant or preset "
+                                                  "(igev, small, resnet+dinov2, vgg19+dinov2, aquastereo, aquastereo-vitb)")
     p.set_defaults(func=_run_info)
 
 
 def _run_info(args) -> int:
+    if args.checkpoint or args.model:
+        from .stereo.models.describe import describe_checkpoint, describe_model
+
+        info = describe_checkpoint(args.checkpoint) if args.checkpoint else describe_model(args.model)
+        for key, value in info.items():
+            print(f"{key:>22}: {value}")
+        return 0
     from .info import collect_info
 
     for key, value in collect_info().items():
@@ -149,6 +162,95 @@ def _run_check(args) -> int:
         print(report.to_text())
     return 0 if report.ok else 1
 
+
+# --- evaluate -----------------------------------------------------------------------------
+
+
+def _add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="EPE / D1 per split, JSON + Markdown + CSV")
+    p.add_argument("--method", required=True, help="sgbm[:key=value,...] | predictions:DIR | CHECKPOINT file")
+    p.add_argument("--dataset", required=True,
+                   help="middlebury-motorcycle | NAME:ROOT with NAME one of sceneflow, kitti12, kitti15, "
+                        "middlebury, eth3d, uwstereo, flsea, squid, tartanair, aquastereo")
+    p.add_argument("--protocol", default=None,
+                   help="paper (alias uwstereo), kitti, kitti-noc, middlebury, eth3d, sceneflow, all-pixels, noc "
+                        "(default: the dataset's own)")
+    p.add_argument("--out", default=None, help="result JSON path (default: evaluation/<method>-<dataset>.json); "
+                                               ".md, .csv and .timing.json are written beside it")
+    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N pairs")
+    p.add_argument("--config", default=None, help="YAML mapping dataset names to roots (or $AQUASTEREO_DATASETS)")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="dataset loader option, e.g. passes=both (sceneflow), env=ocean (tartanair)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_evaluate)
+
+
+def _run_evaluate(args) -> int:
+    from .stereo.evaluate import EvaluateConfig, result_table, run_evaluate
+
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"--option {item!r} must be KEY=VALUE")
+        options[key] = value
+    config = EvaluateConfig(method=args.method, dataset=args.dataset, protocol=args.protocol, out=args.out,
+                            limit=args.limit, config=args.config, dataset_options=options,
+                            progress=not args.no_progress)
+    result, paths = run_evaluate(config)
+    print(result_table(result), end="")
+    print(f"protocol {result['protocol']['name']}; wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+# --- predict / train (the matcher) --------------------------------------------------------
+
+
+def _add_predict(sub) -> None:
+    p = sub.add_parser("predict", help="disparity (PFM), colour map (PNG), point cloud (PLY) from a checkpoint")
+    p.add_argument("left", help="left image, or a folder of left images")
+    p.add_argument("right", help="right image, or a folder of right images with the same names")
+    p.add_argument("--checkpoint", required=True, help="matcher checkpoint (.safetensors with its .yaml beside)")
+    p.add_argument("--out", required=True, help="output folder (one sub-folder per pair for folders)")
+    p.add_argument("--calib", default=None, help="calib.txt (Middlebury) or calibration.json for the PLY; "
+                                                 "without it a nominal calibration is used (scale arbitrary)")
+    p.add_argument("--no-ply", action="store_true", help="do not write cloud.ply")
+    p.add_argument("--max-depth", type=float, default=None, help="drop points farther than this (metres)")
+    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
+    p.add_argument("--iters", type=int, default=None, help="GRU updates (default: the model's test_iters)")
+    p.add_argument("--batch-size", type=int, default=1, help="pairs of the same size run together")
+    p.set_defaults(func=_run_predict)
+
+
+def _run_predict(args) -> int:
+    from .stereo.predict import PredictConfig, run_predict
+
+    result = run_predict(PredictConfig(checkpoint=args.checkpoint, left=args.left, right=args.right, out=args.out,
+                                       calib=args.calib, device=args.device, iters=args.iters,
+                                       batch_size=args.batch_size, ply=not args.no_ply, max_depth=args.max_depth))
+    for note in result.notes:
+        print(f"note: {note}")
+    print(f"wrote {len(result.written)} files to {args.out}")
+    return 0
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train the matcher from a YAML config (single process, or under torchrun)")
+    p.add_argument("config", help="training config YAML (see aquastereo.stereo.train.TrainConfig)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors and last.state.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_train)
+
+
+def _run_train(args) -> int:
+    from .stereo.train import TrainConfig, train
+
+    summary = train(TrainConfig.from_yaml(args.config), resume=args.resume, progress=not args.no_progress)
+    if summary["rank"] != 0:
+        return 0  # under torchrun only rank 0 reports
+    metrics = ", ".join(f"{k} {v:.4g}" for k, v in summary["metrics"].items())
+    print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({metrics}); wrote {summary['final']}")
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

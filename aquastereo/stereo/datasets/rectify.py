@@ -1,0 +1,182 @@
+"""Rectifying raw stereo captures (FLSea, SQUID) from a calibration .mat, with their depth.
+
+A rig is read from a MATLAB ``.mat`` file holding either OpenCV-style arrays
+(``K1 K2 D1 D2 R T``, or ``cameraMatrix1/2 distCoeffs1/2 R T``) or a MATLAB
+``stereoParameters`` struct saved with ``toStruct`` (``CameraParameters1/2``
+with ``IntrinsicMatrix`` or ``K``, ``RadialDistortion``,
+``TangentialDistortion``; ``RotationOfCamera2``, ``TranslationOfCamera2``).
+MATLAB's conventions are converted: transposed matrices, 1-based principal
+point. The translation unit is taken from ``translation_unit`` ("m" or "mm";
+"auto" reads more than 5 units as millimetres) and recorded.
+
+Depth follows the rotation: a rectified pixel's ray ``r = K_rect^-1 [u v 1]``
+is ``R1^T r`` in the raw camera, so ``z_rect = z_raw / (R1^T r)_z``. Range is
+invariant under rotation, so a range map becomes ``z_rect = range / |r|``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ...errors import InputError
+from ...sample import Calibration
+
+_KEYSETS = [("K1", "K2", "D1", "D2"), ("cameraMatrix1", "cameraMatrix2", "distCoeffs1", "distCoeffs2"),
+            ("M1", "M2", "D1", "D2")]
+EXPECTED_MAT = ("a .mat with K1 K2 D1 D2 R T (or cameraMatrix1/2 distCoeffs1/2 R T), "
+                "or a MATLAB stereoParameters struct (CameraParameters1/2, RotationOfCamera2, TranslationOfCamera2)")
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """Raw intrinsics, distortion (OpenCV order k1 k2 p1 p2 k3) and right-from-left pose (metres)."""
+
+    K1: np.ndarray
+    D1: np.ndarray
+    K2: np.ndarray
+    D2: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    translation_unit: str = "m"
+
+
+def _matlab_camera(cam) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(cam, "K"):
+        K = np.asarray(cam.K, dtype=np.float64)
+    elif hasattr(cam, "IntrinsicMatrix"):
+        K = np.asarray(cam.IntrinsicMatrix, dtype=np.float64).T.copy()
+        K[0, 2] -= 1.0  # MATLAB pixel centres are 1-based
+        K[1, 2] -= 1.0
+    else:
+        raise InputError("calibration struct camera has neither K nor IntrinsicMatrix")
+    radial = np.atleast_1d(np.asarray(getattr(cam, "RadialDistortion", [0, 0]), dtype=np.float64))
+    tangential = np.atleast_1d(np.asarray(getattr(cam, "TangentialDistortion", [0, 0]), dtype=np.float64))
+    k = np.zeros(3)
+    k[: min(3, radial.size)] = radial[:3]
+    t = np.zeros(2)
+    t[: min(2, tangential.size)] = tangential[:2]
+    return K, np.array([k[0], k[1], t[0], t[1], k[2]])
+
+
+def _unit(T: np.ndarray, translation_unit: str) -> tuple[np.ndarray, str]:
+    if translation_unit == "auto":
+        translation_unit = "mm" if np.linalg.norm(T) > 5.0 else "m"
+    if translation_unit not in ("m", "mm"):
+        raise InputError(f"translation_unit must be m, mm or auto, got {translation_unit!r}")
+    return (T / 1000.0 if translation_unit == "mm" else T), translation_unit
+
+
+def load_rig(path: str | Path, translation_unit: str = "auto") -> StereoRig:
+    """Read a :class:`StereoRig` from a calibration .mat (see the module docstring)."""
+    import scipy.io
+
+    path = Path(path)
+    try:
+        mat = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
+    except (ValueError, OSError, NotImplementedError) as exc:
+        raise InputError(f"cannot read calibration {path}: {exc}") from None
+    keys = {k: v for k, v in mat.items() if not k.startswith("__")}
+    for k1, k2, d1, d2 in _KEYSETS:
+        if all(k in keys for k in (k1, k2, "R", "T")):
+            T, unit = _unit(np.asarray(keys["T"], dtype=np.float64).reshape(3), translation_unit)
+            return StereoRig(
+                K1=np.asarray(keys[k1], dtype=np.float64).reshape(3, 3),
+                D1=np.asarray(keys.get(d1, np.zeros(5)), dtype=np.float64).ravel(),
+                K2=np.asarray(keys[k2], dtype=np.float64).reshape(3, 3),
+                D2=np.asarray(keys.get(d2, np.zeros(5)), dtype=np.float64).ravel(),
+                R=np.asarray(keys["R"], dtype=np.float64).reshape(3, 3), T=T, translation_unit=unit)
+    structs = [v for v in keys.values() if hasattr(v, "CameraParameters1")]
+    if "CameraParameters1" in keys:
+        structs.insert(0, type("S", (), keys))
+    if structs:
+        s = structs[0]
+        K1, D1 = _matlab_camera(s.CameraParameters1)
+        K2, D2 = _matlab_camera(s.CameraParameters2)
+        # MATLAB uses row vectors, x2 = x1 * R + t, so OpenCV's R is the transpose.
+        R = np.asarray(s.RotationOfCamera2, dtype=np.float64).reshape(3, 3).T
+        T, unit = _unit(np.asarray(s.TranslationOfCamera2, dtype=np.float64).reshape(3), translation_unit)
+        return StereoRig(K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, translation_unit=unit)
+    raise InputError(f"{path}: not a stereo calibration: expected {EXPECTED_MAT}; found keys "
+                     f"{', '.join(sorted(keys)) or 'none'}")
+
+
+@dataclass(frozen=True)
+class Rectification:
+    """Maps from rectified pixels to raw ones, and the rectified pair's calibration."""
+
+    map_left: tuple[np.ndarray, np.ndarray]
+    map_right: tuple[np.ndarray, np.ndarray]
+    R1: np.ndarray
+    calibration: Calibration
+
+
+def rectification(rig: StereoRig, width: int, height: int) -> Rectification:
+    R1, R2, P1, P2, _Q, _r1, _r2 = cv2.stereoRectify(
+        rig.K1, rig.D1, rig.K2, rig.D2, (width, height), rig.R, rig.T.reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    ml = cv2.initUndistortRectifyMap(rig.K1, rig.D1, R1, P1, (width, height), cv2.CV_32FC1)
+    mr = cv2.initUndistortRectifyMap(rig.K2, rig.D2, R2, P2, (width, height), cv2.CV_32FC1)
+    f = float(P1[0, 0])
+    baseline = float(-P2[0, 3] / P2[0, 0])
+    if baseline <= 0:
+        raise InputError(f"calibration puts the right camera to the left (baseline {baseline:.4f} m): "
+                         "are left and right swapped?")
+    calib = Calibration(fx=f, fy=float(P1[1, 1]), cx=float(P1[0, 2]), cy=float(P1[1, 2]), baseline=baseline)
+    return Rectification(ml, mr, R1, calib)
+
+
+def remap_image(image: np.ndarray, maps) -> np.ndarray:
+    return cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def remap_nearest(field: np.ndarray, maps) -> np.ndarray:
+    """Nearest-neighbour resampling of a depth/range map (NaN outside and where unknown)."""
+    f = np.where(np.isfinite(field) & (field > 0), field, np.nan).astype(np.float32)
+    return cv2.remap(f, maps[0], maps[1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=float("nan"))
+
+
+def _rays(calib: Calibration, width: int, height: int) -> np.ndarray:
+    u = (np.arange(width) - calib.cx) / calib.fx
+    v = (np.arange(height) - calib.cy) / calib.fy
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([uu, vv, np.ones_like(uu)], axis=-1)
+
+
+def rectified_depth_from_depth(depth_raw: np.ndarray, rect: Rectification) -> np.ndarray:
+    """Planar depth in the rectified left camera from the raw left camera's planar depth."""
+    h, w = depth_raw.shape
+    z = remap_nearest(depth_raw, rect.map_left)
+    raw_z = _rays(rect.calibration, w, h) @ rect.R1[2]  # (R1^T r)_z = R1[2] . r
+    return (z / raw_z).astype(np.float32)
+
+
+def rectified_depth_from_range(range_raw: np.ndarray, rect: Rectification) -> np.ndarray:
+    """Planar depth in the rectified left camera from the raw left camera's range (distance along rays)."""
+    h, w = range_raw.shape
+    r = remap_nearest(range_raw, rect.map_left)
+    return (r / np.linalg.norm(_rays(rect.calibration, w, h), axis=-1)).astype(np.float32)
+
+
+def read_tiff(path: Path) -> np.ndarray:
+    """A TIFF as stored (8/16-bit or float; colour as RGB)."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"cannot read TIFF {path}")
+    if img.ndim == 3 and img.shape[2] >= 3:
+        img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
+    return img
+
+
+def to_rgb01(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.dtype == np.uint8:
+        return img.astype(np.float32) / 255.0
+    if img.dtype == np.uint16:
+        return img.astype(np.float32) / 65535.0
+    return np.clip(img.astype(np.float32), 0.0, 1.0)

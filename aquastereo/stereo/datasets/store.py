@@ -1,0 +1,79 @@
+"""The project's own dataset store (format v1), read for evaluation.
+
+``DIR/manifest.jsonl`` holds one JSON line per complete sample with ``id``,
+``files`` ({name: {"path", "sha256"}}) and ``calibration``; the files are
+``samples/<id>/left.png right.png disparity.pfm valid.png``. The split is the
+line's ``split`` when present, or the value at ``split_by`` (a dotted key such
+as ``condition.water_type``), else ``all``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ...errors import InputError
+from ...io import read_image, read_mask, read_pfm
+from ...sample import Calibration, StereoSample
+from .base import Dataset, Entry, check_sign, layout_error, require_root
+
+EXPECTED = "DIR/manifest.jsonl and DIR/samples/<id>/left.png, right.png, disparity.pfm[, valid.png]"
+
+
+def _dotted(line: dict, key: str):
+    cur = line
+    for part in key.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            return None
+        cur = cur[part]
+    return cur
+
+
+def _file(root: Path, line: dict, sid: str, name: str) -> Path:
+    files = line.get("files") or {}
+    for key, rec in files.items():
+        path = rec.get("path") if isinstance(rec, dict) else None
+        if path and (key == name or Path(path).name == name):
+            p = Path(path)
+            return p if p.is_absolute() else root / p
+    return root / "samples" / sid / name
+
+
+def open_store(root=None, split_by: str | None = None, **_: object) -> Dataset:
+    """Samples of an aquastereo dataset folder, in manifest order."""
+    root = require_root(root, "aquastereo", EXPECTED)
+    manifest = root / "manifest.jsonl"
+    if not manifest.is_file():
+        raise layout_error("aquastereo", root, EXPECTED)
+    entries = []
+    for n, text in enumerate(manifest.read_text().splitlines(), 1):
+        if not text.strip():
+            continue
+        try:
+            line = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"aquastereo: {manifest}:{n}: not JSON ({exc.msg})") from None
+        if "id" not in line or "calibration" not in line:
+            raise InputError(f"aquastereo: {manifest}:{n}: a manifest line needs 'id' and 'calibration'")
+        sid = str(line["id"])
+        split = line.get("split") or (_dotted(line, split_by) if split_by else None) or "all"
+        entries.append(Entry(sid, str(split), _loader(root, line, sid)))
+    if not entries:
+        raise layout_error("aquastereo", root, EXPECTED, "an empty manifest.jsonl")
+    return Dataset("aquastereo", f"aquastereo:{root}", entries, default_protocol="paper",
+                   info={"split_by": split_by})
+
+
+def _loader(root: Path, line: dict, sid: str):
+    def load() -> StereoSample:
+        paths = {n: _file(root, line, sid, n) for n in ("left.png", "right.png", "disparity.pfm", "valid.png")}
+        for n in ("left.png", "right.png", "disparity.pfm"):
+            if not paths[n].is_file():
+                raise InputError(f"aquastereo: sample {sid}: missing {paths[n]}")
+        disp = read_pfm(paths["disparity.pfm"])
+        check_sign(disp, str(paths["disparity.pfm"]))
+        valid = read_mask(paths["valid.png"]) if paths["valid.png"].is_file() else None
+        return StereoSample(left=read_image(paths["left.png"]), right=read_image(paths["right.png"]),
+                            disparity=disp, calibration=Calibration.from_dict(line["calibration"]),
+                            source=f"aquastereo:{root}#{sid}", valid=valid)
+    return load

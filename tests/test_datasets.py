@@ -1,0 +1,335 @@
+"""Loaders recover known disparities from tiny fake datasets in each on-disk layout."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import scipy.io
+import torch
+from PIL import Image
+
+from aquastereo.errors import InputError
+from aquastereo.io import write_calib, write_kitti_disparity, write_mask, write_pfm, write_png
+from aquastereo.sample import Calibration
+from aquastereo.stereo.datasets import open_dataset
+
+torch.set_num_threads(1)
+H, W = 12, 20
+
+
+def _pair(path_left, path_right, seed=0):
+    rng = np.random.default_rng(seed)
+    for p in (path_left, path_right):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        write_png(p, rng.random((H, W, 3)))
+
+
+def _disp(lo=2.0, hi=30.0):
+    """Varies along rows, so a flipped row order is caught."""
+    return np.repeat(np.linspace(lo, hi, H, dtype=np.float32)[:, None], W, axis=1)
+
+
+# --- SceneFlow ---------------------------------------------------------------------------------
+
+def test_sceneflow_both_passes_big_endian_pfm(tmp_path):
+    root = tmp_path / "sf"
+    rel = "TEST/A/0000"
+    d = _disp()
+    for p in ("frames_cleanpass", "frames_finalpass"):
+        _pair(root / "FlyingThings3D" / p / rel / "left/0006.png", root / "FlyingThings3D" / p / rel / "right/0006.png")
+    (root / "FlyingThings3D/disparity" / rel / "left").mkdir(parents=True)
+    write_pfm(root / "FlyingThings3D/disparity" / rel / "left/0006.pfm", d, little_endian=False)
+    ds = open_dataset(f"sceneflow:{root}", passes="both")
+    assert [e.id for e in ds.entries] == ["clean/FlyingThings3D/TEST/A/0000/0006", "final/FlyingThings3D/TEST/A/0000/0006"]
+    assert ds.splits == ["clean", "final"]
+    s = ds[1]
+    np.testing.assert_array_equal(s.disparity, d)
+    assert s.calibration.fx == 1050.0 and s.meta["split"] == "final"
+    assert len(open_dataset(f"sceneflow:{root}")) == 1  # final pass by default
+
+
+def test_sceneflow_missing_disparity_folder(tmp_path):
+    _pair(tmp_path / "frames_cleanpass/A/left/0.png", tmp_path / "frames_cleanpass/A/right/0.png")
+    with pytest.raises(InputError, match="expected layout"):
+        open_dataset(f"sceneflow:{tmp_path}", passes="clean")
+
+
+# --- KITTI -------------------------------------------------------------------------------------
+
+def _kitti15(root, d):
+    t = root / "training"
+    _pair(t / "image_2/000000_10.png", t / "image_3/000000_10.png")
+    for sub in ("disp_occ_0", "disp_noc_0", "calib_cam_to_cam"):
+        (t / sub).mkdir(parents=True)
+    occ = d.copy()
+    occ[0, :] = np.nan  # written as 0 = no ground truth
+    noc = occ.copy()
+    noc[:, :3] = np.nan
+    write_kitti_disparity(t / "disp_occ_0/000000_10.png", occ)
+    write_kitti_disparity(t / "disp_noc_0/000000_10.png", noc)
+    fx = 721.5377
+    (t / "calib_cam_to_cam/000000.txt").write_text(
+        f"P_rect_02: {fx} 0 609.5 44.85 0 {fx} 172.8 0.2163 0 0 1 0.002746\n"
+        f"P_rect_03: {fx} 0 609.5 -339.5 0 {fx} 172.8 2.199 0 0 1 0.002730\n")
+    return occ
+
+
+def test_kitti15_uint16_scale_zero_invalid_and_noc(tmp_path):
+    d = np.round(_disp() * 256) / 256
+    occ = _kitti15(tmp_path, d)
+    ds = open_dataset(f"kitti15:{tmp_path}")
+    s = ds[0]
+    assert s.id == "000000_10"
+    np.testing.assert_array_equal(np.isnan(s.disparity), np.isnan(occ))
+    np.testing.assert_allclose(s.disparity[1:], d[1:], atol=1 / 512)
+    assert s.meta["noc"][:, :3].sum() == 0 and s.meta["noc"][1:, 3:].all()
+    assert s.calibration.baseline == pytest.approx((44.85 + 339.5) / 721.5377)
+    assert ds.default_protocol == "kitti"
+
+
+def test_kitti12_layout(tmp_path):
+    t = tmp_path / "training"
+    _pair(t / "colored_0/000003_10.png", t / "colored_1/000003_10.png")
+    (t / "disp_occ").mkdir()
+    (t / "calib").mkdir()
+    d = np.round(_disp() * 256) / 256
+    write_kitti_disparity(t / "disp_occ/000003_10.png", d)
+    lines = [f"P{i}: 707.0912 0 601.8873 {-379.8145 * i if i == 1 else 0} 0 707.0912 183.1104 0 0 0 1 0" for i in range(4)]
+    (t / "calib/000003.txt").write_text("\n".join(lines) + "\n")
+    s = open_dataset(f"kitti12:{tmp_path}")[0]
+    np.testing.assert_allclose(s.disparity, d, atol=1 / 512)
+    assert s.calibration.baseline == pytest.approx(379.8145 / 707.0912)
+    assert "noc" not in s.meta
+
+
+# --- Middlebury / ETH3D ------------------------------------------------------------------------
+
+CAL = Calibration(fx=1000.0, fy=1000.0, cx=9.5, cy=5.5, baseline=0.2, doffs=12.5)
+
+
+def _mb_scene(folder, gt_name, d, mask=True):
+    _pair(folder / "im0.png", folder / "im1.png")
+    gt = d.copy()
+    gt[0, 0] = np.inf  # Middlebury's unknown marker
+    write_pfm(folder / gt_name, gt)
+    write_calib(folder / "calib.txt", CAL, ndisp=64, width=W, height=H)
+    if mask:
+        m = np.full((H, W), 255, np.uint8)
+        m[:, :2] = 128  # occluded
+        m[0, 0] = 0
+        Image.fromarray(m).save(folder / "mask0nocc.png")
+
+
+def test_middlebury_middeval3_and_2014_layouts(tmp_path):
+    d = _disp()
+    _mb_scene(tmp_path / "mid3" / "Adirondack", "disp0GT.pfm", d)
+    ds = open_dataset(f"middlebury:{tmp_path / 'mid3'}")
+    s = ds[0]
+    assert s.id == "Adirondack" and np.isnan(s.disparity[0, 0])
+    np.testing.assert_array_equal(s.disparity[1:], d[1:])
+    assert s.calibration.doffs == 12.5 and s.calibration.baseline == pytest.approx(0.2)
+    assert s.meta["noc"][:, :2].sum() == 0 and s.meta["noc"][1:, 2:].all() and s.meta["ndisp"] == 64
+
+    _mb_scene(tmp_path / "mb14" / "Motorcycle-perfect", "disp0.pfm", d, mask=False)
+    s14 = open_dataset(f"middlebury:{tmp_path / 'mb14'}")[0]
+    assert s14.id == "Motorcycle"
+    np.testing.assert_array_equal(s14.disparity[1:], d[1:])
+
+    _mb_scene(tmp_path / "mid3s" / "trainingQ" / "Jadeplant", "disp0GT.pfm", d)
+    assert open_dataset(f"middlebury:{tmp_path / 'mid3s'}").entries[0].split == "trainingQ"
+
+
+def test_middlebury_wrong_layout_says_what_was_expected(tmp_path):
+    (tmp_path / "Scene").mkdir()
+    (tmp_path / "Scene" / "left.png").write_bytes(b"")
+    with pytest.raises(InputError, match=r"expected ROOT/<scene>/im0\.png.*found Scene/"):
+        open_dataset(f"middlebury:{tmp_path}")
+
+
+def test_eth3d_ground_truth_in_sibling_folder(tmp_path):
+    d = _disp(0.5, 10)
+    img = tmp_path / "two_view_training" / "delivery_area_1l"
+    gt = tmp_path / "two_view_training_gt" / "delivery_area_1l"
+    _pair(img / "im0.png", img / "im1.png")
+    write_calib(img / "calib.txt", CAL)
+    gt.mkdir(parents=True)
+    write_pfm(gt / "disp0GT.pfm", d)
+    write_mask(gt / "mask0nocc.png", np.ones((H, W), bool))
+    ds = open_dataset(f"eth3d:{tmp_path / 'two_view_training'}")
+    np.testing.assert_array_equal(ds[0].disparity, d)
+    assert ds.default_protocol == "eth3d"
+
+
+# --- UWStereo ----------------------------------------------------------------------------------
+
+def test_uwstereo_lists_and_folder_layout(tmp_path):
+    d = _disp()
+    lists = tmp_path / "lists"
+    lists.mkdir()
+    for split in ("Coral", "Ship"):
+        _pair(tmp_path / split / "left/0001.png", tmp_path / split / "right/0001.png")
+        write_pfm(tmp_path / split / "0001.pfm", d + (split == "Ship"))
+        (lists / f"{split}.txt").write_text(f"{split}/left/0001.png {split}/right/0001.png {split}/0001.pfm\n")
+    ds = open_dataset(f"uwstereo:{tmp_path}")
+    assert [e.id for e in ds.entries] == ["Coral/0001", "Ship/0001"]
+    np.testing.assert_array_equal(ds[1].disparity, d + 1)
+    assert ds[0].meta["calibration"].startswith("nominal")
+
+    root2 = tmp_path / "extracted"
+    base = root2 / "coral reef" / "coral"
+    _pair(base / "images/left/000010.png", base / "images/right/000010.png")
+    (base / "disparity").mkdir()
+    write_pfm(base / "disparity/000010.pfm", d)
+    ds2 = open_dataset(f"uwstereo:{root2}")
+    assert ds2.splits == ["Coral"] and ds2.entries[0].id == "Coral/000010"
+
+
+def test_uwstereo_negative_disparity_is_refused(tmp_path):
+    _pair(tmp_path / "Default/images/left/1.png", tmp_path / "Default/images/right/1.png")
+    (tmp_path / "Default/disparity").mkdir()
+    write_pfm(tmp_path / "Default/disparity/1.pfm", -_disp())
+    ds = open_dataset(f"uwstereo:{tmp_path}")
+    with pytest.raises(InputError, match="wrong sign convention"):
+        ds[0]
+
+
+# --- FLSea and SQUID (raw pairs, rectified with a calibration .mat) ----------------------------
+
+K = np.array([[500.0, 0, 9.5], [0, 500.0, 5.5], [0, 0, 1]])
+
+
+def _rig_mat(path, baseline_mm=100.0, matlab=False):
+    if matlab:
+        cam = {"IntrinsicMatrix": (K + [[0, 0, 1], [0, 0, 1], [0, 0, 0]]).T,
+               "RadialDistortion": [0.0, 0.0], "TangentialDistortion": [0.0, 0.0]}
+        scipy.io.savemat(path, {"stereoParams": {"CameraParameters1": cam, "CameraParameters2": cam,
+                                                 "RotationOfCamera2": np.eye(3),
+                                                 "TranslationOfCamera2": [-baseline_mm, 0.0, 0.0]}})
+    else:
+        scipy.io.savemat(path, {"K1": K, "K2": K, "D1": np.zeros(5), "D2": np.zeros(5), "R": np.eye(3),
+                                "T": np.array([-baseline_mm, 0.0, 0.0])})
+
+
+def _raw_pair(left, right):
+    rng = np.random.default_rng(1)
+    for p in (left, right):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(p), (rng.random((H, W, 3)) * 65535).astype(np.uint16))
+
+
+@pytest.mark.parametrize("matlab", [False, True])
+def test_flsea_rectified_depth_to_disparity(tmp_path, matlab):
+    base = tmp_path / "canyons" / "flatiron"
+    _raw_pair(base / "LFT/LFT_0001.tif", base / "RGT/RGT_0001.tif")
+    z = np.repeat(np.linspace(2.0, 6.0, W, dtype=np.float32)[None], H, axis=0)
+    z[3, 4] = 0.0  # no depth
+    (base / "depth").mkdir()
+    cv2.imwrite(str(base / "depth/LFT_0001_abs_depth.tif"), z)
+    _rig_mat(tmp_path / "canyons" / "stereoParams.mat", matlab=matlab)
+    ds = open_dataset(f"flsea:{tmp_path}")
+    assert ds.splits == ["Canyon"] and ds.entries[0].id == "Canyon/canyons/flatiron/LFT_0001"
+    s = ds[0]
+    c = s.calibration
+    assert c.baseline == pytest.approx(0.1) and s.meta["translation_unit"] == "mm"
+    # An already-rectified rig keeps its camera, so d = f B / z exactly.
+    assert c.fx == pytest.approx(500.0) and c.cx == pytest.approx(9.5, abs=1e-6)
+    with np.errstate(divide="ignore"):
+        expected = 500.0 * 0.1 / z
+    assert np.isnan(s.disparity[3, 4])
+    ok = np.isfinite(s.disparity)
+    assert ok.sum() >= H * W - 1
+    np.testing.assert_allclose(s.disparity[ok], expected[ok], rtol=1e-5)
+
+
+def test_squid_range_converted_to_depth_before_disparity(tmp_path):
+    site = tmp_path / "Michmoret"
+    _raw_pair(site / "imgs/LFT_3374.tif", site / "imgs/RGT_3374.tif")
+    z = np.full((H, W), 4.0, np.float32)
+    u = (np.arange(W) - 9.5) / 500.0
+    v = (np.arange(H) - 5.5) / 500.0
+    rng = z * np.sqrt(1 + u[None] ** 2 + v[:, None] ** 2)
+    (site / "distanceFromCamera").mkdir()
+    scipy.io.savemat(site / "distanceFromCamera/LFT_3374.mat", {"dist": rng})
+    _rig_mat(site / "calib_stereo.mat", baseline_mm=250.0)
+    ds = open_dataset(f"squid:{tmp_path}")
+    assert ds.entries[0].id == "Michmoret/LFT_3374" and ds.splits == ["Michmoret"]
+    np.testing.assert_allclose(ds[0].disparity, 500.0 * 0.25 / 4.0, rtol=1e-5)
+
+
+def test_flsea_without_calibration_says_so(tmp_path):
+    base = tmp_path / "rock_garden"
+    _raw_pair(base / "LFT/a.tif", base / "RGT/a.tif")
+    (base / "depth").mkdir()
+    with pytest.raises(InputError, match="calibration"):
+        open_dataset(f"flsea:{tmp_path}")
+
+
+def test_bad_calibration_mat_lists_found_keys(tmp_path):
+    from aquastereo.stereo.datasets.rectify import load_rig
+
+    scipy.io.savemat(tmp_path / "x.mat", {"foo": np.eye(3)})
+    with pytest.raises(InputError, match="found keys foo"):
+        load_rig(tmp_path / "x.mat")
+
+
+# --- TartanAir ---------------------------------------------------------------------------------
+
+def test_tartanair_depth_npy(tmp_path):
+    seq = tmp_path / "ocean" / "Easy" / "P000"
+    _pair(seq / "image_left/000000_left.png", seq / "image_right/000000_right.png")
+    z = np.linspace(1.0, 40.0, H * W, dtype=np.float32).reshape(H, W)
+    (seq / "depth_left").mkdir()
+    np.save(seq / "depth_left/000000_left_depth.npy", z)
+    ds = open_dataset(f"tartanair:{tmp_path}")
+    assert ds.entries[0].id == "ocean/Easy/P000/000000" and ds.splits == ["ocean"]
+    np.testing.assert_allclose(ds[0].disparity, 80.0 / z, rtol=1e-6)
+
+
+# --- the project's store -----------------------------------------------------------------------
+
+def write_store(root, ids=("s0", "s1"), splits=("Coral", "Ship")):
+    """A two-sample dataset store, as aquastereo.io.store writes it (format v1)."""
+    lines = []
+    for i, (sid, split) in enumerate(zip(ids, splits)):
+        folder = root / "samples" / sid
+        _pair(folder / "left.png", folder / "right.png", seed=i)
+        write_pfm(folder / "disparity.pfm", _disp() + i)
+        valid = np.ones((H, W), bool)
+        valid[:, 0] = False
+        write_mask(folder / "valid.png", valid)
+        files = {n: {"path": f"samples/{sid}/{n}", "sha256": "0" * 64}
+                 for n in ("left.png", "right.png", "disparity.pfm", "valid.png")}
+        lines.append(json.dumps({"id": sid, "split": split, "files": files, "calibration": CAL.to_dict()}))
+    (root / "manifest.jsonl").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def test_store_loader(tmp_path):
+    write_store(tmp_path)
+    ds = open_dataset(f"aquastereo:{tmp_path}")
+    assert [e.id for e in ds.entries] == ["s0", "s1"] and ds.splits == ["Coral", "Ship"]
+    s = ds[1]
+    np.testing.assert_array_equal(s.disparity, _disp() + 1)
+    assert s.calibration == CAL and not s.valid[:, 0].any() and s.valid[:, 1:].all()
+
+
+def test_store_without_manifest(tmp_path):
+    with pytest.raises(InputError, match="manifest.jsonl"):
+        open_dataset(f"aquastereo:{tmp_path}")
+
+
+# --- registry ----------------------------------------------------------------------------------
+
+def test_registry_names_roots_and_config(tmp_path):
+    with pytest.raises(InputError, match="unknown dataset"):
+        open_dataset("nyu:/x")
+    with pytest.raises(InputError, match="needs a root"):
+        open_dataset("kitti15")
+    with pytest.raises(InputError, match="not a directory"):
+        open_dataset(f"kitti15:{tmp_path / 'missing'}")
+    write_store(tmp_path / "store")
+    cfg = tmp_path / "datasets.yaml"
+    cfg.write_text(f"datasets:\n  aquastereo: {tmp_path / 'store'}\n")
+    assert len(open_dataset("aquastereo", config=cfg)) == 2
+    assert open_dataset("middlebury-motorcycle").entries[0].id == "motorcycle"
