@@ -458,7 +458,22 @@ def build_view_scene(*args: Any, pass_name: str | None = None, **kwargs: Any) ->
 def _render(scene_dict: dict[str, Any], spp: int) -> np.ndarray:
     import mitsuba as mi
 
-    return np.array(mi.render(mi.load_dict(scene_dict), spp=int(spp)), dtype=np.float32)
+    return _fill_non_finite(np.array(mi.render(mi.load_dict(scene_dict), spp=int(spp)), dtype=np.float32))
+
+
+def _fill_non_finite(image: np.ndarray) -> np.ndarray:
+    """Replace the rare NaN/inf pixel of a Monte Carlo render by the mean of its finite 3 x 3 neighbours."""
+    bad = ~np.isfinite(image)
+    if not bad.any():
+        return image
+    h, w = image.shape[:2]
+    padded = np.pad(np.where(bad, 0.0, image), ((1, 1), (1, 1), (0, 0)))
+    count = np.pad((~bad).astype(np.float32), ((1, 1), (1, 1), (0, 0)))
+    total = sum(padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3))
+    n = sum(count[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fill = np.where(n > 0, total / np.maximum(n, 1), 0.0)
+    return np.where(bad, fill, image).astype(np.float32)
 
 
 def _decode_aov(aov: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,246 @@
+"""Rendering speed and noise of the main job, as ratios measured in one run.
+
+Reports, at one image size (default 384 x 736, procedural scenes so the size is exact):
+
+- analytic renderer: pairs per second (whole render_sample: render, encode, write);
+- Mitsuba: seconds per pair at each spp, for each variant (one subprocess per variant);
+- pipeline overhead: whole `generate` time per pair over the bare `mi.render` time
+  of the same two views (every radiance pass plus the range AOV), target <= 1.15;
+- noise: relative RMSE against a high-spp reference at equal time, with and
+  without the denoise (at a smaller size, since the reference is expensive).
+
+    python benchmarks/render_speed.py [--height 384 --width 736] [--spp 16,64]
+        [--variants scalar_rgb,llvm_ad_rgb] [--noise-size 96x184] [--ref-spp 1024]
+
+Prints a Markdown table; writes JSON and a PNG plot to benchmarks/results/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+warnings.filterwarnings("ignore")
+RESULTS = Path(__file__).resolve().parent / "results"
+CONDITION = {"water_type": "IB", "depth_m": 5.0, "lights": "sun"}
+
+
+def _scene(height: int, width: int):
+    from aquastereo.geometry import fill_disparity_holes
+    from aquastereo.io import srgb_to_linear
+    from aquastereo.media import WaterCondition, resolve_optics
+    from aquastereo.sources import open_source
+
+    s = open_source(f"procedural:{height}x{width}", 0).get(0)
+    optics = resolve_optics(WaterCondition(**CONDITION))
+    return s, srgb_to_linear(s.left), fill_disparity_holes(s.disparity), optics
+
+
+def _config(out: str, height: int, width: int, renderer: str, spp: int, num: int = 1):
+    from aquastereo.generate import GenerateConfig
+
+    cfg = GenerateConfig(out=out, source=f"procedural:{height}x{width}", num=num, water=CONDITION["water_type"],
+                         depth_m=CONDITION["depth_m"], lights=CONDITION["lights"], renderer=renderer, spp=spp)
+    cfg.validate()
+    return cfg
+
+
+def bench_analytic(height: int, width: int, num: int = 4) -> dict:
+    """Pairs per second of the analytic path (source pair already in memory)."""
+    from aquastereo.generate import plan, render_sample
+    from aquastereo.io.store import DatasetStore
+    from aquastereo.sources import open_source
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = _config(tmp, height, width, "analytic", 1, num)
+        source = open_source(cfg.source, 0)
+        items = plan(cfg, None)
+        pairs = [source.get(it.source_index) for it in items]
+        store = DatasetStore.open(tmp, cfg.identity(), {})
+        render_sample(cfg, items[0], pairs[0], store.root)  # warm-up
+        t = time.perf_counter()
+        for it, p in zip(items, pairs):
+            render_sample(cfg, it, p, store.root)
+        dt = time.perf_counter() - t
+    return {"pairs_per_s": num / dt, "s_per_pair": dt / num}
+
+
+def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
+    """Run inside a subprocess whose variant is fixed by AQUASTEREO_MITSUBA_VARIANT."""
+    import mitsuba as mi
+
+    from aquastereo.generate import plan, render_sample
+    from aquastereo.io.store import DatasetStore
+    from aquastereo.render.mesh import disparity_to_mesh
+    from aquastereo.render.mitsuba_render import build_view_scenes
+    from aquastereo.render.variant import select_variant
+    from aquastereo.sources import open_source
+
+    info = select_variant()
+    s, tex, disp, optics = _scene(height, width)
+    mesh = disparity_to_mesh(disp, s.calibration)
+    out = {"variant": info.variant, "spp": {}}
+    for spp in spps:
+        # Bare renders of the same two views (every pass and the AOV), scenes built beforehand.
+        scenes = [build_view_scenes(mesh, tex, s.calibration, height, width, optics, view, "sun", 30.0, 1.0, spp)
+                  for view in ("left", "right")]
+        loaded = [{k: mi.load_dict(d) for k, d in sc.items()} for sc in scenes]
+        mi.render(loaded[0]["surface"], spp=1)  # JIT warm-up (llvm)
+        t = time.perf_counter()
+        for sc in loaded:
+            for name, scene in sc.items():
+                np.array(mi.render(scene, spp=16 if name == "aov" else spp))
+        bare = time.perf_counter() - t
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = _config(tmp, height, width, "mitsuba", spp)
+            item = plan(cfg, None)[0]
+            pair = open_source(cfg.source, 0).get(0)
+            store = DatasetStore.open(tmp, cfg.identity(), {})
+            t = time.perf_counter()
+            line = render_sample(cfg, item, pair, store.root)
+            whole = time.perf_counter() - t
+        out["spp"][spp] = {"s_per_pair": whole, "bare_render_s": bare, "overhead_ratio": whole / bare,
+                           "break_px": line["lr_consistency"]["break_px"]}
+        print(f"  {info.variant} {spp} spp: {whole:.1f} s/pair (bare {bare:.1f} s)", file=sys.stderr, flush=True)
+    return out
+
+
+def bench_noise(height: int, width: int, spp: int, ref_spp: int) -> dict:
+    """Relative RMSE against a ref_spp render, raw and denoised, and raw at the denoised run's time."""
+    from aquastereo.render.mitsuba_render import render_pair
+    from aquastereo.render.variant import select_variant
+
+    info = select_variant()
+    s, tex, disp, optics = _scene(height, width)
+    kw = dict(lights="sun", seed=0)
+    ref = render_pair(tex, disp, s.calibration, optics, spp=ref_spp, denoise=False, seed=99).left
+
+    def rel_rmse(img):
+        m = np.isfinite(ref).all(axis=2)
+        return float(np.sqrt(np.mean((img[m] - ref[m]) ** 2)) / np.sqrt(np.mean(ref[m] ** 2)))
+
+    t = time.perf_counter()
+    raw = render_pair(tex, disp, s.calibration, optics, spp=spp, denoise=False, **kw)
+    t_raw = time.perf_counter() - t
+    t = time.perf_counter()
+    den = render_pair(tex, disp, s.calibration, optics, spp=spp, denoise=True, **kw)
+    t_den = time.perf_counter() - t
+    eq_spp = max(spp, int(round(spp * t_den / t_raw)))
+    eq = render_pair(tex, disp, s.calibration, optics, spp=eq_spp, denoise=False, **kw)
+    return {"variant": info.variant, "size": [height, width], "spp": spp, "ref_spp": ref_spp,
+            "rel_rmse_raw": rel_rmse(raw.left), "rel_rmse_denoised": rel_rmse(den.left),
+            "equal_time_spp": eq_spp, "rel_rmse_raw_equal_time": rel_rmse(eq.left),
+            "seconds_raw": t_raw, "seconds_denoised": t_den}
+
+
+def _sub(kind: str, variant: str, args: argparse.Namespace) -> dict:
+    env = dict(os.environ, AQUASTEREO_MITSUBA_VARIANT=variant, PYTHONWARNINGS="ignore")
+    cmd = [sys.executable, __file__, "--child", kind, "--height", str(args.height), "--width", str(args.width),
+           "--spp", args.spp, "--noise-size", args.noise_size, "--ref-spp", str(args.ref_spp)]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    sys.stderr.write(r.stderr[-2000:])
+    if r.returncode != 0:
+        return {"variant": variant, "error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "failed"}
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--height", type=int, default=384)
+    p.add_argument("--width", type=int, default=736)
+    p.add_argument("--spp", default="16,64")
+    p.add_argument("--variants", default="scalar_rgb,llvm_ad_rgb")
+    p.add_argument("--noise-size", default="96x184")
+    p.add_argument("--ref-spp", type=int, default=1024)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    spps = [int(v) for v in args.spp.split(",")]
+    if args.child == "mitsuba":
+        print(json.dumps(bench_mitsuba_variant(args.height, args.width, spps)))
+        return
+    if args.child == "noise":
+        nh, nw = (int(v) for v in args.noise_size.split("x"))
+        print(json.dumps(bench_noise(nh, nw, spps[0], args.ref_spp)))
+        return
+
+    result = {"size": [args.height, args.width], "condition": CONDITION, "cpu_count": os.cpu_count(),
+              "load_avg_start": os.getloadavg()[0]}
+    result["analytic"] = bench_analytic(args.height, args.width)
+    print(f"  analytic: {result['analytic']['pairs_per_s']:.2f} pairs/s", file=sys.stderr, flush=True)
+    variants = args.variants.split(",")
+    result["mitsuba"] = [_sub("mitsuba", v, args) for v in variants]
+    result["noise"] = [_sub("noise", v, args) for v in variants[-1:]]
+    result["load_avg_end"] = os.getloadavg()[0]
+
+    RESULTS.mkdir(exist_ok=True)
+    tag = f"render_speed_{args.height}x{args.width}"
+    (RESULTS / f"{tag}.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [f"# Rendering at {args.height} x {args.width} (procedural scene, water {CONDITION})", "",
+             f"analytic: **{result['analytic']['pairs_per_s']:.2f} pairs/s** ({result['analytic']['s_per_pair']:.3f} s/pair)",
+             "", "| variant | spp | s / pair (generate) | bare mi.render s | overhead ratio | Break px |",
+             "|---|---|---|---|---|---|"]
+    for m in result["mitsuba"]:
+        if "error" in m:
+            lines.append(f"| {m['variant']} | - | error: {m['error']} | | | |")
+            continue
+        for spp, v in m["spp"].items():
+            lines.append(f"| {m['variant']} | {spp} | {v['s_per_pair']:.1f} | {v['bare_render_s']:.1f} | "
+                         f"{v['overhead_ratio']:.3f} | {v['break_px']:.2f} |")
+    for n in result["noise"]:
+        if "error" in n:
+            continue
+        lines += ["", f"noise at {n['size'][0]} x {n['size'][1]}, {n['variant']}, vs {n['ref_spp']} spp reference:",
+                  "", "| render | relative RMSE |", "|---|---|",
+                  f"| {n['spp']} spp raw | {n['rel_rmse_raw']:.4f} |",
+                  f"| {n['spp']} spp + denoise | {n['rel_rmse_denoised']:.4f} |",
+                  f"| {n['equal_time_spp']} spp raw (same time as denoised) | {n['rel_rmse_raw_equal_time']:.4f} |"]
+    lines += ["", f"load average {result['load_avg_start']:.2f} at start, {result['load_avg_end']:.2f} at end "
+              f"({result['cpu_count']} cores)"]
+    table = "\n".join(lines) + "\n"
+    (RESULTS / f"{tag}.md").write_text(table)
+    _plot(result, RESULTS / f"{tag}.png")
+    print(table)
+
+
+def _plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    for m in result["mitsuba"]:
+        if "error" in m:
+            continue
+        spps = sorted(int(k) for k in m["spp"])
+        ax[0].plot(spps, [m["spp"][str(s) if str(s) in m["spp"] else s]["s_per_pair"] for s in spps], "o-", label=m["variant"])
+    ax[0].set_xlabel("spp")
+    ax[0].set_ylabel("seconds per pair")
+    ax[0].set_title(f"Mitsuba, {result['size'][0]} x {result['size'][1]}")
+    ax[0].legend()
+    for n in result["noise"]:
+        if "error" in n:
+            continue
+        names = [f"{n['spp']} raw", f"{n['spp']} denoised", f"{n['equal_time_spp']} raw\n(equal time)"]
+        ax[1].bar(names, [n["rel_rmse_raw"], n["rel_rmse_denoised"], n["rel_rmse_raw_equal_time"]])
+        ax[1].set_ylabel("relative RMSE vs reference")
+        ax[1].set_title(f"noise ({n['variant']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+if __name__ == "__main__":
+    main()
