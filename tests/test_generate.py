@@ -175,13 +175,12 @@ def test_output_folder_guards(tmp_path):
     assert (other / "notes.txt").read_text() == "precious" and len(list(other.iterdir())) == 1
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
 def test_unwritable_output(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    r = run_cli("generate", "--out", str(ro / "ds"), "--num", "1", *FAST)
-    assert r.returncode == 2 and "cannot write" in r.stderr
+    blocker = tmp_path / "a-file"
+    blocker.write_text("mine")  # a folder cannot be made below a file, even by root
+    r = run_cli("generate", "--out", str(blocker / "ds"), "--num", "1", *FAST)
+    assert r.returncode == 2 and "cannot write" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert blocker.read_text() == "mine"
 
 
 def test_workers_write_the_same_bytes(tmp_path):
