@@ -275,6 +275,7 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         "size": [src.height, src.width],
         "scale": config.scale,
         "calibration": src.calibration.to_dict(),
+        "ndisp": src.meta.get("ndisp"),
         "condition": cond.to_dict(),
         "optics": optics.to_dict(),
         "renderer": settings,
@@ -288,7 +289,8 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     }
     (store_partial / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     timings["total_s"] = time.perf_counter() - t0
-    record = {k: meta[k] for k in ("source", "seed", "calibration", "condition", "optics", "renderer", "lr_consistency")}
+    record = {k: meta[k] for k in ("source", "seed", "calibration", "ndisp", "condition", "optics", "renderer",
+                                   "lr_consistency")}
     record["timings"] = {k: round(float(v), 4) for k, v in timings.items()}
     return DatasetStore.finalise(root, item.id, record)
 

@@ -52,7 +52,7 @@ def resize_sample(sample: StereoSample, scale: float) -> StereoSample:
     return StereoSample(
         left=np.clip(left, 0, 1), right=np.clip(right, 0, 1), disparity=disp,
         calibration=sample.calibration.scaled(nw / w), id=sample.id, source=sample.source,
-        valid=valid, meta=dict(sample.meta, scale=scale),
+        valid=valid, meta=dict(sample.meta, scale=scale, **({"ndisp": sample.meta["ndisp"] * nw / w} if "ndisp" in sample.meta else {})),
     )
 
 

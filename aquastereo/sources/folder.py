@@ -36,6 +36,11 @@ def _read_calibration(path: Path) -> Calibration:
     return read_calib(path)[0]
 
 
+def _read_ndisp(path: Path) -> float | None:
+    """Middlebury's ndisp (a disparity search bound) from a calib.txt, if it gives one."""
+    return read_calib(path)[1].get("ndisp") if path.suffix == ".txt" else None
+
+
 def _read_disparity(path: Path):
     return read_kitti_disparity(path) if path.suffix == ".png" else read_pfm(path)
 
@@ -91,9 +96,11 @@ class FolderSource(Source):
 
     def get(self, index: int) -> StereoSample:
         stem, left, right, disp, calib = self.items[index]
+        ndisp = _read_ndisp(calib)
         return StereoSample(
             left=read_image(left), right=read_image(right), disparity=_read_disparity(disp),
             calibration=_read_calibration(calib), id=stem, source=self.spec,
+            meta={"ndisp": ndisp} if ndisp else {},
         )
 
     def reference(self, index: int) -> str:

@@ -26,6 +26,8 @@ def load_motorcycle() -> StereoSample:
     return StereoSample(
         left=left, right=right, disparity=disp, calibration=MOTORCYCLE_CALIBRATION,
         id="motorcycle", source="middlebury-motorcycle",
+        # Middlebury's calib.txt gives ndisp=270 at full size; scikit-image's copy is 1/4 of it.
+        meta={"ndisp": 270 / 4},
     )
 
 

@@ -237,7 +237,9 @@ class ProceduralSource(Source):
         return StereoSample(
             left=linear_to_srgb(left_lin), right=linear_to_srgb(right_lin), disparity=disparity,
             calibration=calib, id=f"procedural-{index:06d}", source=self.spec,
-            meta={"procedural_seed": [self.seed, index]},
+            meta={"procedural_seed": [self.seed, index],
+                  # the search bound a stereo method may use, as Middlebury's ndisp: exact here
+                  "ndisp": float(np.ceil(np.nanmax(disparity)))},
         )
 
     def reference(self, index: int) -> str:

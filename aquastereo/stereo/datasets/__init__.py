@@ -42,10 +42,7 @@ def _motorcycle(root=None, **_: Any) -> Dataset:
     from ...sources.motorcycle import load_motorcycle
 
     def load():
-        s = load_motorcycle()
-        # Middlebury's calib.txt for Motorcycle gives ndisp=270 at full size; scikit-image's copy is 1/4.
-        s.meta["ndisp"] = 270 / 4
-        return s
+        return load_motorcycle()  # carries Middlebury's ndisp, scaled to scikit-image's copy
 
     return Dataset("middlebury-motorcycle", "middlebury-motorcycle",
                    [Entry("motorcycle", "Motorcycle", load)], default_protocol="paper",

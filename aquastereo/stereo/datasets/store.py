@@ -75,5 +75,6 @@ def _loader(root: Path, line: dict, sid: str):
         valid = read_mask(paths["valid.png"]) if paths["valid.png"].is_file() else None
         return StereoSample(left=read_image(paths["left.png"]), right=read_image(paths["right.png"]),
                             disparity=disp, calibration=Calibration.from_dict(line["calibration"]),
-                            source=f"aquastereo:{root}#{sid}", valid=valid)
+                            source=f"aquastereo:{root}#{sid}", valid=valid,
+                            meta={"ndisp": line["ndisp"]} if line.get("ndisp") else {})
     return load
