@@ -12,6 +12,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .errors import InputError
 from .sample import Calibration
 
 #: A channel differing by more than this (sRGB, [0, 1]) is a broken pixel.
@@ -35,6 +36,17 @@ def depth_to_disparity(depth: np.ndarray, calib: Calibration) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         d = np.where(z > 0, calib.fx * calib.baseline / z - calib.doffs, np.nan)
     return d.astype(np.float32)
+
+
+def check_sign(disparity: np.ndarray, where: str) -> None:
+    """Refuse disparity that is mostly negative: the other sign convention (x_right = x_left + d).
+
+    Raises :class:`~aquastereo.errors.InputError` naming ``where``.
+    """
+    d = np.asarray(disparity)[np.isfinite(disparity)]
+    if d.size and np.count_nonzero(d < 0) > d.size / 2:
+        raise InputError(f"{where}: disparity is mostly negative: wrong sign convention? "
+                         "expected x_right = x_left - d with d >= 0")
 
 
 def ray_norm(height: int, width: int, calib: Calibration) -> np.ndarray:

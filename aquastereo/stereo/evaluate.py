@@ -28,7 +28,7 @@ import torch
 
 from .. import __version__
 from ..errors import InputError
-from ..geometry import occlusion_mask
+from ..geometry import check_sign, occlusion_mask
 from .datasets import Dataset, open_dataset
 from .methods import Method, open_method
 from .metrics import ImageStats, counted_mask, fill_background, image_stats, reduce_stats
@@ -74,10 +74,7 @@ def score_sample(pred: np.ndarray, sample, protocol: Protocol) -> tuple[ImageSta
     if pred.shape != gt.shape:
         raise InputError(f"{sample.id}: prediction is {pred.shape[1]}x{pred.shape[0]}, "
                          f"ground truth {gt.shape[1]}x{gt.shape[0]}")
-    finite = pred[np.isfinite(pred)]
-    if finite.size and np.count_nonzero(finite < 0) > finite.size / 2:
-        raise InputError(f"{sample.id}: predicted disparity is mostly negative: wrong sign convention? "
-                         "expected x_right = x_left - d")
+    check_sign(pred, f"{sample.id}: prediction")
     noc, noc_source = None, None
     if protocol.region == "noc":
         if sample.meta.get("noc") is not None:

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import check_sign
 from ..io import read_kitti_disparity, read_pfm
 from ..sample import StereoSample
 from .metrics import fill_background
@@ -160,10 +161,7 @@ class PredictionsMethod(Method):
         if disp.shape != sample.disparity.shape:
             raise InputError(f"predictions: {path} is {disp.shape[1]}x{disp.shape[0]}, "
                              f"sample {sample.id} is {sample.width}x{sample.height}")
-        finite = disp[np.isfinite(disp)]
-        if finite.size and np.count_nonzero(finite < 0) > finite.size / 2:
-            raise InputError(f"predictions: {path} is mostly negative: wrong sign convention? "
-                             "expected x_right = x_left - d with d >= 0")
+        check_sign(disp, f"predictions: {path}")
         disp = np.where(np.isfinite(disp) & (disp >= 0), disp, np.nan).astype(np.float32)
         holes = int(np.count_nonzero(~np.isfinite(disp)))
         return Prediction(disp, {"holes": holes, "hole_pct": 100.0 * holes / disp.size, "file": path.name})

@@ -9,6 +9,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from ...errors import InputError
+from ...geometry import check_sign  # noqa: F401 - loaders import it from here
 from ...sample import Calibration, StereoSample
 
 
@@ -104,14 +105,6 @@ def nominal_calibration(width: int, height: int, baseline: float = 1.0) -> Calib
     """
     return Calibration(fx=width / 2.0, fy=width / 2.0, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0,
                        baseline=baseline)
-
-
-def check_sign(disparity: np.ndarray, where: str) -> None:
-    """Refuse disparity that is mostly negative: the other sign convention (x_right = x_left + d)."""
-    d = disparity[np.isfinite(disparity)]
-    if d.size and np.count_nonzero(d < 0) > d.size / 2:
-        raise InputError(f"{where}: disparity is mostly negative: wrong sign convention? "
-                         "expected x_right = x_left - d with d >= 0")
 
 
 def parse_bool(value: Any) -> bool:
