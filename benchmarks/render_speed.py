@@ -75,31 +75,24 @@ def bench_analytic(height: int, width: int, num: int = 4) -> dict:
 
 
 def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
-    """Run inside a subprocess whose variant is fixed by AQUASTEREO_MITSUBA_VARIANT."""
+    """Run inside a subprocess whose variant is fixed by AQUASTEREO_MITSUBA_VARIANT.
+
+    The bare render time is the sum of the ``mi.render`` calls (every radiance
+    pass and the range AOV of both views) inside the same ``render_sample``
+    call, so the overhead ratio compares one run with itself.
+    """
     import mitsuba as mi
 
     from aquastereo.generate import plan, render_sample
     from aquastereo.io.store import DatasetStore
-    from aquastereo.render.mesh import disparity_to_mesh
-    from aquastereo.render.mitsuba_render import build_view_scenes
     from aquastereo.render.variant import select_variant
     from aquastereo.sources import open_source
 
     info = select_variant()
-    s, tex, disp, optics = _scene(height, width)
-    mesh = disparity_to_mesh(disp, s.calibration)
     out = {"variant": info.variant, "spp": {}}
+    warm = mi.load_dict(mi.cornell_box())
+    mi.render(warm, spp=1)  # JIT and thread-pool warm-up
     for spp in spps:
-        # Bare renders of the same two views (every pass and the AOV), scenes built beforehand.
-        scenes = [build_view_scenes(mesh, tex, s.calibration, height, width, optics, view, "sun", 30.0, 1.0, spp)
-                  for view in ("left", "right")]
-        loaded = [{k: mi.load_dict(d) for k, d in sc.items()} for sc in scenes]
-        mi.render(loaded[0]["surface"], spp=1)  # JIT warm-up (llvm)
-        t = time.perf_counter()
-        for sc in loaded:
-            for name, scene in sc.items():
-                np.array(mi.render(scene, spp=16 if name == "aov" else spp))
-        bare = time.perf_counter() - t
         with tempfile.TemporaryDirectory() as tmp:
             cfg = _config(tmp, height, width, "mitsuba", spp)
             item = plan(cfg, None)[0]
@@ -108,9 +101,11 @@ def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
             t = time.perf_counter()
             line = render_sample(cfg, item, pair, store.root)
             whole = time.perf_counter() - t
+        bare = line["timings"]["render_mi_render"]
         out["spp"][spp] = {"s_per_pair": whole, "bare_render_s": bare, "overhead_ratio": whole / bare,
-                           "break_px": line["lr_consistency"]["break_px"]}
-        print(f"  {info.variant} {spp} spp: {whole:.1f} s/pair (bare {bare:.1f} s)", file=sys.stderr, flush=True)
+                           "stages": line["timings"], "break_px": line["lr_consistency"]["break_px"]}
+        print(f"  {info.variant} {spp} spp: {whole:.1f} s/pair (bare mi.render {bare:.1f} s)", file=sys.stderr,
+              flush=True)
     return out
 
 

@@ -11,7 +11,7 @@ from aquastereo.errors import InputError
 from aquastereo.io import write_kitti_disparity, write_pfm
 from aquastereo.stereo.datasets import open_dataset
 from aquastereo.stereo.evaluate import EvaluateConfig, evaluate, run_evaluate
-from aquastereo.stereo.methods import MATCHER_MISSING, open_method
+from aquastereo.stereo.methods import open_method
 from aquastereo.stereo.protocols import get_protocol
 from aquastereo.stereo.tables import latex_table, markdown_table, rows_from_results
 
@@ -98,9 +98,8 @@ def test_predictions_bad_input(tmp_path):
 def test_checkpoint_methods(tmp_path):
     good = tmp_path / "model.pt"
     torch.save({"weights": torch.zeros(2)}, good)
-    with pytest.raises(InputError, match="not built yet") as err:
-        open_method(str(good))
-    assert str(err.value) == MATCHER_MISSING
+    with pytest.raises(InputError, match="has no config: expected .*model.yaml"):
+        open_method(str(good))  # weights without the config YAML the matcher writes beside them
     bad = tmp_path / "broken.pth"
     bad.write_bytes(b"not a checkpoint at all")
     with pytest.raises(InputError, match="checkpoint does not load"):

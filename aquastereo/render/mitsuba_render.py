@@ -455,10 +455,16 @@ def build_view_scene(*args: Any, pass_name: str | None = None, **kwargs: Any) ->
 # ----------------------------------------------------------------------------- rendering
 
 
-def _render(scene_dict: dict[str, Any], spp: int) -> np.ndarray:
+def _render(scene_dict: dict[str, Any], spp: int, timings: dict[str, float] | None = None) -> np.ndarray:
+    """Load and render one scene dict; adds the bare ``mi.render`` seconds to ``timings["mi_render"]``."""
     import mitsuba as mi
 
-    return _fill_non_finite(np.array(mi.render(mi.load_dict(scene_dict), spp=int(spp)), dtype=np.float32))
+    scene = mi.load_dict(scene_dict)
+    t0 = time.perf_counter()
+    image = np.array(mi.render(scene, spp=int(spp)), dtype=np.float32)
+    if timings is not None:
+        timings["mi_render"] = timings.get("mi_render", 0.0) + time.perf_counter() - t0
+    return _fill_non_finite(image)
 
 
 def _fill_non_finite(image: np.ndarray) -> np.ndarray:
@@ -598,10 +604,10 @@ def render_pair(
         )
         timings["scene_build"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        passes = {name: _render(scene, spp)[..., :3] for name, scene in scenes.items() if name != "aov"}
+        passes = {name: _render(scene, spp, timings)[..., :3] for name, scene in scenes.items() if name != "aov"}
         timings[f"render_{view}"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        rng, coverage, uv = _decode_aov(_render(scenes["aov"], aov_spp), view_calibration(calib, view))
+        rng, coverage, uv = _decode_aov(_render(scenes["aov"], aov_spp, timings), view_calibration(calib, view))
         timings["aov"] += time.perf_counter() - t0
         views[view] = {"passes": passes, "range": rng, "coverage": coverage, "uv": uv}
 

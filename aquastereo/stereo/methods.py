@@ -16,8 +16,6 @@ Built in:
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -172,7 +170,6 @@ class PredictionsMethod(Method):
 
 
 CHECKPOINT_SUFFIXES = (".pt", ".pth", ".ckpt", ".safetensors", ".bin")
-MATCHER_MISSING = "checkpoint methods need the matcher (aquastereo.stereo.models), not built yet"
 
 
 def _check_readable(path: Path) -> None:
@@ -193,20 +190,14 @@ def _check_readable(path: Path) -> None:
 
 def _load_checkpoint(path: Path) -> Method:
     _check_readable(path)
-    if importlib.util.find_spec("aquastereo.stereo.models") is None:
-        raise InputError(MATCHER_MISSING)
-    models = importlib.import_module("aquastereo.stereo.models")
-    loader = getattr(models, "load_method", None) or getattr(models, "load_checkpoint", None)
-    if loader is None:
-        raise InputError("aquastereo.stereo.models has no load_method(path) hook for checkpoints")
+    from .models import load_method
+
     try:
-        method = loader(path)
+        method = load_method(path)
     except InputError:
         raise
     except Exception as exc:  # a corrupt file surfaces as any of torch's or safetensors' errors
         raise InputError(f"checkpoint does not load: {path}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
-    if not isinstance(method, Method):
-        raise InputError(f"aquastereo.stereo.models.load_method returned {type(method).__name__}, not a Method")
     return method
 
 

@@ -1,0 +1,48 @@
+"""Cost aggregation: the 3D hourglass with feature attention (IGEV++'s ``hourglass``)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .layers import ConvBlock, FeatureAttention
+
+
+def _down(in_ch: int, out_ch: int) -> nn.Sequential:
+    return nn.Sequential(ConvBlock(in_ch, out_ch, 3, 2, 1, dims=3), ConvBlock(out_ch, out_ch, 3, 1, 1, dims=3))
+
+
+def _merge(in_ch: int, out_ch: int) -> nn.Sequential:
+    return nn.Sequential(ConvBlock(in_ch, out_ch, 1, dims=3), ConvBlock(out_ch, out_ch, 3, 1, 1, dims=3),
+                         ConvBlock(out_ch, out_ch, 3, 1, 1, dims=3))
+
+
+class Hourglass(nn.Module):
+    """Three 3D down/up stages; each scale is gated by the left image's features.
+
+    Shapes: ``volume: B x C x D x H x W`` with D, H, W divisible by 8;
+    ``feats``: the left features at 1/1, 1/2, 1/4, 1/8 of the volume's H x W,
+    with ``feat_channels`` channels -> ``B x C x D x H x W``.
+    """
+
+    def __init__(self, ch: int, feat_channels: tuple[int, int, int, int]) -> None:
+        super().__init__()
+        f4, f8, f16, f32 = feat_channels
+        self.conv0 = ConvBlock(ch, ch, 3, 1, 1, dims=3)
+        self.down1, self.down2, self.down3 = _down(ch, 2 * ch), _down(2 * ch, 4 * ch), _down(4 * ch, 8 * ch)
+        self.up3 = ConvBlock(8 * ch, 4 * ch, 4, 2, 1, dims=3, transposed=True)
+        self.up2 = ConvBlock(4 * ch, 2 * ch, 4, 2, 1, dims=3, transposed=True)
+        self.up1 = ConvBlock(2 * ch, ch, 4, 2, 1, dims=3, transposed=True, norm=False, act=False)
+        self.merge2, self.merge1 = _merge(8 * ch, 4 * ch), _merge(4 * ch, 2 * ch)
+        self.att0, self.att1 = FeatureAttention(ch, f4), FeatureAttention(2 * ch, f8)
+        self.att2, self.att3 = FeatureAttention(4 * ch, f16), FeatureAttention(8 * ch, f32)
+        self.att2_up, self.att1_up = FeatureAttention(4 * ch, f16), FeatureAttention(2 * ch, f8)
+
+    def forward(self, volume: torch.Tensor, feats: list[torch.Tensor]) -> torch.Tensor:
+        x0 = self.att0(self.conv0(volume), feats[0])
+        x1 = self.att1(self.down1(x0), feats[1])
+        x2 = self.att2(self.down2(x1), feats[2])
+        x3 = self.att3(self.down3(x2), feats[3])
+        x2 = self.att2_up(self.merge2(torch.cat([self.up3(x3), x2], 1)), feats[2])
+        x1 = self.att1_up(self.merge1(torch.cat([self.up2(x2), x1], 1)), feats[1])
+        return self.up1(x1)

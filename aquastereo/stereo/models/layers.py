@@ -1,0 +1,88 @@
+"""Small building blocks shared by the matcher's parts (IGEV++ conventions).
+
+Every convolution block here is conv (no bias) -> InstanceNorm (no affine
+parameters) -> LeakyReLU, the way IGEV++ builds its cost-volume and feature
+decoders, in 2D (``B x C x H x W``) or 3D (``B x C x D x H x W``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class ConvBlock(nn.Module):
+    """Conv (optionally transposed, 2D or 3D), InstanceNorm, LeakyReLU.
+
+    Shapes: ``B x in x [D x] H x W`` -> ``B x out x [D' x] H' x W'``.
+    """
+
+    def __init__(self, in_ch: int, out_ch: int, kernel_size=3, stride=1, padding=0, *, dims: int = 2,
+                 transposed: bool = False, norm: bool = True, act: bool = True) -> None:
+        super().__init__()
+        conv = {(2, False): nn.Conv2d, (2, True): nn.ConvTranspose2d,
+                (3, False): nn.Conv3d, (3, True): nn.ConvTranspose3d}[(dims, transposed)]
+        self.conv = conv(in_ch, out_ch, kernel_size, stride=stride, padding=padding, bias=False)
+        self.norm = (nn.InstanceNorm2d if dims == 2 else nn.InstanceNorm3d)(out_ch) if norm else nn.Identity()
+        self.act = nn.LeakyReLU() if act else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.norm(self.conv(x)))
+
+
+class UpConcat(nn.Module):
+    """Upsample 2x (transposed conv), concatenate a skip feature, fuse with a 3x3 block.
+
+    Shapes: ``x: B x in x h x w``, ``skip: B x out x 2h x 2w`` -> ``B x 2*out x 2h x 2w``.
+    """
+
+    def __init__(self, in_ch: int, out_ch: int) -> None:
+        super().__init__()
+        self.up = ConvBlock(in_ch, out_ch, 4, stride=2, padding=1, transposed=True)
+        self.fuse = ConvBlock(2 * out_ch, 2 * out_ch, 3, padding=1)
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        x = self.up(x)
+        if x.shape[-2:] != skip.shape[-2:]:
+            x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+        return self.fuse(torch.cat([x, skip], 1))
+
+
+class FeatureAttention(nn.Module):
+    """Gate a cost volume by image features: ``sigmoid(g(feat)) * volume`` (IGEV's feature attention).
+
+    Shapes: ``volume: B x C x D x H x W``, ``feat: B x F x H x W`` -> ``B x C x D x H x W``.
+    """
+
+    def __init__(self, volume_ch: int, feat_ch: int) -> None:
+        super().__init__()
+        self.gate = nn.Sequential(ConvBlock(feat_ch, feat_ch // 2, 1), nn.Conv2d(feat_ch // 2, volume_ch, 1))
+
+    def forward(self, volume: torch.Tensor, feat: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.gate(feat)).unsqueeze(2) * volume
+
+
+class ResidualBlock(nn.Module):
+    """Two 3x3 convs with a shortcut (RAFT's residual block), BatchNorm or InstanceNorm.
+
+    Shapes: ``B x in x H x W`` -> ``B x out x H/stride x W/stride``.
+    """
+
+    def __init__(self, in_ch: int, out_ch: int, norm: str = "batch", stride: int = 1) -> None:
+        super().__init__()
+        make = {"batch": nn.BatchNorm2d, "instance": nn.InstanceNorm2d}[norm]
+        self.conv1 = nn.Conv2d(in_ch, out_ch, 3, padding=1, stride=stride)
+        self.conv2 = nn.Conv2d(out_ch, out_ch, 3, padding=1)
+        self.norm1, self.norm2 = make(out_ch), make(out_ch)
+        self.relu = nn.ReLU(inplace=True)
+        self.shortcut = None
+        if stride != 1 or in_ch != out_ch:
+            self.shortcut = nn.Sequential(nn.Conv2d(in_ch, out_ch, 1, stride=stride), make(out_ch))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.relu(self.norm1(self.conv1(x)))
+        y = self.relu(self.norm2(self.conv2(y)))
+        if self.shortcut is not None:
+            x = self.shortcut(x)
+        return self.relu(x + y)

@@ -1,0 +1,438 @@
+"""``aquastereo train CONFIG.yaml``: the IGEV++ training recipe, single process or DDP under torchrun.
+
+Recipe (IGEV++'s reference): AdamW (lr 1e-4, weight decay 1e-5), OneCycle
+(warm-up 1 %, linear annealing, over ``steps + 100``), gradient clipping at
+1.0, frozen BatchNorm, crops of 384 x 736, optional bf16 autocast. The loss
+is smooth-L1 on the three initial disparities (weights 1.0 / 0.5 / 0.2) plus
+L1 on every GRU prediction weighted ``gamma^(N - i - 1)`` (``loss_gamma_adjusted``
+uses the reference code's ``gamma^(15 / (N - 1))`` instead). Pixels count when
+their ground truth is known and below a per-dataset limit (the reference's:
+192 px for all terms on KITTI and ETH3D; 192 / 384 / 700 px for the three
+initial disparities and 700 px for the GRU terms elsewhere), scaled by
+``max_disp / 768`` for smaller models, or ``loss_max_disp`` when given.
+
+Outputs in ``out``: ``config.yaml`` (the resolved config), ``last.safetensors``
++ ``last.yaml`` + ``last.state.pt`` (optimiser, schedule and step, for
+``--resume``), ``step_N.safetensors`` every ``save_every`` steps,
+``final.safetensors``, ``log.jsonl`` and TensorBoard events (rank 0).
+
+Training data: dataset specs as ``aquastereo evaluate`` takes them
+(``aquastereo:DIR``, ``sceneflow:ROOT``, ...), or ``procedural:HxW:N`` (N
+procedural pairs with exact disparity, for smoke tests and overfitting).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import yaml
+
+from ..errors import InputError
+from .augment import AugmentConfig, augment
+from .methods import Method, Prediction
+from .models.config import ModelConfig
+
+_SHORT_RANGE_DATASETS = ("kitti12", "kitti15", "kitti", "eth3d")
+
+
+@dataclass
+class TrainConfig:
+    """A training run. ``model`` is a :class:`ModelConfig` mapping (``preset: NAME`` allowed)."""
+
+    out: str = "runs/train"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: list[str] = field(default_factory=list)
+    dataset_config: str | None = None
+    val: list[str] = field(default_factory=list)
+    val_every: int = 10000
+    val_limit: int | None = 50
+    val_protocol: str | None = None
+    steps: int = 200000
+    batch_size: int = 8
+    lr: float = 1e-4
+    weight_decay: float = 1e-5
+    pct_start: float = 0.01
+    clip: float = 1.0
+    crop: tuple[int, int] = (384, 736)
+    bf16: bool = False
+    freeze_bn: bool = True
+    loss_gamma: float = 0.9
+    loss_gamma_adjusted: bool = False
+    loss_max_disp: tuple[float, float, float, float] | None = None
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    workers: int = 2
+    seed: int = 0
+    device: str = "auto"
+    log_every: int = 100
+    save_every: int = 5000
+    init_checkpoint: str | None = None
+
+    def __post_init__(self) -> None:
+        self.crop = tuple(self.crop)
+        if self.loss_max_disp is not None:
+            self.loss_max_disp = tuple(self.loss_max_disp)
+            if len(self.loss_max_disp) != 4:
+                raise InputError("train config: loss_max_disp has 4 entries (three initial disparities, GRU)")
+        if len(self.crop) != 2 or self.crop[0] % 32 or self.crop[1] % 32 or min(self.crop) <= 0:
+            raise InputError(f"train config: crop must be [H, W], multiples of 32, got {list(self.crop)}")
+        for name in ("steps", "batch_size", "log_every", "save_every", "val_every"):
+            if getattr(self, name) < 1:
+                raise InputError(f"train config: {name} must be positive, got {getattr(self, name)}")
+        if not self.train:
+            raise InputError("train config: 'train' lists no dataset (e.g. [aquastereo:DIR] or [procedural:96x128:4])")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+
+        def lists(v):
+            return [lists(x) for x in v] if isinstance(v, (list, tuple)) else ({k: lists(x) for k, x in v.items()} if isinstance(v, dict) else v)
+        return lists(d)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "train config") -> "TrainConfig":
+        if not isinstance(data, dict):
+            raise InputError(f"{where}: expected a mapping of fields")
+        data = dict(data)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise InputError(f"{where}: unknown fields: {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        model = data.pop("model", None)
+        data["model"] = model if isinstance(model, ModelConfig) else ModelConfig.from_dict(model, f"{where}: model")
+        aug = data.pop("augment", None) or {}
+        if isinstance(aug, dict):
+            aknown = {f.name for f in dataclasses.fields(AugmentConfig)}
+            bad = sorted(set(aug) - aknown)
+            if bad:
+                raise InputError(f"{where}: augment: unknown fields: {', '.join(bad)} (known: {', '.join(sorted(aknown))})")
+            aug = AugmentConfig(**aug)
+        data["augment"] = aug
+        for key in ("train", "val"):
+            if isinstance(data.get(key), str):
+                data[key] = [data[key]]
+        try:
+            return cls(**data)
+        except TypeError as exc:
+            raise InputError(f"{where}: {exc}") from None
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"train config not found: {path}")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise InputError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+        return cls.from_dict(data, where=str(path))
+
+
+# --- data ---------------------------------------------------------------------------------
+
+
+class _ProceduralSet:
+    def __init__(self, spec: str, seed: int) -> None:
+        from ..sources.procedural import ProceduralSource
+
+        try:
+            _, size, *rest = spec.split(":")
+            h, w = (int(v) for v in size.lower().split("x"))
+            self.n = int(rest[0]) if rest else 8
+        except ValueError:
+            raise InputError(f"bad training spec {spec!r}: use procedural:HxW:N") from None
+        self.source, self.name = ProceduralSource(h, w, seed), "procedural"
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int):
+        return self.source.get(i)
+
+
+def open_training_set(spec: str, dataset_config: str | None, seed: int):
+    """A dataset for a spec (see the module docstring): ``len()`` and ``[i] -> StereoSample``."""
+    if spec.startswith("procedural:"):
+        return _ProceduralSet(spec, seed)
+    from .datasets import open_dataset
+
+    return open_dataset(spec, config=dataset_config)
+
+
+def loss_limits(config: TrainConfig, family: str) -> tuple[float, float, float, float]:
+    """Largest ground-truth disparity counted by each loss term (3 initial, GRU) for a dataset family."""
+    if config.loss_max_disp is not None:
+        return config.loss_max_disp
+    scale = config.model.max_disp / 768.0
+    base = (192.0,) * 4 if family in _SHORT_RANGE_DATASETS else (192.0, 384.0, 700.0, 700.0)
+    return tuple(v * scale for v in base)
+
+
+class PairDataset(torch.utils.data.Dataset):
+    """Training samples: augmented crops as tensors, with per-sample loss limits."""
+
+    def __init__(self, config: TrainConfig) -> None:
+        self.config = config
+        self.sets, self.items = [], []
+        for spec in config.train:
+            ds = open_training_set(spec, config.dataset_config, config.seed)
+            if len(ds) == 0:
+                raise InputError(f"training dataset {spec} is empty")
+            family = spec.split(":", 1)[0]
+            self.sets.append((ds, loss_limits(config, family)))
+            self.items += [(len(self.sets) - 1, i) for i in range(len(ds))]
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        s, i = self.items[k]
+        ds, limits = self.sets[s]
+        sample = ds[i]
+        g = torch.Generator().manual_seed(int(np.random.SeedSequence([self.config.seed, self.epoch, k]).generate_state(1)[0]))
+        to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).permute(2, 0, 1)
+        disp = torch.from_numpy(np.asarray(sample.disparity, dtype=np.float32))[None]
+        if sample.valid is not None:
+            disp = torch.where(torch.from_numpy(sample.valid)[None], disp, torch.tensor(float("nan")))
+        left, right, disp = augment(self.config.augment, to_t(sample.left), to_t(sample.right), disp,
+                                    self.config.crop, g)
+        valid = torch.isfinite(disp)
+        return {"left": left, "right": right, "disp": torch.nan_to_num(disp, nan=0.0), "valid": valid,
+                "limits": torch.tensor(limits, dtype=torch.float32)}
+
+
+# --- loss ---------------------------------------------------------------------------------
+
+
+def sequence_loss(initial: list[torch.Tensor], predictions: list[torch.Tensor], gt: torch.Tensor,
+                  valid: torch.Tensor, limits: torch.Tensor, gamma: float = 0.9, adjusted: bool = False,
+                  weights: tuple[float, ...] = (1.0, 0.5, 0.2)) -> tuple[torch.Tensor, dict[str, float]]:
+    """The IGEV++ loss. Shapes: predictions and ``gt``/``valid`` ``B x 1 x H x W``, ``limits: B x 4``."""
+    lim = limits.view(-1, 4, 1, 1)
+    masks = [valid & (gt < lim[:, k:k + 1]) for k in range(4)]
+    loss = gt.new_zeros(())
+    for k, (pred, w) in enumerate(zip(initial, weights)):
+        m = masks[min(k, 2)]
+        if m.any():
+            loss = loss + w * F.smooth_l1_loss(pred.float()[m], gt[m], reduction="mean")
+    n = len(predictions)
+    g = gamma ** (15 / (n - 1)) if adjusted and n > 1 else gamma
+    m = masks[3]
+    for i, pred in enumerate(predictions):
+        if m.any():
+            loss = loss + g ** (n - i - 1) * (pred.float() - gt).abs()[m].mean()
+    with torch.no_grad():
+        err = (predictions[-1].float() - gt).abs()[m]
+        metrics = {"loss": float(loss), "epe": float(err.mean()) if err.numel() else float("nan"),
+                   "1px": float((err < 1).float().mean()) if err.numel() else float("nan"),
+                   "3px": float((err < 3).float().mean()) if err.numel() else float("nan")}
+    return loss, metrics
+
+
+# --- the loop -----------------------------------------------------------------------------
+
+
+class _LiveMethod(Method):
+    """The model being trained, as an evaluation method."""
+
+    name = "training"
+
+    def __init__(self, model, device) -> None:
+        from .models.inference import Matcher
+
+        self.matcher = Matcher(model, device)
+
+    def predict(self, sample) -> Prediction:
+        return Prediction(self.matcher(sample.left, sample.right))
+
+
+def _distributed() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+
+
+class _Logger:
+    def __init__(self, out: Path, enabled: bool) -> None:
+        self.enabled, self.writer = enabled, None
+        self.path = out / "log.jsonl"
+        if enabled:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.writer = SummaryWriter(str(out / "tensorboard"))
+            except ImportError:  # tensorboard not installed: log.jsonl only
+                self.writer = None
+
+    def log(self, step: int, values: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        with self.path.open("a") as f:
+            f.write(json.dumps({"step": step, **values}) + "\n")
+        if self.writer is not None:
+            for k, v in values.items():
+                if isinstance(v, (int, float)) and math.isfinite(v):
+                    self.writer.add_scalar(k, v, step)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run the training ``config`` describes; returns a summary (steps, final metrics, paths)."""
+    from tqdm import tqdm
+
+    from .checkpoint import load_weights_into, save_checkpoint
+    from .models.build import build_model
+    from .models.inference import pick_device
+
+    world, rank, local_rank = _distributed()
+    if world > 1:
+        import torch.distributed as dist
+
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend)
+        device = torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+    else:
+        device = pick_device(config.device)
+    out = Path(config.out)
+    main = rank == 0
+    state_path = out / "last.state.pt"
+    if resume and not state_path.is_file():
+        raise InputError(f"--resume: no previous run in {out} (expected {state_path} and last.safetensors)")
+    torch.manual_seed(config.seed + rank)
+
+    model = build_model(config.model, pretrained=not resume)
+    config = dataclasses.replace(config, model=model.config)  # resolved (dino registers, backbone names)
+    if config.init_checkpoint and not resume:
+        load_weights_into(model, config.init_checkpoint)
+    if resume:
+        load_weights_into(model, out / "last.safetensors")
+    model.to(device)
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+
+    data = PairDataset(config)
+    sampler = None
+    if world > 1:
+        sampler = torch.utils.data.distributed.DistributedSampler(data, shuffle=True, seed=config.seed)
+    loader_gen = torch.Generator().manual_seed(config.seed)
+    loader = torch.utils.data.DataLoader(data, batch_size=config.batch_size, shuffle=sampler is None,
+                                         sampler=sampler, num_workers=config.workers, drop_last=len(data) >= config.batch_size,
+                                         pin_memory=device.type == "cuda", generator=loader_gen,
+                                         persistent_workers=False)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, eps=1e-8)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, config.steps + 100,
+                                                    pct_start=config.pct_start, cycle_momentum=False,
+                                                    anneal_strategy="linear")
+    step, epoch = 0, 0
+    if resume:
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        step, epoch = int(state["step"]), int(state["epoch"])
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    logger = _Logger(out, main)
+    meter: dict[str, list[float]] = {}
+    last_metrics: dict[str, float] = {}
+    t0 = time.perf_counter()
+    bar = tqdm(total=config.steps, initial=step, desc="train", unit="step", disable=not (progress and main),
+               dynamic_ncols=True)
+
+    def save(name: str) -> None:
+        if not main:
+            return
+        meta = {"step": step, "epoch": epoch, "metrics": last_metrics}
+        save_checkpoint(out / name, model, train=config.to_dict(), meta=meta)
+
+    def save_state() -> None:
+        if main:
+            save("last")
+            tmp = out / "last.state.pt.tmp"
+            torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                        "step": step, "epoch": epoch}, tmp)
+            os.replace(tmp, state_path)
+
+    while step < config.steps:
+        data.epoch = epoch
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        for batch in loader:
+            net.train()
+            if config.freeze_bn:
+                model.freeze_bn()
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16):
+                initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
+            loss, metrics = sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
+                                          config.loss_gamma, config.loss_gamma_adjusted)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, config.clip)
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            for k, v in metrics.items():
+                meter.setdefault(k, []).append(v)
+            bar.update(1)
+            bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics['epe']:.3f}")
+            if step % config.log_every == 0 or step == config.steps:
+                last_metrics = {k: float(np.nanmean(v)) for k, v in meter.items()}
+                logger.log(step, {**{f"train/{k}": v for k, v in last_metrics.items()},
+                                  "lr": scheduler.get_last_lr()[0], "time_s": time.perf_counter() - t0})
+                meter = {}
+            if config.val and step % config.val_every == 0 and main:
+                logger.log(step, validate(model, config, device))
+            if step % config.save_every == 0 or step == config.steps:
+                save_state()
+                if step % config.save_every == 0:
+                    save(f"step_{step}")
+            if step >= config.steps:
+                break
+        epoch += 1
+    bar.close()
+    save("final")
+    logger.close()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.destroy_process_group()
+    return {"steps": step, "rank": rank, "metrics": last_metrics, "seconds": time.perf_counter() - t0,
+            "out": str(out), "final": str(out / "final.safetensors")}
+
+
+def validate(model, config: TrainConfig, device) -> dict[str, float]:
+    """EPE / D1 of the current model on each validation dataset, through the evaluation harness."""
+    from .evaluate import evaluate
+    from .protocols import get_protocol
+
+    results = {}
+    was_training = model.training
+    for spec in config.val:
+        ds = open_training_set(spec, config.dataset_config, config.seed)
+        if not hasattr(ds, "default_protocol"):
+            raise InputError(f"validation needs a registered dataset, got {spec}")
+        protocol = get_protocol(config.val_protocol or ds.default_protocol)
+        result, _ = evaluate(_LiveMethod(model, device), ds, protocol, limit=config.val_limit, progress=False)
+        results[f"val/{spec.split(':')[0]}/epe"] = result["total"]["epe"]
+        results[f"val/{spec.split(':')[0]}/d1"] = result["total"]["d1"]
+    model.train(was_training)
+    return results
