@@ -122,6 +122,11 @@ def _add_generate(sub) -> None:
     p.add_argument("--depth-m", type=float, default=None, help="camera depth below the surface, metres")
     p.add_argument("--turbidity", type=float, default=None, help="multiplier on scattering (1 = as measured)")
     p.add_argument("--lights", choices=["sun", "sun+spot", "spot"], default=None)
+    p.add_argument("--g", type=float, default=None, help="Henyey-Greenstein asymmetry of the water (default 0.9)")
+    p.add_argument("--iop-source", default=None, help="Jerlov IOP source: solonenko2015 (default, all ten types) "
+                                                      "or williamson2022 (IB-5C)")
+    p.add_argument("--iops", default=None, metavar="FILE.json",
+                   help="your own IOPs: JSON with wavelength_nm, a, b (1/m) and optional kd, 400-700 nm")
     p.add_argument("--sweep", action="append", default=[], metavar="PARAM=V1,V2,...",
                    help="vary one parameter over values, geometry and the rest fixed")
     p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba")

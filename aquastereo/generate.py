@@ -52,6 +52,9 @@ class GenerateConfig:
     depth_m: float | None = None
     turbidity: float | None = None
     lights: str | None = None
+    g: float | None = None
+    iop_source: str | None = None
+    iops: dict | None = None
     sweeps: list[str] = field(default_factory=list)
     renderer: str = "mitsuba"
     spp: int = 16
@@ -63,12 +66,18 @@ class GenerateConfig:
     @classmethod
     def from_args(cls, args, argv: list[str] | None = None) -> "GenerateConfig":
         water, prompt = args.water, args.prompt
-        if water is None and prompt is None:
+        iops = _read_iops(args.iops) if args.iops else None
+        if iops is not None:
+            if water is not None or prompt is not None:
+                raise InputError("--iops gives the water itself; drop --water/--prompt")
+            water = "custom"
+        elif water is None and prompt is None:
             prompt = "random"
         cfg = cls(
             out=args.out, source=args.source, num=DEFAULT_NUM if args.num is None else args.num,
             seed=args.seed, scale=1.0 if args.scale is None else args.scale, water=water, prompt=prompt,
-            depth_m=args.depth_m, turbidity=args.turbidity, lights=args.lights, sweeps=list(args.sweep),
+            depth_m=args.depth_m, turbidity=args.turbidity, lights=args.lights, g=args.g,
+            iop_source=args.iop_source, iops=iops, sweeps=list(args.sweep),
             renderer=args.renderer, spp=DEFAULT_SPP[args.renderer] if args.spp is None else args.spp,
             denoise=not args.no_denoise, exposure=args.exposure, workers=args.workers,
             command=list(argv or []),
@@ -108,12 +117,19 @@ class GenerateConfig:
             changes["turbidity"] = self.turbidity
         if self.lights is not None:
             changes["lights"] = self.lights
+        if self.g is not None:
+            changes["g"] = self.g
+        if self.iop_source is not None:
+            changes["iop_source"] = self.iop_source
+        if self.iops is not None:
+            changes["custom_iops"] = self.iops
         return WaterCondition().replace(**changes) if changes else WaterCondition()
 
     def explicit(self) -> dict[str, Any]:
         """The condition fields fixed by flags, which override what a prompt samples."""
         base = self.base_condition()
-        names = {"water": "water_type", "depth_m": "depth_m", "turbidity": "turbidity", "lights": "lights"}
+        names = {"water": "water_type", "depth_m": "depth_m", "turbidity": "turbidity", "lights": "lights",
+                 "g": "g", "iop_source": "iop_source", "iops": "custom_iops"}
         return {field_: getattr(base, field_) for flag, field_ in names.items() if getattr(self, flag) is not None}
 
     def sweep_grid(self) -> list[tuple[tuple[str, Any], ...]]:
@@ -130,6 +146,20 @@ class GenerateConfig:
         for key in ("out", "num", "workers", "command"):
             d.pop(key)
         return d
+
+
+def _read_iops(path: str) -> dict:
+    """A user's IOP spectra: JSON {"wavelength_nm": [...], "a": [...], "b": [...], "kd"?: [...]}."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"--iops file not found: {p}")
+    try:
+        data = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"--iops {p}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"--iops {p}: expected a JSON object with wavelength_nm, a, b")
+    return data
 
 
 @dataclass(frozen=True)

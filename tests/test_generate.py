@@ -106,6 +106,9 @@ BAD = [
     (["--depth-m", "-1"], "depth"),
     (["--source", "folder:/nonexistent/x"], "not found"),
     (["--source", "nonsense"], "unknown source"),
+    (["--iop-source", "nope"], "iop source"),
+    (["--g", "1.5"], "g must"),
+    (["--iops", "/nonexistent.json"], "--iops"),
 ]
 
 
@@ -188,3 +191,14 @@ def test_workers_write_the_same_bytes(tmp_path):
     assert main(["generate", "--out", str(tmp_path / "one"), *args]) == 0
     assert main(["generate", "--out", str(tmp_path / "two"), "--workers", "2", *args]) == 0
     assert sample_bytes(tmp_path / "one") == sample_bytes(tmp_path / "two")
+
+
+def test_user_iops_and_phase_function(tmp_path):
+    iops = tmp_path / "iops.json"
+    # constant spectra integrate to exactly those values in every band
+    iops.write_text(json.dumps({"wavelength_nm": [400, 550, 700], "a": [0.2] * 3, "b": [0.5] * 3}))
+    out = tmp_path / "ds"
+    assert main(["generate", "--out", str(out), "--num", "1", "--iops", str(iops), "--g", "0.8", *FAST]) == 0
+    line = read_manifest(out)[0]
+    assert line["condition"]["water_type"] == "custom" and line["condition"]["g"] == 0.8
+    assert line["optics"]["a"] == pytest.approx([0.2] * 3) and line["optics"]["b"] == pytest.approx([0.5] * 3)
