@@ -71,7 +71,20 @@ def bench_analytic(height: int, width: int, num: int = 4) -> dict:
         for it, p in zip(items, pairs):
             render_sample(cfg, it, p, store.root)
         dt = time.perf_counter() - t
-    return {"pairs_per_s": num / dt, "s_per_pair": dt / num}
+    # The renderer alone, on the same pair (disparity to ranges, right view, revised model).
+    from aquastereo.io import srgb_to_linear
+    from aquastereo.media import resolve_optics
+    from aquastereo.render.analytic import render_pair_analytic
+
+    p = pairs[0]
+    left, right = srgb_to_linear(p.left), srgb_to_linear(p.right)
+    optics = resolve_optics(items[0].condition)
+    render_pair_analytic(left, right, p.disparity, p.calibration, optics)
+    t = time.perf_counter()
+    for _ in range(num):
+        render_pair_analytic(left, right, p.disparity, p.calibration, optics)
+    dr = time.perf_counter() - t
+    return {"pairs_per_s": num / dt, "s_per_pair": dt / num, "render_only_pairs_per_s": num / dr}
 
 
 def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
@@ -157,6 +170,7 @@ def main() -> None:
     p.add_argument("--noise-size", default="96x184")
     p.add_argument("--ref-spp", type=int, default=1024)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--analytic-only", action="store_true", help="only the analytic renderer")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     import torch
@@ -174,7 +188,10 @@ def main() -> None:
     result = {"size": [args.height, args.width], "condition": CONDITION, "cpu_count": os.cpu_count(),
               "load_avg_start": os.getloadavg()[0]}
     result["analytic"] = bench_analytic(args.height, args.width)
-    print(f"  analytic: {result['analytic']['pairs_per_s']:.2f} pairs/s", file=sys.stderr, flush=True)
+    print(f"  analytic: {result['analytic']}", file=sys.stderr, flush=True)
+    if args.analytic_only:
+        print(json.dumps(result["analytic"]))
+        return
     variants = args.variants.split(",")
     result["mitsuba"] = [_sub("mitsuba", v, args) for v in variants]
     result["noise"] = [_sub("noise", v, args) for v in variants[-1:]]
@@ -184,7 +201,9 @@ def main() -> None:
     tag = f"render_speed_{args.height}x{args.width}"
     (RESULTS / f"{tag}.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [f"# Rendering at {args.height} x {args.width} (procedural scene, water {CONDITION})", "",
-             f"analytic: **{result['analytic']['pairs_per_s']:.2f} pairs/s** ({result['analytic']['s_per_pair']:.3f} s/pair)",
+             f"analytic: **{result['analytic']['pairs_per_s']:.2f} pairs/s** written to the store "
+             f"({result['analytic']['s_per_pair']:.3f} s/pair: render, encode PNG/EXR/PFM, LR check, checksums); "
+             f"the renderer alone {result['analytic']['render_only_pairs_per_s']:.2f} pairs/s",
              "", "| variant | spp | s / pair (generate) | bare mi.render s | overhead ratio | Break px |",
              "|---|---|---|---|---|---|"]
     for m in result["mitsuba"]:
