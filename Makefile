@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 DEMO_OUT ?= demo-out
-DEMO_ARGS ?= --num 4 --scale 0.5 --spp 16
+DEMO_ARGS ?= --num 1 --scale 0.5 --spp 16 --water IB --depth-m 5 --sweep water=I,IB,II,1C
 
 .PHONY: install demo test test-all bench clean
 

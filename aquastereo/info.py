@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 
@@ -18,6 +17,6 @@ def collect_info() -> dict[str, Any]:
         out["variant reason"] = v.reason
     except Exception as exc:  # noqa: BLE001 - info must report, not fail
         out["mitsuba variant"] = f"unavailable ({exc})"
-    weights = os.environ.get("AQUASTEREO_WEIGHTS")
-    out["weights dir"] = weights if weights else "not set (AQUASTEREO_WEIGHTS)"
+    out["pretrained weights"] = ("local files named in a model config (backbone_weights, dino_weights, "
+                                 "x3d_weights, weights); nothing is downloaded")
     return out
