@@ -202,3 +202,14 @@ def test_user_iops_and_phase_function(tmp_path):
     line = read_manifest(out)[0]
     assert line["condition"]["water_type"] == "custom" and line["condition"]["g"] == 0.8
     assert line["optics"]["a"] == pytest.approx([0.2] * 3) and line["optics"]["b"] == pytest.approx([0.5] * 3)
+
+
+def test_mitsuba_scalar_renders_are_byte_identical(tmp_path):
+    # scalar_rgb is bit-reproducible; the LLVM variants differ in the last bits from run to run.
+    env = dict(os.environ, PYTHONWARNINGS="ignore", AQUASTEREO_MITSUBA_VARIANT="scalar_rgb")
+    for name in ("a", "b"):
+        r = subprocess.run(CLI + ["generate", "--out", str(tmp_path / name), "--num", "1", "--source",
+                                  "procedural:32x48", "--spp", "2", "--water", "II"], capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr
+    assert read_manifest(tmp_path / "a")[0]["renderer"]["variant"] == "scalar_rgb"
+    assert sample_bytes(tmp_path / "a") == sample_bytes(tmp_path / "b")

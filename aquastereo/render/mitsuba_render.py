@@ -283,7 +283,7 @@ def _bitmap_texture(image: np.ndarray) -> dict[str, Any]:
 
     return {
         "type": "bitmap",
-        "bitmap": mi.Bitmap(np.ascontiguousarray(image, dtype=np.float32)),
+        "data": mi.TensorXf(np.array(image, dtype=np.float32, order="C", copy=True)),
         "raw": True,  # scene-linear already: no sRGB decoding
         "filter_type": "bilinear",
         "wrap_mode": "clamp",
