@@ -149,3 +149,19 @@ def test_cli_evaluate_and_bad_input(tmp_path, capsys):
     rc = main(["evaluate", "--method", str(bad), "--dataset", "middlebury-motorcycle", "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "checkpoint does not load" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_models_wrong_sign_output_is_scored_not_refused():
+    """Validation during training scores whatever the model predicts; only user files are refused."""
+    from aquastereo.stereo.methods import Method, Prediction
+    from aquastereo.stereo.protocols import get_protocol
+
+    class Backwards(Method):
+        name = "backwards"
+
+        def predict(self, sample):
+            return Prediction(-np.nan_to_num(sample.disparity, nan=1.0))
+
+    result, _ = evaluate(Backwards(), open_dataset("middlebury-motorcycle"), get_protocol("paper"), progress=False)
+    assert result["total"]["d1"] == pytest.approx(100.0)
+    assert result["total"]["epe"] > 10

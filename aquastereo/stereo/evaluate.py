@@ -28,7 +28,7 @@ import torch
 
 from .. import __version__
 from ..errors import InputError
-from ..geometry import check_sign, occlusion_mask
+from ..geometry import occlusion_mask
 from .datasets import Dataset, open_dataset
 from .methods import Method, open_method
 from .metrics import ImageStats, counted_mask, fill_background, image_stats, reduce_stats
@@ -74,7 +74,8 @@ def score_sample(pred: np.ndarray, sample, protocol: Protocol) -> tuple[ImageSta
     if pred.shape != gt.shape:
         raise InputError(f"{sample.id}: prediction is {pred.shape[1]}x{pred.shape[0]}, "
                          f"ground truth {gt.shape[1]}x{gt.shape[0]}")
-    check_sign(pred, f"{sample.id}: prediction")
+    # The sign convention of user files is checked where they are read (predictions:DIR);
+    # a model's own output is scored as it is, however wrong (e.g. early in training).
     noc, noc_source = None, None
     if protocol.region == "noc":
         if sample.meta.get("noc") is not None:
