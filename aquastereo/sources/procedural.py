@@ -204,6 +204,7 @@ class ProceduralSource(Source):
             raise InputError(f"procedural size must be at least 16x16, got {height}x{width}")
         self.height, self.width, self.seed = height, width, seed
         self.spec = f"procedural:{height}x{width}"
+        self._last: tuple[int, StereoSample] | None = None  # a sweep asks for one pair several times
 
     @classmethod
     def from_spec(cls, spec: str, seed: int) -> "ProceduralSource":
@@ -220,6 +221,11 @@ class ProceduralSource(Source):
         return Calibration(fx=f, fy=f, cx=(self.width - 1) / 2, cy=(self.height - 1) / 2, baseline=0.12)
 
     def get(self, index: int) -> StereoSample:
+        if self._last is None or self._last[0] != index:
+            self._last = (index, self._cast(index))
+        return self._last[1]
+
+    def _cast(self, index: int) -> StereoSample:
         rng = np.random.default_rng([self.seed, index, 0x5EED])
         scene = ProceduralScene(rng)
         calib = self.calibration()
