@@ -298,7 +298,7 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     write_mask(store_partial / "valid.png", valid)
     meta = {
         "id": item.id,
-        "source": {"spec": config.source, "reference": f"{config.source}#{item.source_index}", "index": item.source_index},
+        "source": {"spec": config.source, "reference": f"{src.source}#{src.id}", "index": item.source_index},
         "seed": [config.seed, item.index],
         "base_index": item.base_index,
         "sweep": {k: v for k, v in item.sweep},

@@ -203,26 +203,21 @@ def right_view_disparity(
     rows, cols = np.nonzero(ok)
     a, b = xr0[rows, cols], xr1[rows, cols]
     da, db = d0[rows, cols], d1[rows, cols]
-    best = np.full(h * w, -np.inf)
-    xsrc = np.full(h * w, np.nan)
-    for k in range(int(np.ceil(max_span)) + 1):
-        u = np.ceil(a) + k  # right pixel centres at integer u inside [a, b]
-        inside = (u <= b) & (u >= 0) & (u <= w - 1)
-        t = (u - a) / (b - a)
-        du = da + t * (db - da)
-        flat = rows * w + u.astype(np.int64)
-        sel = np.flatnonzero(inside)
-        np.maximum.at(best, flat[sel], du[sel])
-    # Second pass: recover the source column of the winning segment at each pixel.
+    # Candidate right pixels of every segment: integer u in [a, b], at most max_span + 1 of them.
+    flats, ds, xs = [], [], []
     for k in range(int(np.ceil(max_span)) + 1):
         u = np.ceil(a) + k
-        inside = (u <= b) & (u >= 0) & (u <= w - 1)
-        t = (u - a) / (b - a)
-        du = da + t * (db - da)
-        flat = rows * w + u.astype(np.int64)
-        sel = np.flatnonzero(inside)
-        win = sel[du[sel] >= best[flat[sel]]]
-        xsrc[flat[win]] = cols[win] + t[win]
+        sel = np.flatnonzero((u <= b) & (u >= 0) & (u <= w - 1))
+        t = (u[sel] - a[sel]) / (b[sel] - a[sel])
+        flats.append(rows[sel] * w + u[sel].astype(np.int64))
+        ds.append(da[sel] + t * (db[sel] - da[sel]))
+        xs.append(cols[sel] + t)
+    flat, du, xl = np.concatenate(flats), np.concatenate(ds), np.concatenate(xs)
+    best = np.full(h * w, -np.inf)
+    np.maximum.at(best, flat, du)  # z-buffer: the nearest surface wins
+    xsrc = np.full(h * w, np.nan)
+    win = du >= best[flat]
+    xsrc[flat[win]] = xl[win]
     d_right = np.where(np.isfinite(best), best, np.nan).reshape(h, w).astype(np.float32)
     return d_right, xsrc.reshape(h, w).astype(np.float32)
 

@@ -25,10 +25,6 @@ class Source(ABC):
     def get(self, index: int) -> StereoSample:
         """The ``index``-th pair (for finite sources, ``index < size``)."""
 
-    def reference(self, index: int) -> str:
-        """A stable reference to the pair, recorded in the manifest."""
-        return f"{self.spec}#{index}"
-
 
 def resize_sample(sample: StereoSample, scale: float) -> StereoSample:
     """Resize a pair by ``scale``: images by area/linear filtering, disparity scaled by ``scale``.

@@ -103,5 +103,3 @@ class FolderSource(Source):
             meta={"ndisp": ndisp} if ndisp else {},
         )
 
-    def reference(self, index: int) -> str:
-        return f"{self.spec}#{self.items[index][0]}"

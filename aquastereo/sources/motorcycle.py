@@ -43,5 +43,3 @@ class MotorcycleSource(Source):
             self._sample = load_motorcycle()
         return self._sample
 
-    def reference(self, index: int) -> str:
-        return "middlebury-motorcycle (scikit-image data.stereo_motorcycle)"

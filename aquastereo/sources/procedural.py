@@ -248,5 +248,3 @@ class ProceduralSource(Source):
                   "ndisp": float(np.ceil(np.nanmax(disparity)))},
         )
 
-    def reference(self, index: int) -> str:
-        return f"{self.spec}#seed={self.seed},index={index}"
