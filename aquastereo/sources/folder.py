@@ -102,4 +102,3 @@ class FolderSource(Source):
             calibration=_read_calibration(calib), id=stem, source=self.spec,
             meta={"ndisp": ndisp} if ndisp else {},
         )
-

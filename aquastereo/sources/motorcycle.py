@@ -42,4 +42,3 @@ class MotorcycleSource(Source):
         if self._sample is None:
             self._sample = load_motorcycle()
         return self._sample
-

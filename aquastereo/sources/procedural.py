@@ -247,4 +247,3 @@ class ProceduralSource(Source):
                   # the search bound a stereo method may use, as Middlebury's ndisp: exact here
                   "ndisp": float(np.ceil(np.nanmax(disparity)))},
         )
-
