@@ -257,20 +257,23 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         from .render.analytic import render_pair_analytic
 
         r = render_pair_analytic(left_lin_clean, right_lin_clean, src.disparity, src.calibration, optics,
-                                 cond.lights, cond.spot_power)
-        left, right, right_valid = r.left, r.right, r.right_valid
+                                 cond.lights, cond.spot_power, depth_m=cond.depth_m,
+                                 sun_zenith_deg=cond.sun_zenith_deg)
+        left, right, right_valid = r.left_linear, r.right_linear, r.right_valid
         timings = {"render_s": time.perf_counter() - t1}
-        settings["model"] = "revised (Akkaynak & Treibitz 2018)"
+        settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
+        settings.update(r.settings)
     else:
         from .geometry import fill_disparity_holes
         from .render.mitsuba_render import render_pair
 
         r = render_pair(left_lin_clean, fill_disparity_holes(src.disparity), src.calibration, optics,
                         lights=cond.lights, sun_zenith_deg=cond.sun_zenith_deg, spot_power=cond.spot_power,
-                        spp=config.spp, seed=render_seed, denoise=config.denoise)
-        left, right, right_valid = r.left, r.right, r.right_valid
+                        spp=config.spp, seed=render_seed, denoise=config.denoise, depth_m=cond.depth_m)
+        left, right, right_valid = r.left_linear, r.right_linear, r.right_valid
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
-        settings.update(variant=r.variant, spp=config.spp, denoise=config.denoise, seed=render_seed)
+        settings.update(r.settings)
+        settings.pop("renderer", None)
     gain = _exposure_gain(config, left)
     left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
     left_s, right_s = linear_to_srgb(left_x), linear_to_srgb(right_x)

@@ -56,6 +56,14 @@ def ray_norm(height: int, width: int, calib: Calibration) -> np.ndarray:
     return np.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
 
 
+def ray_directions(height: int, width: int, calib: Calibration) -> np.ndarray:
+    """Unit view direction of each pixel centre in the camera frame (x right, y down, z forward). H x W x 3."""
+    u = (np.arange(width, dtype=np.float64) - calib.cx) / calib.fx
+    v = (np.arange(height, dtype=np.float64) - calib.cy) / calib.fy
+    d = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.ones((1, 1))), axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
 def depth_to_range(depth: np.ndarray, calib: Calibration) -> np.ndarray:
     """Distance along each pixel's ray from planar depth. H x W -> H x W."""
     depth = np.asarray(depth, dtype=np.float32)
@@ -172,12 +180,13 @@ def lr_consistency(
 
 
 def right_view_disparity(
-    disparity: np.ndarray, max_ratio: float = 1.1, max_span: float = 4.0
+    disparity: np.ndarray, max_ratio: float = 1.1, max_span: float = 4.0, doffs: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """The right view's disparity, by rasterising the left disparity row by row.
 
-    Neighbouring left pixels on one surface (depth ratio below ``max_ratio``,
-    as the mesh's cut test) form a segment that lands at ``x - d`` in the
+    Neighbouring left pixels on one surface (depth ratio below ``max_ratio``:
+    the ratio of ``d + doffs``, which is inverse depth, exactly as the
+    mesh's cut test) form a segment that lands at ``x - d`` in the
     right view; segments are scanned into right pixel centres with linear
     interpolation and a z-buffer (the largest disparity, the nearest surface,
     wins). Segments longer than ``max_span`` right pixels are grazing and cut.
@@ -185,6 +194,7 @@ def right_view_disparity(
 
     Args:
         disparity: H x W left disparity (NaN unknown).
+        doffs: the calibration's principal-point offset (px): ``z = fx b / (d + doffs)``.
 
     Returns:
         ``(d_right, x_left)``: H x W right disparity (NaN where disoccluded) and,
@@ -197,7 +207,8 @@ def right_view_disparity(
     x0 = np.arange(w - 1, dtype=np.float64)[None, :]
     xr0, xr1 = x0 - d0, x0 + 1 - d1
     with np.errstate(invalid="ignore", divide="ignore"):
-        same = np.isfinite(d0) & np.isfinite(d1) & (np.maximum(d0, d1) <= max_ratio * np.minimum(d0, d1))
+        i0, i1 = d0 + doffs, d1 + doffs  # inverse depth, up to fx b
+        same = np.isfinite(d0) & np.isfinite(d1) & (np.maximum(i0, i1) <= max_ratio * np.minimum(i0, i1))
     span = xr1 - xr0
     ok = same & (span > 0) & (span <= max_span)
     rows, cols = np.nonzero(ok)

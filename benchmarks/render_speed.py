@@ -130,7 +130,7 @@ def bench_noise(height: int, width: int, spp: int, ref_spp: int) -> dict:
     info = select_variant()
     s, tex, disp, optics = _scene(height, width)
     kw = dict(lights="sun", seed=0)
-    ref = render_pair(tex, disp, s.calibration, optics, spp=ref_spp, denoise=False, seed=99).left
+    ref = render_pair(tex, disp, s.calibration, optics, spp=ref_spp, denoise=False, seed=99).left_linear
 
     def rel_rmse(img):
         m = np.isfinite(ref).all(axis=2)
@@ -145,8 +145,8 @@ def bench_noise(height: int, width: int, spp: int, ref_spp: int) -> dict:
     eq_spp = max(spp, int(round(spp * t_den / t_raw)))
     eq = render_pair(tex, disp, s.calibration, optics, spp=eq_spp, denoise=False, **kw)
     return {"variant": info.variant, "size": [height, width], "spp": spp, "ref_spp": ref_spp,
-            "rel_rmse_raw": rel_rmse(raw.left), "rel_rmse_denoised": rel_rmse(den.left),
-            "equal_time_spp": eq_spp, "rel_rmse_raw_equal_time": rel_rmse(eq.left),
+            "rel_rmse_raw": rel_rmse(raw.left_linear), "rel_rmse_denoised": rel_rmse(den.left_linear),
+            "equal_time_spp": eq_spp, "rel_rmse_raw_equal_time": rel_rmse(eq.left_linear),
             "seconds_raw": t_raw, "seconds_denoised": t_den}
 
 

@@ -70,9 +70,9 @@ def test_absorbing_water_beer_lambert(variant):
         r = z * ray_norm(h, w, cal).astype(np.float64)
         truth = J * np.exp(-c * r[..., None])
         inner = (slice(1, -1), slice(1, -1))  # border pixels are half covered by the mesh
-        ratio = (out.left[inner] / truth[inner]).reshape(-1, 3).mean(axis=0)
+        ratio = (out.left_linear[inner] / truth[inner]).reshape(-1, 3).mean(axis=0)
         np.testing.assert_allclose(ratio, 1.0, atol=0.02, err_msg=f"range {z} m")
-        centre = (out.left[6:10, 6:10] / truth[6:10, 6:10]).reshape(-1, 3).mean(axis=0)
+        centre = (out.left_linear[6:10, 6:10] / truth[6:10, 6:10]).reshape(-1, 3).mean(axis=0)
         np.testing.assert_allclose(centre, 1.0, atol=0.03, err_msg=f"range {z} m, centre")
         # Range AOV is the distance along the ray.
         np.testing.assert_allclose(out.left_range[inner], r[inner], rtol=0.003)
@@ -87,7 +87,7 @@ def test_texture_and_principal_point_alignment():
     tex = np.stack([0.05 + 0.04 * xs, 0.1 + 0.06 * ys, np.full_like(xs, 0.5)], axis=2)  # ramps: box-filter exact
     d = np.full((h, w), cal.fx * cal.baseline / 2.0, np.float32)
     out = render_pair(tex, d, cal, optics(c=(1e-6, 1e-6, 1e-6)), spp=64, aov_spp=256, denoise=False)
-    np.testing.assert_allclose(out.left[1:-1, 1:-1], tex[1:-1, 1:-1], atol=0.01)
+    np.testing.assert_allclose(out.left_linear[1:-1, 1:-1], tex[1:-1, 1:-1], atol=0.01)
     # Range minimum sits on the principal point's ray: compare the whole map to the analytic range.
     np.testing.assert_allclose(out.left_range[1:-1, 1:-1], 2.0 * ray_norm(h, w, cal)[1:-1, 1:-1], rtol=0.003)
     # The mesh spans pixel centres: border pixels are half covered, exactly.
@@ -170,14 +170,14 @@ def test_sun_backscatter_and_spot_lights_render():
     water = optics(c=(0.4, 0.2, 0.15), albedo=(0.5, 0.7, 0.75), sun=(0.3, 0.6, 0.7))
     clear = optics(c=(0.4, 0.2, 0.15), albedo=(0.0, 0.0, 0.0), sun=(0.3, 0.6, 0.7))
     kw = dict(spp=32, denoise=False)
-    sun = render_pair(tex, d, cal, water, lights="sun", **kw).left.mean((0, 1))
-    absorb = render_pair(tex, d, cal, clear, lights="sun", **kw).left.mean((0, 1))
-    spot = render_pair(tex, d, cal, water, lights="spot", **kw).left.mean((0, 1))
+    sun = render_pair(tex, d, cal, water, lights="sun", **kw).left_linear.mean((0, 1))
+    absorb = render_pair(tex, d, cal, clear, lights="sun", **kw).left_linear.mean((0, 1))
+    spot = render_pair(tex, d, cal, water, lights="spot", **kw).left_linear.mean((0, 1))
     both = render_pair(tex, d, cal, water, lights="sun+spot", **kw)
     assert (sun > absorb * 1.05).all()  # backscatter and forward scatter add light
     assert (spot > 0).all()
-    np.testing.assert_allclose(both.left.mean((0, 1)), sun + spot, rtol=0.1)
-    assert np.isfinite(both.left).all() and np.isfinite(both.right).all()
+    np.testing.assert_allclose(both.left_linear.mean((0, 1)), sun + spot, rtol=0.1)
+    assert np.isfinite(both.left_linear).all() and np.isfinite(both.right_linear).all()
     assert set(both.timings) >= {"scene_build", "render_left", "render_right", "denoise", "total"}
 
 
@@ -187,8 +187,10 @@ def test_build_view_scenes_are_plain_dicts():
     d = np.full((8, 10), 0.5, np.float32)
     mesh = disparity_to_mesh(d, cal)
     scenes = build_view_scenes(mesh, np.full((8, 10, 3), 0.5, np.float32), cal, 8, 10, optics(),
-                               "right", lights="sun+spot", spp=2)
+                               "right", lights="sun+spot", spp=2, veil="volumetric")
     assert set(scenes) == {"surface", "veil", "spot", "aov"}
+    fast = build_view_scenes(mesh, np.full((8, 10, 3), 0.5, np.float32), cal, 8, 10, optics(), "right", lights="sun")
+    assert set(fast) == {"surface", "aov"}  # the veil comes from the light model
     for scene in scenes.values():
         assert isinstance(scene, dict) and scene["type"] == "scene"
         img = np.array(mi.render(mi.load_dict(scene), spp=2))

@@ -26,7 +26,8 @@ def water(c, albedo, g=0.9) -> WaterOptics:
 def _render_pass(name, tex, d, cal, optics, spp):
     mesh = disparity_to_mesh(d, cal)
     h, w = d.shape
-    scenes = build_view_scenes(mesh, tex, cal, h, w, optics, "left", "sun", 30.0, 1.0, spp)
+    scenes = build_view_scenes(mesh, tex, cal, h, w, optics, "left", "sun", 30.0, 1.0, spp,
+                               veil="volumetric" if name == "veil" else "table")
     return np.array(mi.render(mi.load_dict(scenes[name]), spp=spp))[..., :3]
 
 
@@ -76,7 +77,7 @@ def test_motorcycle_pair_at_demo_spp_is_lr_consistent_after_denoise():
     optics = resolve_optics(WaterCondition(water_type="IB", depth_m=5.0))
     r = render_pair(srgb_to_linear(s.left), fill_disparity_holes(s.disparity), s.calibration, optics,
                     lights="sun", spp=16, seed=1, denoise=True)
-    gain = 0.9 / np.percentile(np.nan_to_num(r.left).max(axis=2), 99.5)
+    gain = 0.9 / np.percentile(np.nan_to_num(r.left_linear).max(axis=2), 99.5)
     q = lambda x: np.round(linear_to_srgb(np.nan_to_num(x) * gain) * 255) / 255  # noqa: E731
     # left pixels that the right view sees (coverage and disparity agree there)
     xr = np.round(np.arange(s.width)[None, :] - np.nan_to_num(s.disparity, nan=1e9)).astype(int)
@@ -85,7 +86,7 @@ def test_motorcycle_pair_at_demo_spp_is_lr_consistent_after_denoise():
     seen = np.zeros(xr.shape, bool)
     seen[inside] = r.right_valid[rows[inside], xr[inside]]
     valid = np.isfinite(s.disparity) & ~occlusion_mask(s.disparity) & seen
-    lr = lr_consistency(q(r.left), q(r.right), s.disparity, valid)
+    lr = lr_consistency(q(r.left_linear), q(r.right_linear), s.disparity, valid)
     assert lr.n > 0.6 * s.disparity.size
     assert lr.break_px <= 2.0, lr
     # the rendered pair keeps the source's disparity (doffs honoured by the right camera)

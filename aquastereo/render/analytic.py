@@ -1,17 +1,26 @@
-"""The analytic renderer: the revised underwater image formation model, per pixel, in torch.
+"""The analytic renderer: the revised underwater image formation model, per pixel.
 
 Akkaynak & Treibitz (2018)::
 
-    I = J * exp(-beta_D * r) + B_inf * (1 - exp(-beta_B * r))
+    I = J * T_D(r) + V(v, r)
 
-with r the range along each pixel's ray. It is the fast path and the
-cross-check for the volumetric renderer. Lighting follows the same treatment
-as the Mitsuba scene (see :mod:`aquastereo.render`): the clean linear image is
-the surface radiance under daylight, scaled by the daylight left at the
-camera depth; artificial lights on the rig add ``albedo * spot_power *
-exp(-c r) / r^2`` times a cosine-power beam, their light travelling out and
-back through the water. Backscatter of the artificial lights is not modelled
-here (it needs the volume integral; use the Mitsuba renderer).
+with ``r`` the range along each pixel's ray and ``v`` its direction. The
+direct transmission ``T_D`` and the veil ``V`` come from the shared light
+model (:mod:`aquastereo.media.light`), the same numbers the Mitsuba renderer
+uses: ``T_D`` is the forward-scattering transmission of an extended surface
+(``direct="forward"``, the default; between exp(-a r) and exp(-c r)) or
+Beer-Lambert exp(-c r) (``direct="beam"``); ``V`` is the path radiance of
+the sun's light scattered by the water along that ray, exact single
+scattering plus tabulated multiple scattering, which is the revised model's
+``B_inf (1 - exp(-beta_B r))`` with ``B_inf`` and ``beta_B`` per view
+direction. Lighting follows the Mitsuba scene (see
+:mod:`aquastereo.render.mitsuba_render`): the clean linear image is the
+surface radiance under daylight, scaled by the downwelling light left at the
+camera depth (``sun_at_depth``) whatever the surface's orientation;
+artificial lights on the rig (:data:`aquastereo.media.light.SPOT_OFFSET_M`
+beside the cameras) add their reflected light, with the spots' beam profile, and their light scattered once by the water
+(:func:`aquastereo.media.light.spot_veil`; their multiple scattering is
+left out, so the spots' veil is a lower bound).
 
 The right view is the left view's surface seen from the right camera: its
 range comes from the right-view disparity found by
@@ -26,100 +35,143 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from ..geometry import depth_to_range, disparity_to_depth, fill_disparity_holes, right_view_disparity
+from ..errors import InputError
+from ..geometry import depth_to_range, disparity_to_depth, fill_disparity_holes, ray_directions, right_view_disparity
+from ..media.light import (
+    DIRECT_MODELS, SPREAD_EDGES_DEG, SPREAD_RANGES_M, InWaterLight, blocker_range, light_for, spot_irradiance, spot_veil,
+)
 from ..media.optics import WaterOptics
 from ..sample import Calibration
 
 
-def backscatter(rng: torch.Tensor, beta_b: torch.Tensor, b_inf: torch.Tensor) -> torch.Tensor:
-    """Veiling light ``B_inf * (1 - exp(-beta_B r))``.
+def spot_radiance(albedo: np.ndarray, rng: np.ndarray, dirs: np.ndarray, origin: np.ndarray, baseline: float,
+                  optics: WaterOptics, spot_power: float) -> np.ndarray:
+    """Radiance leaving the surface under the rig's lights, before the camera-side water, H x W x 3.
+
+    Each spot's irradiance (:func:`aquastereo.media.light.spot_irradiance`:
+    ``pi * spot_power * falloff / d^2``, attenuated by ``exp(-c d)`` on its
+    way out) on a Lambertian surface taken to face the camera (incidence
+    cosine ``u . v``), reflected as ``albedo * E / pi``.
+    """
+    r = np.where(np.isfinite(rng), rng, 0.0)
+    points = origin + dirs * r[..., None]
+    e, unit = spot_irradiance(points, baseline, spot_power, np.asarray(optics.c))
+    incidence = np.clip(np.einsum("shwk,hwk->shw", unit, dirs), 0.0, None)[..., None]
+    return albedo * (e * incidence).sum(axis=0) / np.pi
+
+
+#: The forward-scattered light is spread at a resolution whose longer side is at most this (px).
+SPREAD_MAX_SIDE = 192
+
+
+def scattered_light(signal: np.ndarray, rng: np.ndarray, calib: Calibration, light: InWaterLight) -> np.ndarray:
+    """The forward-scattered part of the surfaces' light at the camera, H x W x 3.
+
+    The light a surface sends towards the camera is spread by the water
+    around its line of sight by the light model's point-spread function in
+    angle (:func:`aquastereo.media.light.forward_spread`) for that
+    surface's range: the surface radiance is split into layers by range
+    (linear weights in log range between the tabulated ranges), each layer
+    convolved with its own spread and the layers summed. Light from outside
+    the image is taken as none (the scene ends with the picture, as the
+    lifted mesh does). Computed at reduced resolution (the spread is wide);
+    the unscattered part is not included.
 
     Args:
-        rng: B x 1 x H x W range in metres (inf = open water).
-        beta_b, b_inf: B x 3 per-band coefficients.
-
-    Returns:
-        B x 3 x H x W.
+        signal: H x W x 3 surface radiance (before the camera-side water).
+        rng: H x W range (m; non-finite: no surface).
     """
-    return b_inf[:, :, None, None] * -torch.expm1(-beta_b[:, :, None, None] * rng)
+    from scipy.signal import fftconvolve
 
+    h, w = rng.shape
+    finite = np.isfinite(rng) & (rng > 0)
+    if not finite.any():
+        return np.zeros((h, w, 3))
+    f = max(1, int(np.ceil(max(h, w) / SPREAD_MAX_SIDE)))
+    hs, ws = -(-h // f), -(-w // f)
+    levels = SPREAD_RANGES_M
+    # Each pixel's weight on the two tabulated ranges around its own (log range).
+    r = np.clip(np.where(finite, rng, levels[1]), levels[1], levels[-1])
+    idx = np.clip(np.searchsorted(levels, r, side="right") - 1, 1, len(levels) - 2)
+    t = (np.log(r) - np.log(levels[idx])) / (np.log(levels[idx + 1]) - np.log(levels[idx]))
+    sig = np.where(finite[..., None], signal, 0.0)
 
-def revised_model(
-    radiance: torch.Tensor, rng: torch.Tensor, beta_d: torch.Tensor, beta_b: torch.Tensor, b_inf: torch.Tensor
-) -> torch.Tensor:
-    """Apply the revised model to surface radiance J.
+    def shrink(img: np.ndarray) -> np.ndarray:
+        pad = np.zeros((hs * f, ws * f) + img.shape[2:])
+        pad[:h, :w] = img
+        return pad.reshape(hs, f, ws, f, *img.shape[2:]).mean(axis=(1, 3))
 
-    Args:
-        radiance: B x 3 x H x W scene-linear J.
-        rng: B x 1 x H x W range (metres); inf where the ray meets no surface.
-        beta_d, beta_b, b_inf: B x 3.
-
-    Returns:
-        B x 3 x H x W linear radiance at the camera.
-    """
-    direct = radiance * torch.exp(-beta_d[:, :, None, None] * rng)
-    direct = torch.where(torch.isfinite(rng), direct, torch.zeros_like(direct))
-    return direct + backscatter(rng, beta_b, b_inf)
-
-
-def surface_radiance(
-    albedo: torch.Tensor, rng: torch.Tensor, beam_cos: torch.Tensor, optics: WaterOptics,
-    lights: str, spot_power: float,
-) -> torch.Tensor:
-    """J for each pixel under the chosen lights. Shapes: B x 3 x H x W, B x 1 x H x W twice -> B x 3 x H x W."""
-    out = torch.zeros_like(albedo)
-    if "sun" in lights:
-        out = out + albedo * torch.tensor(optics.sun_at_depth, dtype=albedo.dtype).view(1, 3, 1, 1)
-    if "spot" in lights:
-        c = torch.tensor(optics.c, dtype=albedo.dtype).view(1, 3, 1, 1)
-        r = torch.clamp(rng, min=0.05)
-        # Out through the water (the camera-side leg is beta_D in the model): exp(-c r) / r^2, beam cos^4.
-        out = out + albedo * spot_power * torch.exp(-c * r) / r**2 * beam_cos.clamp(min=0) ** 4
-    return out
+    dy = np.arange(-(hs - 1), hs)[:, None] * (f / calib.fy)
+    dx = np.arange(-(ws - 1), ws)[None, :] * (f / calib.fx)
+    angle = np.degrees(np.arctan(np.hypot(dx, dy)))
+    n_bins = len(SPREAD_EDGES_DEG) - 1
+    bins = np.clip(np.searchsorted(SPREAD_EDGES_DEG, angle, side="right") - 1, 0, n_bins - 1)
+    counts = np.bincount(bins.ravel(), minlength=n_bins)
+    # Bins narrower than a pixel fall on the centre pixel; those past the picture's edge are lost.
+    sub_pixel = (counts == 0) & (SPREAD_EDGES_DEG[1:] <= angle.max())
+    centre = (hs - 1, ws - 1)
+    out = np.zeros((hs, ws, 3))
+    for j in np.unique(np.concatenate([idx[finite], idx[finite] + 1])):
+        weight = np.where(finite & (idx == j), 1.0 - t, 0.0) + np.where(finite & (idx + 1 == j), t, 0.0)
+        layer = shrink(sig * weight[..., None])
+        for k in range(3):
+            per_bin = light.spread[j, :, k]
+            kernel = np.where(counts[bins] > 0, per_bin[bins] / np.maximum(counts[bins], 1), 0.0)
+            kernel[centre] += per_bin[sub_pixel].sum()
+            if kernel.any() and layer[..., k].any():
+                out[..., k] += fftconvolve(layer[..., k], kernel, mode="same")
+    full = np.repeat(np.repeat(out, f, axis=0), f, axis=1)[:h, :w]
+    return np.where(finite[..., None], np.clip(full, 0.0, None), 0.0)
 
 
 @dataclass
 class AnalyticRender:
-    """Linear left/right images (H x W x 3), ranges (H x W, metres) and the right view's coverage."""
+    """Linear images (H x W x 3), ranges (H x W, metres), the right view's coverage, and the parts.
 
-    left: np.ndarray
-    right: np.ndarray
+    ``direct`` and ``veil`` hold each view's direct signal and veil (2 x H x W x 3)
+    so that benchmarks can compare them with the volumetric render's passes.
+    """
+
+    left_linear: np.ndarray
+    right_linear: np.ndarray
     left_range: np.ndarray
     right_range: np.ndarray
     right_valid: np.ndarray
-
-
-def _beam_cos(h: int, w: int, calib: Calibration) -> np.ndarray:
-    u = (np.arange(w) - calib.cx) / calib.fx
-    v = (np.arange(h) - calib.cy) / calib.fy
-    return (1.0 / np.sqrt(1 + u[None, :] ** 2 + v[:, None] ** 2)).astype(np.float32)
+    direct: np.ndarray | None = None
+    veil: np.ndarray | None = None
+    settings: dict | None = None
 
 
 def render_pair_analytic(
     left_linear: np.ndarray, right_linear: np.ndarray, disparity: np.ndarray, calib: Calibration,
-    optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0,
+    optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0, *,
+    depth_m: float = 5.0, sun_zenith_deg: float = 30.0, direct: str = "forward",
+    light: InWaterLight | None = None,
 ) -> AnalyticRender:
-    """Render a pair through the water with the revised model.
+    """Render a pair through the water with the revised model and the shared light model.
 
     Args:
         left_linear, right_linear: H x W x 3 scene-linear clean images.
         disparity: H x W left disparity (NaN holes are filled from the farther side for rendering).
         calib: the pair's calibration.
+        optics: the band optics; ``depth_m`` and ``sun_zenith_deg`` place the camera and the sun.
+        direct: "forward" (the light model's forward-scattering transmission) or "beam" (exp(-c r)).
+        light: the light model (:func:`aquastereo.media.light.light_for`), made when omitted.
     """
+    if direct not in DIRECT_MODELS:
+        raise InputError(f"direct must be one of {', '.join(DIRECT_MODELS)}, got {direct!r}")
     h, w = disparity.shape
     d_fill = fill_disparity_holes(disparity)
     z_left = disparity_to_depth(d_fill, calib)
+    right_calib = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, 0.0)
     r_left = depth_to_range(z_left, calib)
-    d_right, x_src = right_view_disparity(d_fill)
+    d_right, x_src = right_view_disparity(d_fill, doffs=calib.doffs)
     right_valid = np.isfinite(d_right)
     # Disoccluded right pixels: range of the farther neighbouring surface along the row.
     d_right_filled = fill_disparity_holes(d_right) if right_valid.any() else d_fill
     # The right camera's rays: same intrinsics, shifted by doffs in x (Middlebury geometry).
-    z_right = disparity_to_depth(d_right_filled, calib)
-    right_calib = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, 0.0)
-    r_right = depth_to_range(z_right, right_calib)
+    r_right = depth_to_range(disparity_to_depth(d_right_filled, calib), right_calib)
     # Right radiance: the left texture at the source column (bilinear along the row).
     xs = np.where(right_valid, x_src, 0.0)
     x0 = np.clip(np.floor(xs).astype(int), 0, w - 1)
@@ -129,14 +181,29 @@ def render_pair_analytic(
     tex_right = (1 - t) * left_linear[rows, x0] + t * left_linear[rows, x1]
     tex_right = np.where(right_valid[..., None], tex_right, right_linear)
 
-    to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-    albedo = torch.stack([to_t(left_linear).permute(2, 0, 1), to_t(tex_right).permute(2, 0, 1)])
-    rng = torch.stack([to_t(r_left)[None], to_t(r_right)[None]])
-    beam = torch.stack([to_t(_beam_cos(h, w, calib))[None], to_t(_beam_cos(h, w, right_calib))[None]])
-    coeff = lambda v: torch.tensor([v, v], dtype=torch.float32)  # noqa: E731
-    j = surface_radiance(albedo, rng, beam, optics, lights, spot_power)
-    # Veiling light is daylight scattered by the water: none without the sun.
-    b_inf = coeff(optics.b_inf) if "sun" in lights else torch.zeros(2, 3)
-    out = revised_model(j, rng, coeff(optics.beta_d), coeff(optics.beta_b), b_inf)
-    out = out.permute(0, 2, 3, 1).numpy()
-    return AnalyticRender(out[0], out[1], r_left, r_right, right_valid)
+    if light is None and ("sun" in lights or direct == "forward"):
+        light = light_for(optics, depth_m, sun_zenith_deg)
+    outs, directs, veils = [], [], []
+    views = ((left_linear, r_left, calib, np.zeros(3)), (tex_right, r_right, right_calib, np.array([calib.baseline, 0, 0])))
+    for albedo, rng, cal, origin in views:
+        dirs = ray_directions(h, w, cal)
+        albedo = np.asarray(albedo, dtype=np.float64)
+        sig = np.zeros((h, w, 3))
+        if "sun" in lights:
+            sig += albedo * np.asarray(optics.sun_at_depth)[None, None, :]
+        if "spot" in lights:
+            sig += spot_radiance(albedo, rng, dirs, origin, calib.baseline, optics, spot_power)
+        direct_img = sig * np.exp(-np.asarray(optics.c)[None, None, :] * rng[..., None])
+        if direct == "forward":
+            direct_img = direct_img + scattered_light(sig, rng, cal, light)
+        veil_img = light.veil(dirs, rng, blocker_range(rng)) if "sun" in lights else np.zeros((h, w, 3))
+        if "spot" in lights:
+            veil_img = veil_img + spot_veil(dirs, rng, origin, calib.baseline, spot_power, np.asarray(optics.c),
+                                            np.asarray(optics.b), optics.g)
+        directs.append(direct_img)
+        veils.append(veil_img)
+        outs.append((direct_img + veil_img).astype(np.float32))
+    settings = {"direct": direct, "light": light.to_record() if light is not None else None,
+                "spot_backscatter": "single scattering (quadrature)" if "spot" in lights else None}
+    return AnalyticRender(outs[0], outs[1], r_left, r_right, right_valid,
+                          np.stack(directs).astype(np.float32), np.stack(veils).astype(np.float32), settings)

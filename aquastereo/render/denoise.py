@@ -1,4 +1,12 @@
-"""Edge-aware denoising of Monte Carlo renders, guided by the range AOV.
+"""Denoising of Monte Carlo renders: Intel Open Image Denoise, or an edge-aware filter guided by range.
+
+:func:`denoise_pass` is what the renderer calls: Intel Open Image Denoise
+(``pyoidn``, the renderer community's denoiser, with the noise-free surface
+texture as its albedo guide) when it is installed, else the joint bilateral
+:func:`denoise` below. Measured on the surface pass at 16 spp against 1024
+spp (``benchmarks/physics_agreement.py``): both keep the mean within 1 %,
+OIDN lowers the error further. Neither clamps fireflies (a clamp removes
+energy and biases the mean).
 
 A joint bilateral filter (``kornia.filters.joint_bilateral_blur``) whose
 guide is the log of the range AOV, and optionally the noise-free surface
@@ -49,7 +57,7 @@ def denoise(
     sigma_space: float = 2.0,
     sigma_range: float = 0.02,
     sigma_image: float = 0.05,
-    fireflies: bool = True,
+    fireflies: bool = False,
 ) -> np.ndarray:
     """Joint-bilateral denoise of a linear render.
 
@@ -64,7 +72,8 @@ def denoise(
         sigma_range: tolerance on ``log(range)``: 0.02 keeps neighbours within
             about 2 % of the distance.
         sigma_image: tolerance on ``sqrt(texture)``.
-        fireflies: first replace isolated over-bright pixels (:func:`suppress_fireflies`).
+        fireflies: first replace isolated over-bright pixels (:func:`suppress_fireflies`;
+            biased: it removes energy, so it is off unless asked for).
 
     Returns:
         H x W x 3 float32.
@@ -109,3 +118,46 @@ def denoise(
     with np.errstate(invalid="ignore", divide="ignore"):
         result = np.where(w > 1e-6, out[..., :3] / np.maximum(w, 1e-12), img)
     return result.astype(np.float32)
+
+
+DENOISERS = ("auto", "oidn", "bilateral")
+
+
+def oidn_available() -> bool:
+    """Whether Intel Open Image Denoise (``pyoidn``) can be imported."""
+    try:
+        import pyoidn  # noqa: F401
+    except Exception:  # noqa: BLE001 - a broken install counts as absent
+        return False
+    return True
+
+
+def denoise_pass(image: np.ndarray, guide_range: np.ndarray, guide_image: np.ndarray | None,
+                 method: str = "auto") -> tuple[np.ndarray, str]:
+    """Denoise one render pass; returns ``(image, the denoiser used)``.
+
+    ``method``: "oidn" (Intel Open Image Denoise, HDR, with ``guide_image``
+    clipped to [0, 1] as its clean albedo, each channel's mean then put
+    back to the render's), "bilateral" (:func:`denoise`),
+    or "auto" (OIDN when installed). H x W x 3 in and out.
+    """
+    if method not in DENOISERS:
+        raise InputError(f"denoiser must be one of {', '.join(DENOISERS)}, got {method!r}")
+    if method == "auto":
+        method = "oidn" if oidn_available() else "bilateral"
+    if method == "bilateral":
+        return denoise(image, guide_range, guide_image=guide_image), "bilateral"
+    try:
+        import pyoidn
+    except Exception as exc:  # noqa: BLE001
+        raise InputError(f"the OIDN denoiser is not available ({exc}); pip install pyoidn, or use the bilateral one") from None
+    img = np.ascontiguousarray(np.clip(np.nan_to_num(image, nan=0.0, posinf=0.0), 0.0, None), dtype=np.float32)
+    albedo = None
+    if guide_image is not None:
+        albedo = np.ascontiguousarray(np.clip(np.nan_to_num(guide_image, nan=0.0), 0.0, 1.0), dtype=np.float32)
+    out = np.asarray(pyoidn.denoise(img, albedo, hdr=True, clean_aux=albedo is not None), dtype=np.float64)
+    # OIDN is not made to keep energy (it shifts a small image's mean by ~1 %): restore each
+    # channel's mean to the render's own, which is unbiased.
+    mean_in, mean_out = img.mean(axis=(0, 1)), out.mean(axis=(0, 1))
+    out *= np.divide(mean_in, mean_out, out=np.ones(3), where=mean_out > 0)
+    return out.astype(np.float32), "oidn"

@@ -22,10 +22,9 @@ Water
     The cameras sit inside a ``homogeneous`` medium: ``sigma_t`` = the beam
     attenuation ``c`` per band, ``albedo = b / c``, Henyey-Greenstein phase
     with the condition's ``g``. A large horizontal ``rectangle`` with a
-    ``null`` BSDF is the water surface, ``interior`` = the water (its normal
-    points up, -y), placed 0.1 m above the highest of the camera and the
-    mesh; the water is unbounded sideways and below. The camera looks
-    horizontally.
+    ``null`` BSDF is the sea surface, ``interior`` = the water (its normal
+    points up, -y), ``depth_m`` above the cameras; the water is unbounded
+    sideways and below. The cameras look horizontally.
 
 Lighting (how the clean image's light is treated)
     The clean image's scene-linear values are taken as the surface's radiance
@@ -35,18 +34,25 @@ Lighting (how the clean image's light is treated)
     - ``"sun"`` in ``lights``: the surface *emits* ``J = clean * sun_at_depth``
       per band (an ``area`` emitter with a ``bitmap`` texture on the mesh, UVs
       at the left image's pixel centres), and its BSDF is black so the sun is
-      not counted twice. A ``directional`` sun at in-water zenith
-      ``sun_zenith_deg`` (travelling down, +y, tilted towards +z, i.e. from
-      behind the cameras) lights the water column through the surface, so
-      the medium in-scatters (backscatter, forward scatter). The modelled
-      surface sits just above the scene, ``h`` above the cameras, not at the
-      true depth (rendering the whole water column would be slow and noisy),
-      so its irradiance is raised to make up for the water left out:
-      ``E = pi * sun_at_depth * exp(Kd h)``. Kd, the attenuation of *total*
-      downwelling light, is used and not the beam's ``c / cos zenith``: the
-      light reaching depth includes what the water scattered forward, and
-      raising by ``c`` would make the multiply scattered light, and so the
-      veil, grow with ``h``, i.e. with how tall the scene happens to be.
+      not counted twice: the "surface" pass, the direct signal with its
+      forward scattering. The veil (sunlight scattered by the water) comes
+      from the shared light model, :mod:`aquastereo.media.light`, one way or
+      the other (``veil``):
+
+      * ``"table"`` (the default): computed per pixel from the view ray's
+        direction and range (exact single scattering plus the tabulated
+        multiple scattering), noise-free, at no render cost;
+      * ``"volumetric"``: path traced, the witness the table is checked
+        against (``benchmarks/physics_agreement.py``): a ``directional`` sun
+        at in-water zenith ``sun_zenith_deg`` (travelling down, +y, tilted
+        towards +z, i.e. from behind the cameras) enters through the water
+        surface at its true height, ``depth_m`` above the cameras, with the
+        light model's beam irradiance, so that the downwelling irradiance at
+        the camera is ``pi * sun_at_depth``, the light J assumes.
+
+      A scene that rises above the sea surface is refused there; with the
+      table veil it is rendered as if all under water (the height it
+      reaches above the surface is recorded, ``scene_above_surface_m``).
     - ``"spot"`` in ``lights``: two ``spot`` lights on the rig, 0.25 m beside
       each camera, looking forward (cutoff 45 deg), each of intensity
       ``pi * spot_power`` (a white Lambertian surface 1 m in front of one,
@@ -94,10 +100,11 @@ import numpy as np
 import trimesh
 
 from ..errors import InputError
-from ..geometry import ray_norm
+from ..geometry import ray_directions, ray_norm
+from ..media.light import SPOT_BEAM_DEG, SPOT_CUTOFF_DEG, InWaterLight, blocker_range, light_for, spot_positions
 from ..media.optics import WaterOptics
 from ..sample import Calibration
-from .denoise import denoise as denoise_image
+from .denoise import denoise_pass
 from .mesh import disparity_to_mesh, lift_disparity
 from .variant import select_variant
 
@@ -105,14 +112,11 @@ LIGHTS = ("sun", "sun+spot", "spot")
 
 #: Camera near clip (m); Mitsuba's depth AOV counts from it, corrected below.
 NEAR_CLIP = 1e-3
-#: The modelled water surface lies this far above the highest camera or mesh point (m).
-SURFACE_MARGIN = 0.1
+VEILS = ("table", "volumetric")
+#: The sea surface is never put closer to the cameras than this (m).
+MIN_SURFACE_DEPTH_M = 1e-3
 #: Half-size of the water-surface rectangle (m).
 SURFACE_HALF_SIZE = 1.0e3
-#: Spot lights sit this far beside the outer side of each camera (m).
-SPOT_OFFSET = 0.25
-SPOT_CUTOFF_DEG = 45.0
-SPOT_BEAM_DEG = 35.0
 #: Largest diffuse reflectance given to the mesh under spot lights.
 MAX_REFLECTANCE = 0.95
 #: Right-view disparity must agree with the left's within this (px) to be valid.
@@ -124,7 +128,7 @@ class PairRender:
     """A rendered stereo pair and what it was rendered from.
 
     Attributes:
-        left, right: H x W x 3 float32 linear radiance.
+        left_linear, right_linear: H x W x 3 float32 scene-linear radiance.
         left_range, right_range: H x W float32 range along each ray (m), NaN
             where the pixel sees no surface.
         right_valid: H x W bool, right-view pixels that see the mesh where
@@ -142,8 +146,8 @@ class PairRender:
             irradiance, surface height, mesh size ...).
     """
 
-    left: np.ndarray
-    right: np.ndarray
+    left_linear: np.ndarray
+    right_linear: np.ndarray
     left_range: np.ndarray
     right_range: np.ndarray
     right_valid: np.ndarray
@@ -157,10 +161,6 @@ class PairRender:
 
 
 # ----------------------------------------------------------------------------- scene parts
-
-
-#: Denoise of the veil pass: wide window, guided by range alone.
-VEIL_KERNEL, VEIL_SIGMA_SPACE, VEIL_SIGMA_RANGE = 15, 5.0, 0.05
 
 
 def view_calibration(calib: Calibration, view: str) -> Calibration:
@@ -247,30 +247,16 @@ def surface_dict(surface_y: float) -> dict[str, Any]:
     }
 
 
-def sun_direction(sun_zenith_deg: float) -> list[float]:
-    """Travel direction of the sunlight in the camera frame: down (+y), tilted towards +z."""
-    t = math.radians(sun_zenith_deg)
-    return [0.0, math.cos(t), math.sin(t)]
-
-
-def sun_irradiance(optics: WaterOptics, sun_zenith_deg: float, depth_below_surface: float) -> list[float]:
-    """Directional irradiance at the modelled surface: ``pi * sun_at_depth * exp(Kd h)`` (module docstring).
-
-    ``sun_zenith_deg`` is already in Kd (Gordon's 1 / mu_w); kept for the record.
-    """
-    return [math.pi * float(s) * math.exp(float(kd) * depth_below_surface)
-            for s, kd in zip(optics.sun_at_depth, optics.kd)]
-
-
 def spot_dicts(calib: Calibration, spot_power: float) -> dict[str, dict[str, Any]]:
     """Two forward-looking ``spot`` lights beside the cameras."""
     import mitsuba as mi
 
     out = {}
-    for name, x in (("spot_left", -SPOT_OFFSET), ("spot_right", calib.baseline + SPOT_OFFSET)):
+    for name, (x, _, _) in zip(("spot_left", "spot_right"), spot_positions(calib.baseline)):
         out[name] = {
             "type": "spot",
-            "to_world": mi.ScalarTransform4f().look_at(origin=[x, 0.0, 0.0], target=[x, 0.0, 1.0], up=[0.0, -1.0, 0.0]),
+            "to_world": mi.ScalarTransform4f().look_at(origin=[float(x), 0.0, 0.0], target=[float(x), 0.0, 1.0],
+                                                       up=[0.0, -1.0, 0.0]),
             "intensity": {"type": "rgb", "value": [math.pi * float(spot_power)] * 3},
             "cutoff_angle": SPOT_CUTOFF_DEG,
             "beam_width": SPOT_BEAM_DEG,
@@ -315,23 +301,15 @@ def mitsuba_mesh(
     return m
 
 
-#: The modelled surface is at least this many beam attenuation lengths above the cameras
-#: (capped at SURFACE_MAX_M), so the scattered light field there has built up and the
-#: veil does not depend on how tall the scene is.
-SURFACE_OPTICAL_DEPTH, SURFACE_MAX_M = 3.0, 20.0
-
-
-def surface_height(mesh: trimesh.Trimesh, optics: WaterOptics | None = None) -> float:
-    """y of the modelled water surface: above the cameras and every mesh vertex (y down).
-
-    With ``optics``, also at least ``SURFACE_OPTICAL_DEPTH / min(c)`` metres up.
-    """
-    top = min(0.0, float(np.min(mesh.vertices[:, 1]))) if len(mesh.vertices) else 0.0
-    y = top - SURFACE_MARGIN
-    if optics is not None:
-        c_min = min(float(v) for v in optics.c)
-        floor = SURFACE_MAX_M if c_min <= 0 else min(SURFACE_OPTICAL_DEPTH / c_min, SURFACE_MAX_M)
-        y = min(y, -floor)
+def surface_y(mesh: trimesh.Trimesh, depth_m: float) -> float:
+    """y of the sea surface, ``depth_m`` above the cameras (y down); refuses a scene that rises above it."""
+    top = float(np.min(mesh.vertices[:, 1])) if len(mesh.vertices) else 0.0
+    y = -max(float(depth_m), MIN_SURFACE_DEPTH_M)
+    if top < y:
+        raise InputError(
+            f"the scene rises {-top:.2f} m above the cameras but the sea surface is only {depth_m:g} m above "
+            f"them: give a depth of at least {-top + 0.05:.2f} m (--depth-m)"
+        )
     return y
 
 
@@ -350,8 +328,11 @@ def build_view_scenes(
     seed: int = 0,
     max_depth: int = 16,
     aov_spp: int = 16,
+    depth_m: float = 5.0,
+    veil: str = "table",
+    light: InWaterLight | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Plain scene dicts for one view: the radiance passes ``lights`` needs, and ``"aov"``.
+    """Plain scene dicts for one view: the radiance passes ``lights`` and ``veil`` need, and ``"aov"``.
 
     Args:
         mesh: from :func:`disparity_to_mesh` (left camera frame).
@@ -365,17 +346,24 @@ def build_view_scenes(
         spot_power: scale of the spot lights.
         spp: samples per pixel of the radiance passes; ``aov_spp`` of the AOV pass.
         seed: sampler seed (each view and pass derives its own from it).
-        max_depth: volpath's longest path.
+        max_depth: volpath's longest path (-1: unbounded).
+        depth_m: the cameras' depth below the sea surface (m).
+        veil: "table" (no veil pass: the light model gives it) or "volumetric" (path traced).
+        light: the light model (:func:`aquastereo.media.light.light_for`); made from
+            ``optics``, ``depth_m`` and ``sun_zenith_deg`` when omitted.
 
     Returns:
         ``{"surface": dict, "veil": dict, "spot": dict, "aov": dict}`` restricted
-        to the passes needed ("surface" and "veil" for the sun, "spot" for the
-        rig's lights); render each with ``mi.render(mi.load_dict(d))``; the
-        view's radiance is the sum of the radiance passes, the "aov" image
-        holds range (1 channel), coverage (1) and uv (2).
+        to the passes needed ("surface" for the sun, "veil" for the sun with
+        ``veil="volumetric"``, "spot" for the rig's lights); render each with
+        ``mi.render(mi.load_dict(d))``; the view's radiance is the sum of the
+        radiance passes (plus the table veil), the "aov" image holds range
+        (1 channel), coverage (1) and uv (2).
     """
     if lights not in LIGHTS:
         raise InputError(f"lights must be one of {', '.join(LIGHTS)}, got {lights!r}")
+    if veil not in VEILS:
+        raise InputError(f"veil must be one of {', '.join(VEILS)}, got {veil!r}")
     if not 0.0 <= sun_zenith_deg < 90.0:
         raise InputError(f"sun zenith must be in [0, 90) degrees, got {sun_zenith_deg}")
     texture = np.asarray(texture, dtype=np.float32)
@@ -383,40 +371,41 @@ def build_view_scenes(
         raise InputError(f"texture has shape {texture.shape}, expected {(height, width, 3)}")
     select_variant()
     view_index = 0 if view == "left" else 1
-    surface_y = surface_height(mesh, optics)
+    # The sea surface is drawn only where the sun's light is path traced; with the table veil it lives
+    # in the light model alone (and a scene reaching above it is rendered as if under water).
+    sea_y = surface_y(mesh, depth_m) if veil == "volumetric" and "sun" in lights else None
     texture = np.clip(np.nan_to_num(texture, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
 
     def base(pass_index: int) -> dict[str, Any]:
-        return {
+        scene = {
             "type": "scene",
             "integrator": {"type": "volpath", "max_depth": int(max_depth)},
             "water": medium_dict(optics),
             "sensor": sensor_dict(calib, height, width, view, spp, seed * 16 + view_index * 4 + pass_index),
-            "water_surface": surface_dict(surface_y),
         }
+        if sea_y is not None:
+            scene["water_surface"] = surface_dict(sea_y)
+        return scene
 
+    black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
     scenes: dict[str, dict[str, Any]] = {}
     if "sun" in lights:
-        # Two passes, summed: the surface's own (emitted) light through the water,
-        # and the veil, sunlight scattered by the water. They are denoised apart:
-        # the veil varies smoothly with range, so it can be averaged widely.
+        # The surface's own (emitted) light through the water; the veil is apart (table or pass).
         scene = base(0)
         emission = texture * np.asarray(optics.sun_at_depth, dtype=np.float32)[None, None, :]
-        scene["surface_mesh"] = mitsuba_mesh(
-            mesh, "surface_mesh", {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-            {"type": "area", "radiance": _bitmap_texture(emission)},
-        )
+        scene["surface_mesh"] = mitsuba_mesh(mesh, "surface_mesh", black,
+                                             {"type": "area", "radiance": _bitmap_texture(emission)})
         scenes["surface"] = scene
-        scene = base(3)
-        scene["surface_mesh"] = mitsuba_mesh(
-            mesh, "surface_mesh", {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
-        )
-        scene["sun"] = {
-            "type": "directional",
-            "direction": sun_direction(sun_zenith_deg),
-            "irradiance": {"type": "rgb", "value": sun_irradiance(optics, sun_zenith_deg, -surface_y)},
-        }
-        scenes["veil"] = scene
+        if veil == "volumetric":
+            light = light if light is not None else light_for(optics, depth_m, sun_zenith_deg)
+            scene = base(3)
+            scene["surface_mesh"] = mitsuba_mesh(mesh, "surface_mesh", black)
+            scene["sun"] = {
+                "type": "directional",
+                "direction": [float(v) for v in light.sun_direction],
+                "irradiance": {"type": "rgb", "value": [float(v) for v in light.beam_irradiance]},
+            }
+            scenes["veil"] = scene
     if "spot" in lights:
         scene = base(1)
         reflectance = np.clip(texture, 0.0, MAX_REFLECTANCE)
@@ -533,6 +522,17 @@ def right_view_consistency(left_disparity: np.ndarray, right_disparity: np.ndarr
     return out
 
 
+def table_veil(light: InWaterLight, calib: Calibration, view: str, rng: np.ndarray, coverage: np.ndarray) -> np.ndarray:
+    """The light model's veil for one view's pixels, H x W x 3 (mixed pixels: by coverage, open water beyond)."""
+    h, w = rng.shape
+    dirs = ray_directions(h, w, view_calibration(calib, view))
+    far = light.veil(dirs, np.full((h, w), np.inf))
+    r = np.where(np.isfinite(rng), rng, np.inf)
+    near = light.veil(dirs, r, blocker_range(r))
+    cov = np.clip(np.nan_to_num(coverage, nan=0.0), 0.0, 1.0)[..., None]
+    return (cov * near + (1.0 - cov) * far).astype(np.float32)
+
+
 def render_pair(
     left_linear: np.ndarray,
     disparity: np.ndarray,
@@ -548,6 +548,11 @@ def render_pair(
     max_depth: int = 16,
     mesh_ratio: float = 1.1,
     mesh_grazing_deg: float = 85.0,
+    depth_m: float = 5.0,
+    veil: str = "table",
+    light: InWaterLight | None = None,
+    keep_passes: bool = False,
+    denoiser: str = "auto",
 ) -> PairRender:
     """Render the left and right views of the lifted left disparity through the water.
 
@@ -561,10 +566,15 @@ def render_pair(
         spot_power: spot light scale.
         spp: samples per pixel of each radiance pass.
         seed: base seed of the samplers.
-        denoise: apply the range-guided joint bilateral filter.
+        denoise: apply the range- and texture-guided joint bilateral filter to the path-traced passes.
         aov_spp: samples per pixel of the range/coverage pass.
         max_depth: volpath's longest path.
         mesh_ratio, mesh_grazing_deg: the mesh cuts (see :func:`disparity_to_mesh`).
+        depth_m: the cameras' depth below the sea surface (m).
+        veil: "table" (the light model's veil, noise-free) or "volumetric" (path traced).
+        light: the light model; made from ``optics``, ``depth_m``, ``sun_zenith_deg`` when omitted.
+        keep_passes: keep each pass's image per view in ``settings["passes"]`` (benchmarks).
+        denoiser: "auto" (OIDN when installed), "oidn" or "bilateral" (see :mod:`.denoise`).
 
     Returns:
         :class:`PairRender`.
@@ -579,6 +589,8 @@ def render_pair(
         raise InputError(f"left image has shape {left_linear.shape}, expected {(h, w, 3)} (the disparity's size)")
     if lights not in LIGHTS:
         raise InputError(f"lights must be one of {', '.join(LIGHTS)}, got {lights!r}")
+    if veil not in VEILS:
+        raise InputError(f"veil must be one of {', '.join(VEILS)}, got {veil!r}")
     if spp < 1:
         raise InputError(f"spp must be >= 1, got {spp}")
     _check_square_pixels(calib)
@@ -587,20 +599,27 @@ def render_pair(
 
     t0 = time.perf_counter()
     mesh = disparity_to_mesh(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg)
+    if veil == "volumetric" and "sun" in lights:
+        surface_y(mesh, depth_m)  # refuses a scene that rises above the sea surface
+    top = float(-np.min(mesh.vertices[:, 1])) if len(mesh.vertices) else 0.0
     points, valid = lift_disparity(disparity, calib)
     fb = calib.fx * calib.baseline
     with np.errstate(divide="ignore", invalid="ignore"):
         rendered_disp = np.where(valid, fb / points[..., 2] - calib.doffs, np.nan).astype(np.float32)
     timings["mesh"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if "sun" in lights and light is None:
+        light = light_for(optics, depth_m, sun_zenith_deg)
+    timings["light"] = time.perf_counter() - t0
 
-    views: dict[str, dict[str, np.ndarray]] = {}
+    views: dict[str, dict[str, Any]] = {}
     timings["scene_build"] = 0.0
     timings["aov"] = 0.0
     for view in ("left", "right"):
         t0 = time.perf_counter()
         scenes = build_view_scenes(
             mesh, left_linear, calib, h, w, optics, view, lights, sun_zenith_deg, spot_power,
-            spp, seed, max_depth, aov_spp,
+            spp, seed, max_depth, aov_spp, depth_m=depth_m, veil=veil, light=light,
         )
         timings["scene_build"] += time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -625,19 +644,20 @@ def render_pair(
     for view in ("left", "right"):
         total = np.zeros((h, w, 3), dtype=np.float32)
         for name, img in views[view]["passes"].items():
-            if denoise and name == "veil":
-                # Sunlight scattered by the water depends on range, not on texture: average widely.
-                img = denoise_image(img, views[view]["range"], kernel_size=VEIL_KERNEL,
-                                    sigma_space=VEIL_SIGMA_SPACE, sigma_range=VEIL_SIGMA_RANGE)
-            elif denoise:
-                img = denoise_image(img, views[view]["range"], guide_image=textures[view])
+            if denoise:
+                img, denoiser = denoise_pass(img, views[view]["range"], textures[view], denoiser)
+                if keep_passes:
+                    views[view]["passes"][name + "_denoised"] = img
             total += img
+        if "sun" in lights and veil == "table":
+            veil_img = table_veil(light, calib, view, views[view]["range"], views[view]["coverage"])
+            views[view]["passes"]["veil"] = veil_img
+            total += veil_img
         images[view] = total
     left_img, right_img = images["left"], images["right"]
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
-    surface_y = surface_height(mesh, optics)
     settings = {
         "renderer": "mitsuba",
         "variant": info.variant,
@@ -649,17 +669,22 @@ def render_pair(
         "sun_zenith_deg": float(sun_zenith_deg),
         "spot_power": float(spot_power),
         "denoise": bool(denoise),
-        "surface_depth_m": float(-surface_y),
-        "sun_irradiance": sun_irradiance(optics, sun_zenith_deg, -surface_y) if "sun" in lights else None,
+        "denoiser": denoiser if denoise else None,
+        "veil": veil if "sun" in lights else None,
+        "surface_depth_m": float(max(depth_m, MIN_SURFACE_DEPTH_M)),
+        "scene_above_surface_m": float(max(0.0, top - depth_m)),
+        "light": light.to_record() if light is not None else None,
         "mesh_vertices": int(len(mesh.vertices)),
         "mesh_faces": int(len(mesh.faces)),
         "mesh_ratio": float(mesh_ratio),
         "mesh_grazing_deg": float(mesh_grazing_deg),
         "doffs": float(calib.doffs),
     }
+    if keep_passes:
+        settings["passes"] = {view: views[view]["passes"] for view in views}
     return PairRender(
-        left=left_img.astype(np.float32),
-        right=right_img.astype(np.float32),
+        left_linear=left_img.astype(np.float32),
+        right_linear=right_img.astype(np.float32),
         left_range=views["left"]["range"],
         right_range=views["right"]["range"],
         right_valid=right_valid,

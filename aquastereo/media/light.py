@@ -1,0 +1,877 @@
+"""The light under water at the camera, and the veil it makes: one model for both renderers.
+
+Setting. A plane-parallel, horizontally infinite, homogeneous ocean: the sea
+surface lies ``depth_m`` above the camera, the water goes on below, and the
+sun's beam enters through the surface travelling along ``sun_direction``
+(in-water zenith ``sun_zenith_deg``, from behind the cameras). The camera
+frame is the project's (x right, y down, z forward); depth below the surface
+is ``depth_m + y``. Each band has the RGB IOPs of :class:`WaterOptics`
+(``c``, ``albedo = b / c``) and a Henyey-Greenstein phase function of
+asymmetry ``g``. This is the scene the volumetric Mitsuba render draws (its
+water surface is at the true depth), so the two can be compared directly.
+
+What is computed, once per condition (:func:`light_for`, cached):
+
+- **The downwelling irradiance** ``E_d`` at the camera depth, beam plus the
+  diffuse light the water makes of it: a seeded forward photon walk from the
+  surface (HG scattering, survival weights, Russian roulette) counting the
+  weight that crosses the camera's depth going down.
+- **Single scattering, exactly.** The unscattered beam at depth ``d`` has
+  irradiance ``E_perp exp(-c d / mu_s)`` on a plane normal to it; scattered
+  once into a view ray it gives the source ``b p(cos) E_perp exp(-c d / mu_s)``,
+  whose integral along the ray is closed-form.
+- **Multiple scattering, tabulated** (:meth:`InWaterLight.veil_table`, per
+  block of view directions): a seeded backward path tracer from the camera
+  (free flights, HG scattering, next-event estimation of the sun's beam at
+  every vertex after the first) gives the path radiance of every order >= 2
+  along a view ray that ends on a black plane, normal to the ray, at each
+  tabulated range (a surface filling the view there: it blocks the light
+  from beyond it and, when the sun is on its far side, the beam), and in
+  open water. Paths leave through the sea surface into a dark sky.
+- **The veil of a view ray** of direction ``v`` and range ``r``: single plus
+  multiple scattering, interpolated in direction and range. Its limit at
+  ``r -> inf`` is B_inf per view direction, the path radiance at infinity
+  ``(1/c) int beta(psi) L(psi) dOmega`` (Mobley, *Light and Water*;
+  Jaffe 1990), up to the depth variation along the ray.
+- **The direct signal** of a surface at range ``r``: Beer-Lambert
+  ``exp(-c r)`` ("beam"), plus ("forward", the default) the light of the
+  surfaces around the ray that the water scatters into it: a backward
+  photon walk from the camera scores its survival weight, per angle off the
+  ray, where it first reaches a plane at each range (:func:`forward_spread`),
+  a point-spread function the renderers apply to the image. With g = 0.9
+  a surface filling the view keeps a share between ``exp(-a r)`` and
+  ``exp(-c r)``, nearer the former, as volumetric renders show.
+
+Scale. The MC runs with unit horizontal irradiance just below the surface.
+The absolute scale is set by the measured optics: the downwelling
+irradiance at the camera is ``pi * sun_at_depth`` (``sun_at_depth`` from the
+Jerlov Kd spectrum, :mod:`aquastereo.media.resolve`), the irradiance under
+which a white Lambertian target has radiance ``sun_at_depth``, i.e. exactly
+the light the surface radiance ``J = clean * sun_at_depth`` assumes. So the
+sun's irradiance just below the surface is
+``F = pi * sun_at_depth / (E_d(depth) / E_d(0))`` with the ratio from the
+same RTE, and the beam's is ``F / mu_s``. Both renderers use these numbers.
+
+Not modelled: the scene's shadowing of the water column (small: the sun is
+behind the cameras), light reflected by the sea floor, skylight (the sun's
+beam is the only source; its diffuse field is built by the water itself),
+the surface's Fresnel loss (folded into ``sun_at_depth``'s normalisation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from aquastereo.errors import InputError
+from aquastereo.media.condition import WaterCondition
+from aquastereo.media.optics import WaterOptics
+
+#: Photons per band of the downwelling walk and of the forward-spread walk.
+PHOTONS = 1 << 16
+#: Backward paths per tabulated view direction and band of the multiple-scattering veil.
+VEIL_PATHS = 1 << 10
+#: View-direction grid of a veil table: points per axis over the block of
+#: directions asked for (in tan(x/z) and tan(y/z), camera frame).
+VEIL_GRID = (5, 5)
+#: Ranges (m) of a veil table; the table also holds open water (inf).
+VEIL_RANGES_M = np.array([0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 64.0])
+#: Russian roulette: below this share of the starting weight a photon survives with p = 0.1.
+ROULETTE_WEIGHT, ROULETTE_SURVIVAL = 1e-3, 0.1
+MAX_STEPS = 4000
+#: Base seed of the walks; each condition's seed is derived from its optics, so results are reproducible.
+LIGHT_SEED = 0x11647
+DIRECT_MODELS = ("forward", "beam")
+
+
+def sun_direction(sun_zenith_deg: float) -> np.ndarray:
+    """Travel direction of the in-water sun beam in the camera frame: down (+y), tilted forward (+z)."""
+    t = math.radians(sun_zenith_deg)
+    return np.array([0.0, math.cos(t), math.sin(t)])
+
+
+def hg_phase(cos_theta: np.ndarray, g: float) -> np.ndarray:
+    """Henyey-Greenstein phase function, 1/sr; ``cos_theta`` between travel directions before and after."""
+    return (1.0 - g * g) / (4.0 * math.pi * np.power(1.0 + g * g - 2.0 * g * cos_theta, 1.5))
+
+
+def sample_hg_cos(g: float, xi: np.ndarray) -> np.ndarray:
+    """Inverse-CDF sample of the HG scattering cosine from uniforms ``xi``."""
+    if abs(g) < 1e-4:
+        return 1.0 - 2.0 * xi
+    s = (1.0 - g * g) / (1.0 - g + 2.0 * g * xi)
+    return np.clip((1.0 + g * g - s * s) / (2.0 * g), -1.0, 1.0)
+
+
+def _rotate(d: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Directions at angle acos(cos_t) from the unit vectors ``d`` (N x 3), azimuth ``phi`` about them."""
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    # An orthonormal basis (t1, t2) perpendicular to each d (Frisvad / Duff et al. 2017).
+    sign = np.where(d[:, 2] >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + d[:, 2])
+    b = d[:, 0] * d[:, 1] * a
+    t1 = np.stack([1.0 + sign * d[:, 0] ** 2 * a, sign * b, -sign * d[:, 0]], axis=1)
+    t2 = np.stack([b, sign + d[:, 1] ** 2 * a, -d[:, 1]], axis=1)
+    out = (cos_t[:, None] * d + (sin_t * np.cos(phi))[:, None] * t1 + (sin_t * np.sin(phi))[:, None] * t2)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _roulette(w: np.ndarray, w0: float, rng: np.random.Generator) -> np.ndarray:
+    low = w < ROULETTE_WEIGHT * w0
+    if low.any():
+        keep = rng.random(int(low.sum())) < ROULETTE_SURVIVAL
+        w = w.copy()
+        w[np.flatnonzero(low)] = np.where(keep, w[low] / ROULETTE_SURVIVAL, 0.0)
+    return w
+
+
+#: Travel-direction grid of the open-water source table: zenith (0 = straight down) and azimuth
+#: from the sun's (the field is symmetric about the sun's vertical plane), degrees.
+SOURCE_ZENITH_DEG = np.arange(0.0, 180.0 + 1e-9, 7.5)
+SOURCE_AZIMUTH_DEG = np.arange(0.0, 180.0 + 1e-9, 15.0)
+#: Half-height of the depth window where the source is tallied (m, clipped), and its bins.
+WINDOW_M = (0.25, 4.0)
+WINDOW_BINS = 4
+
+
+def _travel_grid() -> np.ndarray:
+    zen = np.radians(SOURCE_ZENITH_DEG)[:, None]
+    azi = np.radians(SOURCE_AZIMUTH_DEG)[None, :]
+    return np.stack(np.broadcast_arrays(np.sin(zen) * np.sin(azi), np.cos(zen), np.sin(zen) * np.cos(azi)), axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class OpenWaterField:
+    """The open-water light field of one band around the camera depth, for unit irradiance at the surface.
+
+    ``source[i, j]``: the source function of scattering orders >= 2,
+    ``J_ms = b int p L_diffuse dw'`` (radiance per metre), for light leaving
+    along travel direction (zenith ``SOURCE_ZENITH_DEG[i]``, azimuth
+    ``SOURCE_AZIMUTH_DEG[j]``) at the camera depth; it falls with depth as
+    ``exp(-k (d - depth_m))``. The single-scattered beam is exact.
+    """
+
+    c: float
+    b: float
+    g: float
+    sun: np.ndarray
+    depth_m: float
+    source: np.ndarray
+    k: float
+
+    def ms(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """J_ms for travel directions (N x 3) at depths (N,), bilinear on the grid."""
+        zen = np.degrees(np.arccos(np.clip(travel[:, 1], -1.0, 1.0)))
+        azi = np.degrees(np.arctan2(np.abs(travel[:, 0]), travel[:, 2]))
+        fz = np.clip(zen / (SOURCE_ZENITH_DEG[1] - SOURCE_ZENITH_DEG[0]), 0, len(SOURCE_ZENITH_DEG) - 1)
+        fa = np.clip(azi / (SOURCE_AZIMUTH_DEG[1] - SOURCE_AZIMUTH_DEG[0]), 0, len(SOURCE_AZIMUTH_DEG) - 1)
+        z0 = np.minimum(np.floor(fz).astype(np.int64), len(SOURCE_ZENITH_DEG) - 2)
+        a0 = np.minimum(np.floor(fa).astype(np.int64), len(SOURCE_AZIMUTH_DEG) - 2)
+        tz, ta = fz - z0, fa - a0
+        t = self.source
+        val = ((1 - tz) * (1 - ta) * t[z0, a0] + (1 - tz) * ta * t[z0, a0 + 1]
+               + tz * (1 - ta) * t[z0 + 1, a0] + tz * ta * t[z0 + 1, a0 + 1])
+        return val * np.exp(-self.k * (depth - self.depth_m))
+
+    def ss(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """The single-scattered beam's source for travel directions at depths, exact."""
+        mu_s = float(self.sun[1])
+        return self.b * hg_phase(travel @ self.sun, self.g) * np.exp(-self.c * depth / mu_s) / mu_s
+
+    def radiance(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Diffuse (scattered) radiance arriving along travel directions at depths, (N,).
+
+        ``L = int_0^s e^{-c s'} J(d - s' w_y) ds'`` back along the ray, up to
+        the sea surface for light travelling down.
+        """
+        wy = travel[:, 1]
+        with np.errstate(divide="ignore"):
+            s_max = np.where(wy > 1e-9, depth / np.maximum(wy, 1e-9), np.inf)
+        mu_s = float(self.sun[1])
+        ms = self.ms(travel, depth) * _path_integral(self.c - self.k * wy, s_max)
+        ss = self.ss(travel, depth) * _path_integral(self.c - self.c * wy / mu_s, s_max)
+        return ms + ss
+
+
+#: Histogram bins of the diffuse radiance (travel zenith, azimuth from the sun's, folded), degrees.
+RADIANCE_ZENITH_EDGES = np.arange(0.0, 180.0 + 1e-9, 7.5)
+RADIANCE_AZIMUTH_EDGES = np.arange(0.0, 180.0 + 1e-9, 15.0)
+
+
+def _bin_index(travel: np.ndarray) -> np.ndarray:
+    zen = np.degrees(np.arccos(np.clip(travel[:, 1], -1.0, 1.0)))
+    azi = np.degrees(np.arctan2(np.abs(travel[:, 0]), travel[:, 2]))
+    nz, na = len(RADIANCE_ZENITH_EDGES) - 1, len(RADIANCE_AZIMUTH_EDGES) - 1
+    i = np.clip(np.searchsorted(RADIANCE_ZENITH_EDGES, zen, side="right") - 1, 0, nz - 1)
+    j = np.clip(np.searchsorted(RADIANCE_AZIMUTH_EDGES, azi, side="right") - 1, 0, na - 1)
+    return i * na + j
+
+
+@lru_cache(maxsize=16)
+def _bin_phase(g: float, sub: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, solid)``: ``P[bin, k] = int_bin p(w' . w_k) dw'`` over each folded radiance bin (both
+    azimuth signs) for every source-grid direction ``w_k``, and each folded bin's solid angle."""
+    ze, ae = np.radians(RADIANCE_ZENITH_EDGES), np.radians(RADIANCE_AZIMUTH_EDGES)
+    nz, na = len(ze) - 1, len(ae) - 1
+    f = (np.arange(sub) + 0.5) / sub
+    mu = np.cos(ze[:-1])[:, None] + (np.cos(ze[1:]) - np.cos(ze[:-1]))[:, None] * f[None, :]   # (nz, sub)
+    phi = ae[:-1][:, None] + np.diff(ae)[:, None] * f[None, :]                                  # (na, sub)
+    sin = np.sqrt(np.maximum(0.0, 1.0 - mu**2))
+    solid = 2.0 * (np.cos(ze[:-1]) - np.cos(ze[1:]))[:, None] * np.diff(ae)[None, :]            # (nz, na), folded
+    grid = _travel_grid().reshape(-1, 3)
+    out = np.zeros((nz * na, len(grid)))
+    for sign in (1.0, -1.0):
+        # Sub-directions of every bin: (nz, sub, na, sub, 3).
+        d = np.stack(np.broadcast_arrays(
+            sign * sin[:, :, None, None] * np.sin(phi)[None, None, :, :],
+            mu[:, :, None, None] + 0 * phi[None, None, :, :],
+            sin[:, :, None, None] * np.cos(phi)[None, None, :, :]), axis=-1)
+        p = hg_phase(d.reshape(-1, 3) @ grid.T, g).reshape(nz, sub, na, sub, len(grid)).mean(axis=(1, 3))
+        out += (p * (solid / 2.0)[:, :, None]).reshape(nz * na, len(grid))
+    return out, solid.reshape(-1)
+
+
+def open_water_field(
+    c: float, albedo: float, g: float, sun_dir: np.ndarray, depth_m: float, photons: int, rng: np.random.Generator,
+) -> tuple[float, float, OpenWaterField]:
+    """``(E_d, diffuse part of E_d, field)`` at ``depth_m``, for unit horizontal irradiance below the surface.
+
+    Forward walk: the beam's first collisions at depth ``mu_s Exp(c)``, then
+    HG scattering with survival weights and Russian roulette; photons that
+    reach the surface going up leave the water. Every crossing of the camera
+    depth going down adds the photon's weight to ``E_d``. Collisions of
+    photons that have already scattered, in a window around the camera
+    depth, are binned by their arrival direction: a collision estimator of
+    the diffuse radiance per direction bin (``L = collision density /
+    (c dOmega)``), whose depth bins give its decay with depth. The source of
+    orders >= 2 follows as ``J_ms(w) = b sum_bins L_bin int_bin p(w' . w) dw'``,
+    the phase function integrated over each bin: no single collision can
+    spike it, as a pointwise phase function at g = 0.9 would.
+    """
+    mu_s = float(sun_dir[1])
+    beam = math.exp(-c * depth_m / mu_s) if c > 0 else 1.0
+    grid = _travel_grid()
+    b = c * albedo
+    if c <= 0 or albedo <= 0:
+        return beam, 0.0, OpenWaterField(c, b, g, sun_dir, depth_m, np.zeros(grid.shape[:2]), 0.0)
+    half = float(np.clip(1.0 / c, *WINDOW_M))
+    lo, hi = max(0.0, depth_m - half), depth_m + half
+    dz = (hi - lo) / WINDOW_BINS
+    n_bins = (len(RADIANCE_ZENITH_EDGES) - 1) * (len(RADIANCE_AZIMUTH_EDGES) - 1)
+    d = rng.exponential(1.0 / c, photons) * mu_s
+    w = np.full(photons, albedo / photons)
+    dirs = _rotate(np.repeat(sun_dir[None, :], photons, axis=0), sample_hg_cos(g, rng.random(photons)),
+                   2 * math.pi * rng.random(photons))
+    down = 0.0
+    hist = np.zeros(WINDOW_BINS * n_bins)
+    bin_lo = lo + dz * np.arange(WINDOW_BINS)
+    for _ in range(MAX_STEPS):
+        if len(d) == 0:
+            break
+        t = rng.exponential(1.0 / c, len(d))
+        d_new = d + dirs[:, 1] * t
+        down += float(w[(d < depth_m) & (d_new >= depth_m)].sum())
+        # Track length in each depth bin (the flight's weight is constant along it).
+        top, bottom = np.minimum(d, d_new), np.maximum(d, d_new)
+        touch = (bottom >= lo) & (top < hi)
+        if touch.any():
+            tt, bb = top[touch], bottom[touch]
+            span = np.maximum(bb - tt, 1e-12)
+            length = t[touch]
+            direction = _bin_index(dirs[touch])
+            for zi in range(WINDOW_BINS):
+                overlap = np.clip(np.minimum(bb, bin_lo[zi] + dz) - np.maximum(tt, bin_lo[zi]), 0.0, None)
+                flat = (bb - tt) < 1e-9  # horizontal flight: all in the bin it lies in
+                share = np.where(flat, ((tt >= bin_lo[zi]) & (tt < bin_lo[zi] + dz)).astype(float), overlap / span)
+                sel = share > 0
+                if sel.any():
+                    hist += np.bincount(zi * n_bins + direction[sel], weights=(w[touch] * length * share)[sel],
+                                        minlength=WINDOW_BINS * n_bins)
+        keep = d_new >= 0.0
+        d, w, dirs = d_new[keep], w[keep], dirs[keep]
+        w = w * albedo
+        dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(d))), 2 * math.pi * rng.random(len(d)))
+        w = _roulette(w, 1.0 / photons, rng)
+        keep = w > 0
+        d, w, dirs = d[keep], w[keep], dirs[keep]
+    phase, solid = _bin_phase(round(float(g), 6))
+    # Track-length estimator: fluence per depth bin and direction = sum of w * length / dz.
+    radiance = hist.reshape(WINDOW_BINS, n_bins) / (dz * solid[None, :])
+    centres = lo + dz * (np.arange(WINDOW_BINS) + 0.5)
+    total = radiance.sum(axis=1)
+    k = 0.0
+    ok = total > 0
+    if ok.sum() >= 3:
+        k = float(np.clip(-np.polyfit(centres[ok] - depth_m, np.log(total[ok]), 1, w=np.sqrt(total[ok]))[0], -c, c))
+    at_camera = (radiance * np.exp(k * (centres - depth_m))[:, None]).mean(axis=0)
+    source = (b * at_camera @ phase).reshape(grid.shape[:2])
+    return beam + down, down, OpenWaterField(c, b, g, sun_dir, depth_m, source, k)
+
+
+def _hits_rectangle(origin: np.ndarray, direction: np.ndarray, z: np.ndarray, half_x: np.ndarray,
+                    y_lo: np.ndarray, y_hi: np.ndarray, max_t: np.ndarray | None = None) -> np.ndarray:
+    """Whether rays (N x 3) meet the rectangle ``|x| <= half_x, y_lo <= y <= y_hi`` of the plane ``z`` (within max_t)."""
+    uz = direction[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (z - origin[:, 2]) / uz
+    ok = (np.abs(uz) > 1e-12) & (t > 0)
+    if max_t is not None:
+        ok &= t <= max_t
+    t = np.where(ok, t, 0.0)
+    x = origin[:, 0] + t * direction[:, 0]
+    y = origin[:, 1] + t * direction[:, 1]
+    return ok & (np.abs(x) <= half_x) & (y >= y_lo) & (y <= y_hi)
+
+
+def multiple_scattering_veil(
+    view_dirs: np.ndarray, ranges: np.ndarray, paths: int, rng: np.random.Generator, field_: OpenWaterField,
+    frustum: tuple[float, float, float],
+) -> np.ndarray:
+    """Path radiance of scattering orders >= 2 along view rays, for unit horizontal irradiance at the surface.
+
+    The scene a ray meets at range ``r`` is taken to be a black rectangle
+    normal to the optical axis at the ray's depth there, as wide as the view
+    (``frustum``: ``|tan x| <= frustum[0]``, ``frustum[1] <= tan y <=
+    frustum[2]``): what a surface lifted from the picture is. Without it the
+    veil is ``int_0^inf e^{-ct} J_ms dt`` with the open-water source. With
+    it, the light reaching a point of the ray from the rectangle's side is
+    not the open water's: the source there is
+    ``J_open - b int_{w' to the rectangle} p (L_open - L) dw'``, and ``L``
+    along those directions is the same problem again, one scattering
+    further. A backward walk estimates this: free flights ``Exp(c)`` along
+    the ray (into the rectangle: the path ends), at each collision the
+    open-water source (the exact single scattering included from the second
+    collision on; the first is the camera ray's own, added in closed form),
+    then a direction drawn from the HG phase function; if it meets the
+    rectangle, the open-water radiance along it is taken off and the walk
+    goes on along it with weight ``albedo``, else it stops. The sun lies
+    behind the cameras, so the rectangle never shadows its beam. Paths draw
+    common random numbers across ranges (smooth in range); a flight through
+    the sea surface ends the path.
+
+    Returns (K, len(ranges) + 1): the veil in front of the scene at each
+    range, and in open water (last column).
+    """
+    view_dirs = np.asarray(view_dirs, dtype=np.float64)
+    n_dirs, n_cols = len(view_dirs), len(ranges) + 1
+    c, albedo = field_.c, (field_.b / field_.c if field_.c > 0 else 0.0)
+    if c <= 0 or albedo <= 0:
+        return np.zeros((n_dirs, n_cols))
+    # Widened by a hair, so that the rays along the block's edges meet their rectangle.
+    tx, ty_lo, ty_hi = frustum[0] + 1e-9, frustum[1] - 1e-9, frustum[2] + 1e-9
+    rr = np.concatenate([np.asarray(ranges, dtype=np.float64), [np.inf]])
+    cfg = np.arange(n_dirs * n_cols)
+    k_of, j_of = cfg // n_cols, cfg % n_cols
+    zs = rr[j_of] * view_dirs[k_of, 2]
+    zs = np.where(np.isfinite(zs), zs, 1e30)
+    which = np.repeat(cfg, paths)
+    pid = (k_of[which] * paths + np.tile(np.arange(paths), len(cfg))).astype(np.int64)
+    pos = np.zeros((len(which), 3))
+    dirs = view_dirs[k_of[which]].copy()
+    w = np.ones(len(which))
+    acc = np.zeros(len(cfg))
+    n_streams = n_dirs * paths
+    step = 0
+    while len(w) and step < MAX_STEPS:
+        draws = rng.random((4, n_streams))[:, pid]
+        z = zs[which]
+        t = -np.log1p(-draws[0]) / c
+        blocked = _hits_rectangle(pos, dirs, z, tx * z, ty_lo * z, ty_hi * z, max_t=t)
+        pos = pos + dirs * t[:, None]
+        depth = field_.depth_m + pos[:, 1]
+        keep = (depth >= 0.0) & ~blocked  # into the scene, or out through the sea surface: dark
+        pos, dirs, w, which, depth, pid = (x[keep] for x in (pos, dirs, w, which, depth, pid))
+        draws = draws[:, keep]
+        z = zs[which]
+        # The source at the collision, for light travelling back along the path; /c for the flight's pdf.
+        j = field_.ms(-dirs, depth) + (field_.ss(-dirs, depth) if step > 0 else 0.0)
+        acc += np.bincount(which, weights=w * j / c, minlength=len(cfg))
+        new_dirs = _rotate(dirs, sample_hg_cos(field_.g, draws[1]), 2 * math.pi * draws[2])
+        towards = _hits_rectangle(pos, new_dirs, z, tx * z, ty_lo * z, ty_hi * z)
+        w = w * albedo
+        lost = field_.radiance(-new_dirs, depth)
+        acc -= np.bincount(which, weights=np.where(towards, w * lost, 0.0), minlength=len(cfg))
+        dirs = new_dirs
+        low = w < ROULETTE_WEIGHT
+        w = np.where(low, np.where(draws[3] < ROULETTE_SURVIVAL, w / ROULETTE_SURVIVAL, 0.0), w)
+        keep = (w > 0) & towards
+        pos, dirs, w, which, pid = (x[keep] for x in (pos, dirs, w, which, pid))
+        step += 1
+    return np.maximum(acc.reshape(n_dirs, n_cols) / paths, 0.0)
+
+
+#: Planes (m) at which the forward-scattering spread of a surface's light is tallied.
+SPREAD_RANGES_M = np.concatenate([[0.0], np.geomspace(0.05, 200.0, 40)])
+#: Angular bins (degrees off the pixel's ray) of that spread.
+SPREAD_EDGES_DEG = np.concatenate([[0.0], np.geomspace(0.05, 90.0, 48)])
+
+
+def forward_spread(
+    c: float, albedo: float, g: float, photons: int, rng: np.random.Generator,
+    ranges: np.ndarray = SPREAD_RANGES_M, edges_deg: np.ndarray = SPREAD_EDGES_DEG,
+) -> tuple[np.ndarray, np.ndarray]:
+    """How a surface's light reaches the camera through scattering water, for a plane at each range.
+
+    A backward photon walk from the camera along its ray (+z): where a photon
+    first crosses the plane ``z = r`` it scores its survival weight in the
+    bin of the angle, seen from the camera, between the ray and the point it
+    crossed at. A surface's radiance seen by the camera is then its
+    unscattered part, ``exp(-c r)`` times the radiance on the ray, plus the
+    radiance around the ray weighted by this spread (a point-spread function
+    in angle; with g = 0.9 most of it lies within a few degrees).
+
+    Returns ``(unscattered (R,), spread (R, n_bins))``: the scattered weight per
+    angular bin (the unscattered share is not in ``spread``).
+    """
+    ranges = np.asarray(ranges, dtype=np.float64)
+    n_bins = len(edges_deg) - 1
+    spread = np.zeros((len(ranges), n_bins))
+    unscattered = np.exp(-c * ranges) if c > 0 else np.ones_like(ranges)
+    if c <= 0 or albedo <= 0:
+        return unscattered, spread
+    pos = np.zeros((photons, 3))
+    dirs = np.tile([0.0, 0.0, 1.0], (photons, 1))
+    w = np.ones(photons)
+    # The first flight is the unscattered beam (scored in closed form): start at the first collision.
+    pos[:, 2] = rng.exponential(1.0 / c, photons)
+    reached = np.searchsorted(ranges, pos[:, 2], side="right")
+    dirs = _rotate(dirs, sample_hg_cos(g, rng.random(photons)), 2 * math.pi * rng.random(photons))
+    w = w * albedo
+    tan_edges = np.tan(np.radians(np.minimum(edges_deg, 89.999)))
+    for _ in range(MAX_STEPS):
+        keep = (w > 0) & (reached < len(ranges))
+        pos, dirs, w, reached = pos[keep], dirs[keep], w[keep], reached[keep]
+        if len(w) == 0:
+            break
+        new_pos = pos + dirs * rng.exponential(1.0 / c, len(w))[:, None]
+        new = np.searchsorted(ranges, new_pos[:, 2], side="right")
+        count = np.maximum(new - reached, 0)
+        if count.any():
+            who = np.repeat(np.arange(len(w)), count)
+            level = reached[who] + (np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count))
+            z0, z1 = pos[who, 2], new_pos[who, 2]
+            f = (ranges[level] - z0) / np.where(z1 > z0, z1 - z0, 1.0)
+            lateral = np.hypot(*(pos[who, :2] + f[:, None] * (new_pos[who, :2] - pos[who, :2])).T)
+            tan_a = lateral / np.maximum(ranges[level], 1e-12)
+            bins = np.clip(np.searchsorted(tan_edges, tan_a, side="right") - 1, 0, n_bins - 1)
+            np.add.at(spread, (level, bins), w[who])
+        reached = np.maximum(reached, new)
+        pos = new_pos
+        w = w * albedo
+        dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(w))), 2 * math.pi * rng.random(len(w)))
+        w = _roulette(w, 1.0, rng)
+    return unscattered, spread / photons
+
+
+@dataclass(frozen=True, eq=False)
+class VeilTable:
+    """Multiple-scattering veil on a grid of view directions and ranges, image units.
+
+    ``values[i, j, k, band]``: direction ``(tan_x[j], tan_y[i])`` (``tan_x`` is
+    ``|x| / z``, the scene being symmetric in x), range ``ranges[k]`` (the last
+    entry inf: open water).
+    """
+
+    tan_x: np.ndarray
+    tan_y: np.ndarray
+    ranges: np.ndarray
+    values: np.ndarray
+
+    def __call__(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """Bilinear in direction, linear in range (in 1/r past the last finite one). (..., 3) -> (..., 3)."""
+        tx = np.abs(dirs[..., 0]) / dirs[..., 2]
+        ty = dirs[..., 1] / dirs[..., 2]
+        fx = _fraction(self.tan_x, tx)
+        fy = _fraction(self.tan_y, ty)
+        x0, y0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+        x0 = np.minimum(x0, max(len(self.tan_x) - 2, 0))
+        y0 = np.minimum(y0, max(len(self.tan_y) - 2, 0))
+        x1, y1 = np.minimum(x0 + 1, len(self.tan_x) - 1), np.minimum(y0 + 1, len(self.tan_y) - 1)
+        tx_, ty_ = (fx - x0)[..., None, None], (fy - y0)[..., None, None]
+        t = self.values
+        per_range = ((1 - ty_) * (1 - tx_) * t[y0, x0] + (1 - ty_) * tx_ * t[y0, x1]
+                     + ty_ * (1 - tx_) * t[y1, x0] + ty_ * tx_ * t[y1, x1])  # (..., R, 3)
+        r = np.asarray(ranges, dtype=np.float64)
+        r = np.where(np.isfinite(r) & (r >= 0), r, np.inf)
+        finite = self.ranges[:-1]
+        # V(0) = 0; linear in r up to the last finite range, then linear in 1/r out to open water.
+        grid = np.concatenate([[0.0], finite])
+        vals = np.concatenate([np.zeros(per_range.shape[:-2] + (1, 3)), per_range], axis=-2)  # (..., n+2, 3)
+        k = np.clip(np.searchsorted(grid, r, side="right"), 1, len(grid))  # upper neighbour index
+        inside = r <= finite[-1]
+        lo_r = grid[k - 1]
+        hi_r = np.where(inside, grid[np.minimum(k, len(grid) - 1)], np.inf)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac_in = (r - lo_r) / np.where(inside, hi_r - lo_r, 1.0)
+            frac_out = 1.0 - finite[-1] / r  # 1/r from 1/r_n (0) to 0 (1)
+        frac = np.clip(np.where(inside, frac_in, frac_out), 0.0, 1.0)[..., None]
+        take = lambda idx: np.take_along_axis(vals, idx[..., None, None].repeat(3, axis=-1), axis=-2)[..., 0, :]  # noqa: E731
+        lo = take(k - 1)
+        hi = take(np.where(inside, np.minimum(k, len(grid) - 1), len(grid)))
+        return lo + frac * (hi - lo)
+
+
+def _fraction(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Fractional index of ``x`` in the ascending ``grid``, clamped to its ends."""
+    if len(grid) == 1:
+        return np.zeros_like(x)
+    return np.interp(x, grid, np.arange(len(grid), dtype=np.float64))
+
+
+@dataclass(frozen=True, eq=False)
+class InWaterLight:
+    """The light field's summary for one condition, per band (R, G, B), in image radiance units.
+
+    Image units: a white Lambertian target under the surface daylight has
+    radiance 1 (so the downwelling irradiance there is pi).
+    """
+
+    depth_m: float
+    sun_zenith_deg: float
+    g: float
+    c: np.ndarray                 # (3,) 1/m
+    b: np.ndarray                 # (3,) 1/m
+    surface_irradiance: np.ndarray  # (3,) F: horizontal irradiance just below the surface
+    ed_at_camera: np.ndarray      # (3,) E_d at the camera = pi * sun_at_depth
+    ed_ratio: np.ndarray          # (3,) E_d(depth) / E_d(0) from the RTE
+    diffuse_share: np.ndarray     # (3,) scattered share of E_d at the camera
+    spread: np.ndarray            # (len(SPREAD_RANGES_M), n_bins, 3) forward-scattering spread (forward_spread)
+    fields: tuple                 # per band OpenWaterField (unit surface irradiance)
+    photons: int
+    paths: int
+    seed: int
+    _tables: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def sun_direction(self) -> np.ndarray:
+        return sun_direction(self.sun_zenith_deg)
+
+    @property
+    def beam_irradiance(self) -> np.ndarray:
+        """Irradiance of the sun's beam just below the surface, on a plane normal to it (3,)."""
+        return self.surface_irradiance / float(self.sun_direction[1])
+
+    @property
+    def albedo(self) -> np.ndarray:
+        return np.divide(self.b, self.c, out=np.zeros(3), where=self.c > 0)
+
+    # -- the veil -------------------------------------------------------------------------------
+
+    def veil_table(self, tan_x_max: float, tan_y_min: float, tan_y_max: float) -> VeilTable:
+        """The multiple-scattering veil over a block of view directions (cached; seeded by the block)."""
+        # The block is also the extent of the scene the table assumes (a surface lifted from the
+        # picture ends with it), so it is kept as given, to a thousandth.
+        q = 1e-3
+        key = (round(max(tan_x_max, 0.0) / q) * q, round(tan_y_min / q) * q, round(tan_y_max / q) * q)
+        if key not in self._tables:
+            nx = VEIL_GRID[0] if key[0] > 0 else 1
+            ny = VEIL_GRID[1] if key[2] > key[1] else 1
+            tan_x = np.linspace(0.0, key[0], nx)
+            tan_y = np.linspace(key[1], key[2], ny)
+            grid = np.stack(np.broadcast_arrays(tan_x[None, :], tan_y[:, None], np.ones((1, 1))), axis=-1)
+            grid = grid / np.linalg.norm(grid, axis=-1, keepdims=True)
+            rng = np.random.default_rng([self.seed, *(int(round(k / q)) + 100_000 for k in key)])
+            values = np.zeros((ny, nx, len(VEIL_RANGES_M) + 1, 3))
+            for band in range(3):
+                ms = multiple_scattering_veil(grid.reshape(-1, 3), VEIL_RANGES_M, self.paths, rng,
+                                              self.fields[band], key)
+                values[..., band] = ms.reshape(ny, nx, -1) * self.surface_irradiance[band]
+            self._tables[key] = VeilTable(tan_x, tan_y, np.concatenate([VEIL_RANGES_M, [np.inf]]), values)
+        return self._tables[key]
+
+    def table_for(self, dirs: np.ndarray) -> VeilTable:
+        """The veil table covering the view directions ``dirs`` (..., 3), all looking forward (z > 0).
+
+        The block of directions is also taken as the extent of the scene
+        (a surface lifted from the picture ends with it): ask with a whole
+        view's rays, not one.
+        """
+        dirs = np.asarray(dirs, dtype=np.float64)
+        if not np.all(dirs[..., 2] > 1e-6):
+            raise InputError("the veil is tabulated for forward-looking cameras (every ray with z > 0)")
+        tx = np.abs(dirs[..., 0]) / dirs[..., 2]
+        ty = dirs[..., 1] / dirs[..., 2]
+        return self.veil_table(float(tx.max()), float(ty.min()), float(ty.max()))
+
+    def single_scattering(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """The sun's beam scattered once into each view ray, exactly, (..., 3).
+
+        A ray that ends on a surface is taken to end on a plane normal to it
+        (as the table's rays do): when the sun lies on that plane's far side
+        the plane shadows the beam along the ray.
+        """
+        dirs = np.asarray(dirs, dtype=np.float64)
+        r = np.asarray(ranges, dtype=np.float64)
+        closed = np.isfinite(r) & (r >= 0)
+        r = np.where(closed, r, np.inf)
+        vy = dirs[..., 1]
+        with np.errstate(divide="ignore"):
+            t_surf = np.where(vy < 0, self.depth_m / np.maximum(-vy, 1e-12), np.inf)
+        c = self.c
+        mu_s = float(self.sun_direction[1])
+        shadowed = (closed & (dirs @ -self.sun_direction > 0.0))[..., None]
+        j_ss = (self.b * self.beam_irradiance * np.exp(-c * self.depth_m / mu_s)) * \
+            hg_phase(dirs @ -self.sun_direction, self.g)[..., None]
+        path = _path_integral(c * (1.0 + vy[..., None] / mu_s), np.minimum(r, t_surf)[..., None])
+        return np.where(shadowed, 0.0, j_ss * path)
+
+    def veil_parts(self, dirs: np.ndarray, ranges: np.ndarray,
+                   blocker_ranges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Single- and multiple-scattering path radiance along view rays, each (..., 3).
+
+        Args:
+            dirs: (..., 3) unit view directions, camera frame, looking forward (z > 0).
+            ranges: (...) range to the surface the ray meets, m (inf or NaN: open water).
+            blocker_ranges: (...) range, along the same ray, of the scene that
+                shades the water around the ray's end (>= ``ranges``; default:
+                the ray's own surface). A near object before a far wall shades
+                less of the water in front of it than a wall at its own range.
+
+        With the table's veil ``V(R)`` in front of a scene at range ``R``, and
+        the shading of the source depending only on the distance to it, the
+        veil of a ray ending at ``r`` before a scene at ``R >= r`` is
+        ``V(R) - exp(-c r) V(R - r)``.
+        """
+        dirs = np.asarray(dirs, dtype=np.float64)
+        ss = self.single_scattering(dirs, ranges)
+        table = self.table_for(dirs)
+        if blocker_ranges is None:
+            return ss, table(dirs, ranges)
+        r = np.asarray(ranges, dtype=np.float64)
+        big = np.maximum(np.asarray(blocker_ranges, dtype=np.float64), np.where(np.isfinite(r), r, np.inf))
+        closed = np.isfinite(r)
+        rest = np.where(closed, big - np.where(closed, r, 0.0), np.inf)
+        rest = np.where(np.isfinite(rest), rest, np.inf)
+        ms = table(dirs, big) - np.where(closed[..., None], np.exp(-self.c * np.where(closed, r, 0.0)[..., None])
+                                         * table(dirs, np.where(closed, rest, 0.0)), 0.0)
+        return ss, np.maximum(ms, 0.0)
+
+    def veil(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None) -> np.ndarray:
+        """Path radiance (the veil) along view rays, (..., 3), image units (see :meth:`veil_parts`)."""
+        ss, ms = self.veil_parts(dirs, ranges, blocker_ranges)
+        return ss + ms
+
+    def b_inf(self, dirs: np.ndarray) -> np.ndarray:
+        """The veil at infinite range per view direction (open water), (..., 3)."""
+        dirs = np.asarray(dirs, dtype=np.float64)
+        return self.veil(dirs, np.full(dirs.shape[:-1], np.inf))
+
+    # -- the direct signal --------------------------------------------------------------------
+
+    def direct_transmission(self, ranges: np.ndarray, model: str = "forward") -> np.ndarray:
+        """Share of a surface's radiance reaching the camera over ``ranges`` (...,) -> (..., 3).
+
+        "beam": exp(-c r). "forward": that plus all the forward-scattered
+        light of a uniform surface filling the view (the spread summed).
+        """
+        r = np.asarray(ranges, dtype=np.float64)
+        beam = np.exp(-self.c * r[..., None])
+        if model == "beam":
+            return beam
+        if model != "forward":
+            raise InputError(f"direct model must be one of {', '.join(DIRECT_MODELS)}, got {model!r}")
+        total = self.spread.sum(axis=1)  # (R, 3)
+        scattered = np.stack([np.interp(r, SPREAD_RANGES_M, total[:, k]) for k in range(3)], axis=-1)
+        return beam + scattered
+
+    def effective_beta_d(self, range_m: float = 1.0) -> np.ndarray:
+        """-ln(T_forward(r)) / r per band (1/m)."""
+        return -np.log(self.direct_transmission(np.array(range_m))) / range_m
+
+    def to_record(self) -> dict[str, Any]:
+        """What a sample records of the light model (JSON-ready)."""
+        horizontal = np.array([0.0, 0.0, 1.0])
+        lst = lambda a: [float(x) for x in np.asarray(a).reshape(-1)]  # noqa: E731
+        return {
+            "model": "plane-parallel RTE: exact single scattering + backward Monte Carlo multiple scattering (media.light)",
+            "surface_depth_m": float(self.depth_m),
+            "sun_zenith_deg": float(self.sun_zenith_deg),
+            "surface_irradiance": lst(self.surface_irradiance),
+            "ed_at_camera": lst(self.ed_at_camera),
+            "ed_ratio_rte": lst(self.ed_ratio),
+            "kd_rte": lst(-np.log(self.ed_ratio) / self.depth_m) if self.depth_m > 0 else None,
+            "diffuse_share": lst(self.diffuse_share),
+            "b_inf_horizontal": lst(self.b_inf(horizontal)),
+            "beta_d_forward_1m": lst(self.effective_beta_d(1.0)),
+            "photons": int(self.photons),
+            "veil_paths": int(self.paths),
+            "seed": int(self.seed),
+        }
+
+
+#: The scene that shades the water around a ray's end is taken at the larger of the ray's own range
+#: and the range map smoothed with a Gaussian of this share of the image width.
+BLOCKER_SIGMA = 0.1
+
+
+def blocker_range(rng: np.ndarray) -> np.ndarray:
+    """Per pixel, the range of the scene that shades the water near the ray's end (H x W, m).
+
+    A near object in front of a far wall shades the water in front of it as
+    the wall does, not as a wall at its own range would; the smoothed range
+    map (non-finite: open water, kept as such) stands for the wall.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    r = np.asarray(rng, dtype=np.float64)
+    finite = np.isfinite(r)
+    if not finite.any():
+        return r
+    sigma = BLOCKER_SIGMA * r.shape[1]
+    num = gaussian_filter(np.where(finite, r, 0.0), sigma, mode="nearest")
+    den = gaussian_filter(finite.astype(float), sigma, mode="nearest")
+    smooth = np.divide(num, den, out=np.full_like(num, np.inf), where=den > 1e-6)
+    return np.where(finite, np.maximum(smooth, r), np.inf)
+
+
+# -- the rig's lights ----------------------------------------------------------------------------
+
+#: The two spot lights sit this far beside the outer side of each camera (m), look along +z, and
+#: have intensity pi * spot_power (W/sr in image units: a white Lambertian surface 1 m in front of
+#: one, facing it, has radiance spot_power in clear water), full out to SPOT_BEAM_DEG off their
+#: axis and falling linearly in angle to nothing at SPOT_CUTOFF_DEG (Mitsuba's ``spot``).
+SPOT_OFFSET_M = 0.25
+SPOT_CUTOFF_DEG = 45.0
+SPOT_BEAM_DEG = 35.0
+#: Points per view ray, and pixel stride of the direction grid, of the spot lights' veil quadrature.
+SPOT_STEPS, SPOT_STRIDE = 48, 8
+
+
+def spot_positions(baseline: float) -> np.ndarray:
+    """The spot lights' positions in the left camera frame, (2, 3), metres."""
+    return np.array([[-SPOT_OFFSET_M, 0.0, 0.0], [baseline + SPOT_OFFSET_M, 0.0, 0.0]])
+
+
+def spot_falloff(cos_axis: np.ndarray) -> np.ndarray:
+    """Share of a spot's intensity at angle acos(cos_axis) off its axis (1 inside the beam, 0 past the cutoff)."""
+    angle = np.degrees(np.arccos(np.clip(cos_axis, -1.0, 1.0)))
+    return np.clip((SPOT_CUTOFF_DEG - angle) / (SPOT_CUTOFF_DEG - SPOT_BEAM_DEG), 0.0, 1.0)
+
+
+def spot_irradiance(points: np.ndarray, baseline: float, spot_power: float, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Irradiance from each spot on a plane normal to its light at ``points`` (..., 3), and the light's
+    travel directions: ``((2, ..., 3) per band, (2, ..., 3) unit vectors)``; attenuated by ``exp(-c d)``."""
+    src = spot_positions(baseline).reshape((2,) + (1,) * (points.ndim - 1) + (3,))
+    vec = points[None] - src
+    dist = np.maximum(np.linalg.norm(vec, axis=-1), 1e-3)
+    unit = vec / dist[..., None]
+    e = math.pi * spot_power * spot_falloff(unit[..., 2]) / dist**2
+    return e[..., None] * np.exp(-np.asarray(c) * dist[..., None]), unit
+
+
+def spot_veil(dirs: np.ndarray, ranges: np.ndarray, origin: np.ndarray, baseline: float, spot_power: float,
+              c: np.ndarray, b: np.ndarray, g: float) -> np.ndarray:
+    """The rig's lights scattered once into view rays from ``origin``, (H, W, 3).
+
+    ``int_0^r e^{-ct} b p(u . -v) E_spot(x(t)) dt`` by quadrature on a
+    geometric grid of points along rays of every ``SPOT_STRIDE``-th pixel,
+    accumulated so that each pixel reads its own range, then interpolated
+    over the image (the integrand varies slowly across pixels). Multiple
+    scattering of the spots' light is left out (a lower bound).
+
+    Args:
+        dirs: H x W x 3 unit view directions; ranges: H x W (inf: open water).
+    """
+    h, w = ranges.shape
+    ys = np.unique(np.concatenate([np.arange(0, h, SPOT_STRIDE), [h - 1]]))
+    xs = np.unique(np.concatenate([np.arange(0, w, SPOT_STRIDE), [w - 1]]))
+    coarse = dirs[np.ix_(ys, xs)]                                          # (hy, wx, 3)
+    c_min = float(max(np.min(c), 1e-3))
+    t_max = float(min(np.nanmax(np.where(np.isfinite(ranges), ranges, 0.0)) + 1.0, 30.0 / c_min, 1e3))
+    t = np.concatenate([[0.0], np.geomspace(1e-2, t_max, SPOT_STEPS)])
+    pts = origin + coarse[:, :, None, :] * t[None, None, :, None]        # (hy, wx, T, 3)
+    e, unit = spot_irradiance(pts, baseline, spot_power, c)               # (2, hy, wx, T, 3), (2, ..., 3)
+    cos = np.einsum("shwtk,hwk->shwt", unit, -coarse)
+    integrand = (b * e * hg_phase(cos, g)[..., None]).sum(axis=0) * np.exp(-np.asarray(c) * t[:, None])
+    cum = np.concatenate([np.zeros(integrand.shape[:2] + (1, 3)),
+                          np.cumsum(0.5 * (integrand[:, :, 1:] + integrand[:, :, :-1]) * np.diff(t)[:, None], axis=2)],
+                         axis=2)                                         # (hy, wx, T, 3)
+    # Each pixel: bilinear between the four coarse rays around it, each read at the pixel's range.
+    r = np.clip(np.where(np.isfinite(ranges), ranges, t_max), 0.0, t_max)
+    k = np.clip(np.searchsorted(t, r, side="right") - 1, 0, len(t) - 2)
+    frac = ((r - t[k]) / (t[k + 1] - t[k]))[..., None]
+    fy = np.interp(np.arange(h), ys, np.arange(len(ys)))
+    fx = np.interp(np.arange(w), xs, np.arange(len(xs)))
+    y0 = np.minimum(np.floor(fy).astype(int), max(len(ys) - 2, 0))
+    x0 = np.minimum(np.floor(fx).astype(int), max(len(xs) - 2, 0))
+    y1, x1 = np.minimum(y0 + 1, len(ys) - 1), np.minimum(x0 + 1, len(xs) - 1)
+    ty, tx = (fy - y0)[:, None, None], (fx - x0)[None, :, None]
+    out = np.zeros((h, w, 3))
+    for yy, xx, wt in ((y0, x0, (1 - ty) * (1 - tx)), (y0, x1, (1 - ty) * tx), (y1, x0, ty * (1 - tx)), (y1, x1, ty * tx)):
+        grid = cum[yy[:, None], xx[None, :]]                            # (h, w, T, 3)
+        lo = np.take_along_axis(grid, k[..., None, None].repeat(3, axis=-1), axis=2)[:, :, 0]
+        hi = np.take_along_axis(grid, (k + 1)[..., None, None].repeat(3, axis=-1), axis=2)[:, :, 0]
+        out += wt * (lo + frac * (hi - lo))
+    return out
+
+
+def _path_integral(k: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """int_0^r exp(-k t) dt, elementwise, stable at k -> 0 and r = inf (k > 0 there)."""
+    k, r = np.broadcast_arrays(np.asarray(k, dtype=np.float64), np.asarray(r, dtype=np.float64))
+    small = np.abs(k) < 1e-9
+    ks = np.where(small, 1.0, k)
+    finite = np.isfinite(r)
+    rf = np.where(finite, r, 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        val = np.where(finite, -np.expm1(-ks * rf) / ks, np.where(ks > 0, 1.0 / ks, np.inf))
+    return np.where(small, np.where(finite, rf, np.inf), val)
+
+
+def _seed_of(*key: Any) -> int:
+    import zlib
+
+    return (LIGHT_SEED * 1_000_003 + zlib.crc32(repr(key).encode())) % 2**63
+
+
+@lru_cache(maxsize=256)
+def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: int, paths: int) -> InWaterLight:
+    c = np.asarray(optics.c, dtype=np.float64)
+    b = np.asarray(optics.b, dtype=np.float64)
+    albedo = np.asarray(optics.albedo, dtype=np.float64)
+    seed = _seed_of(tuple(c.round(12)), tuple(albedo.round(12)), round(optics.g, 12), depth_m, sun_zenith_deg,
+                    photons, paths)
+    rng = np.random.default_rng(seed)
+    sun = sun_direction(sun_zenith_deg)
+    ed = np.zeros(3)
+    ed_diffuse = np.zeros(3)
+    spread = np.zeros((len(SPREAD_RANGES_M), len(SPREAD_EDGES_DEG) - 1, 3))
+    fields = []
+    for band in range(3):
+        ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m, photons, rng)
+        fields.append(field_)
+        spread[:, :, band] = forward_spread(c[band], albedo[band], optics.g, photons, rng)[1]
+    ed_cam = math.pi * np.asarray(optics.sun_at_depth, dtype=np.float64)
+    scale = np.divide(ed_cam, ed, out=np.zeros(3), where=ed > 0)  # F, the irradiance just below the surface
+    return InWaterLight(
+        depth_m=float(depth_m), sun_zenith_deg=float(sun_zenith_deg), g=float(optics.g), c=c, b=b,
+        surface_irradiance=scale, ed_at_camera=ed_cam, ed_ratio=ed,
+        diffuse_share=np.divide(ed_diffuse, ed, out=np.zeros(3), where=ed > 0),
+        spread=spread, photons=photons, paths=paths, seed=seed,
+        fields=tuple(fields),
+    )
+
+
+def light_for(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: int = PHOTONS,
+              paths: int = VEIL_PATHS) -> InWaterLight:
+    """The :class:`InWaterLight` of band optics with the camera ``depth_m`` below the surface (cached, seeded)."""
+    if depth_m < 0:
+        raise InputError(f"depth_m must be >= 0, got {depth_m}")
+    if not 0.0 <= sun_zenith_deg < 90.0:
+        raise InputError(f"sun zenith must be in [0, 90) degrees, got {sun_zenith_deg}")
+    if not -1.0 < optics.g < 1.0:
+        raise InputError(f"g must lie in (-1, 1), got {optics.g}")
+    return _light(optics, float(depth_m), float(sun_zenith_deg), int(photons), int(paths))
+
+
+def in_water_light(cond: WaterCondition, optics: WaterOptics | None = None, photons: int = PHOTONS,
+                   paths: int = VEIL_PATHS) -> InWaterLight:
+    """The :class:`InWaterLight` of a condition (cached; deterministic in the condition)."""
+    if optics is None:
+        from aquastereo.media.resolve import resolve_optics
+
+        optics = resolve_optics(cond)
+    return light_for(optics, cond.depth_m, cond.sun_zenith_deg, photons, paths)

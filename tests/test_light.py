@@ -1,0 +1,203 @@
+"""The shared light model (media.light): closed forms, the field, and the volumetric witness."""
+
+import math
+
+import numpy as np
+import pytest
+
+from aquastereo.errors import InputError
+from aquastereo.geometry import ray_directions
+from aquastereo.media import WaterCondition, resolve_optics
+from aquastereo.media.light import (
+    _path_integral, hg_phase, in_water_light, light_for, open_water_field, sample_hg_cos, sun_direction,
+)
+from aquastereo.media.optics import WaterOptics
+from aquastereo.sample import Calibration
+
+mi = pytest.importorskip("mitsuba")
+
+
+def water(c, albedo, g=0.9, sun=(0.5, 0.5, 0.5)) -> WaterOptics:
+    b = tuple(ci * ai for ci, ai in zip(c, albedo))
+    a = tuple(ci - bi for ci, bi in zip(c, b))
+    return WaterOptics(a=a, b=b, c=c, albedo=albedo, g=g, kd=a, sun_at_depth=sun,
+                       beta_d=c, beta_b=c, b_inf=(0.0, 0.0, 0.0), camera="test")
+
+
+def test_hg_sampling_matches_the_phase_function():
+    rng = np.random.default_rng(0)
+    cos = sample_hg_cos(0.9, rng.random(200_000))
+    assert abs(cos.mean() - 0.9) < 0.003  # the mean cosine of HG is g
+    # 2 pi int p d(cos) over [-1, 1] is 1
+    x = np.linspace(-1, 1, 200_001)
+    assert abs(2 * math.pi * np.trapezoid(hg_phase(x, 0.9), x) - 1.0) < 1e-4
+
+
+def test_without_scattering_the_light_is_the_beam_and_there_is_no_veil():
+    opt = water(c=(0.3, 0.2, 0.1), albedo=(0.0, 0.0, 0.0))
+    light = light_for(opt, 4.0, 30.0)
+    mu = math.cos(math.radians(30.0))
+    np.testing.assert_allclose(light.ed_ratio, np.exp(-np.array(opt.c) * 4.0 / mu), rtol=1e-12)
+    dirs = ray_directions(6, 8, Calibration(10.0, 10.0, 3.5, 2.5, 0.1))
+    assert np.all(light.veil(dirs, np.full((6, 8), 3.0)) == 0)
+    np.testing.assert_allclose(light.direct_transmission(np.array([2.0])), np.exp(-np.array([opt.c]) * 2.0))
+
+
+def test_path_integral_and_single_scattering_closed_form():
+    k = np.array([0.3, 1e-12, 2.0])
+    r = np.array([2.0, 2.0, np.inf])
+    np.testing.assert_allclose(_path_integral(k, r), [(1 - math.exp(-0.6)) / 0.3, 2.0, 0.5], rtol=1e-9)
+    # The single-scattered sun along a tilted ray against brute-force quadrature.
+    opt = water(c=(0.4, 0.4, 0.4), albedo=(0.6, 0.6, 0.6))
+    light = light_for(opt, 5.0, 20.0)
+    v = np.array([0.1, -0.2, 1.0])
+    v /= np.linalg.norm(v)
+    t = np.linspace(0.0, 6.0, 200_001)
+    depth = 5.0 + v[1] * t
+    mu = float(sun_direction(20.0)[1])
+    integrand = np.exp(-0.4 * t) * 0.24 * hg_phase(v @ -sun_direction(20.0), 0.9) \
+        * light.beam_irradiance[0] * np.exp(-0.4 * depth / mu)
+    want = np.trapezoid(integrand, t)
+    assert light.single_scattering(v, np.array(6.0))[0] == pytest.approx(want, rel=1e-6)
+
+
+def test_the_veil_rises_with_range_and_levels_off():
+    light = in_water_light(WaterCondition(water_type="3C", depth_m=5.0))
+    v = np.array([0.0, 0.0, 1.0])
+    veil = np.array([light.veil(v, np.array(r))[1] for r in (0.5, 2.0, 8.0, 32.0)])
+    far = light.b_inf(v)[1]
+    assert np.all(np.diff(veil) > 0), veil
+    assert veil[-1] == pytest.approx(far, rel=0.05)  # 32 m is ~40 attenuation lengths
+    assert veil[0] < 0.5 * far
+
+
+def test_a_wall_hides_part_of_the_veil():
+    """In front of a wall filling the view, the water's forward-scattered light from beyond is gone."""
+    light = in_water_light(WaterCondition(water_type="II", depth_m=5.0))
+    cal = Calibration(fx=30.0, fy=30.0, cx=15.5, cy=11.5, baseline=0.1)
+    dirs = ray_directions(24, 32, cal)
+    c = light.c[1]
+    closed = light.veil_parts(dirs, np.full((24, 32), 3.0))[1][11:13, 15:17, 1].mean()
+    # The open water's multiple-scattering source, integrated over the same 3 m.
+    source = light.fields[1].ms(-dirs[11:13, 15:17].reshape(-1, 3), np.full(4, 5.0)).mean() * light.surface_irradiance[1]
+    open_3m = source * (1 - math.exp(-c * 3.0)) / c
+    assert 0.2 * open_3m < closed < 0.95 * open_3m
+
+
+def test_field_matches_tyler_1958_horizontal_radiance_within_1_5x():
+    """Lake Pend Oreille (Tyler 1958): pi L_h / E_d ~ 0.033 looking away from the sun at 4.24 m, c ~ 0.40 /m.
+
+    Water of that c and of the lake's diffuse attenuation (K ~ 0.128 /m from Tyler's own E_d at
+    4.24 and 10.4 m, so a ~ 0.1 /m), sun 24.4 deg from the vertical in the water.
+    """
+    import warnings
+
+    import jerlov
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t = jerlov.tyler1958_radiance(4.24)
+    tilt = np.radians(t.tilt_deg)
+    per_tilt = 2 * np.trapezoid(t.radiance, np.radians(t.azimuth_deg), axis=1)
+    up = tilt <= math.pi / 2
+    ed = np.trapezoid((per_tilt * np.cos(tilt) * np.sin(tilt))[up], tilt[up])
+    tyler = math.pi * t.radiance[list(t.tilt_deg).index(90.0), -1] / ed
+    assert 0.025 < tyler < 0.04
+    c = t.beam_attenuation
+    opt = water(c=(c, c, c), albedo=(0.75, 0.75, 0.75), g=0.9, sun=(1.0, 1.0, 1.0))
+    light = light_for(opt, 4.24, math.degrees(math.asin(math.sin(math.radians(90 - t.sun_altitude_deg)) / 1.333)))
+    ours = math.pi * light.b_inf(np.array([0.0, 0.0, 1.0]))[1] / light.ed_at_camera[1]
+    assert tyler / 1.5 < ours < tyler * 1.5, (ours, tyler)
+
+
+def test_bad_light_geometry_is_refused():
+    opt = water(c=(0.3, 0.2, 0.1), albedo=(0.5, 0.5, 0.5))
+    with pytest.raises(InputError):
+        light_for(opt, 5.0, 90.0)
+    with pytest.raises(InputError):
+        light_for(opt, -1.0, 30.0)
+    with pytest.raises(InputError):
+        light_for(water(c=(0.3, 0.2, 0.1), albedo=(0.5, 0.5, 0.5), g=1.0), 5.0, 30.0)
+
+
+def test_open_water_field_is_seeded():
+    rng = lambda: np.random.default_rng(7)  # noqa: E731
+    a = open_water_field(0.5, 0.8, 0.9, sun_direction(30.0), 3.0, 2000, rng())
+    b = open_water_field(0.5, 0.8, 0.9, sun_direction(30.0), 3.0, 2000, rng())
+    assert a[0] == b[0] and np.array_equal(a[2].source, b[2].source)
+
+
+# -- the volumetric witness (Mitsuba) --------------------------------------------------------
+
+def _volumetric(tex, d, cal, opt, light, spp, max_depth=-1):
+    from aquastereo.render.mitsuba_render import render_pair
+    from aquastereo.render.variant import select_variant
+
+    select_variant()
+    return render_pair(tex, d, cal, opt, spp=spp, denoise=False, veil="volumetric", depth_m=light.depth_m,
+                       max_depth=max_depth, aov_spp=8, keep_passes=True, light=light, seed=3)
+
+
+def test_single_scattering_equals_mitsuba_with_one_bounce():
+    """Mitsuba's veil with max_depth 2 (one scattering) against the exact single-scatter integral: <= 2 %."""
+    h, w = 12, 16
+    cal = Calibration(fx=20.0, fy=20.0, cx=7.5, cy=5.5, baseline=0.1)
+    d = np.full((h, w), cal.fx * cal.baseline / 3.0, np.float32)
+    opt = water(c=(0.5, 0.4, 0.3), albedo=(0.8, 0.8, 0.8), g=0.9)
+    light = light_for(opt, 5.0, 30.0)
+    m = _volumetric(np.zeros((h, w, 3), np.float32), d, cal, opt, light, 1024, max_depth=2)
+    ss = light.single_scattering(ray_directions(h, w, cal), m.left_range)
+    inner = (slice(2, -2), slice(2, -2))
+    ratio = m.settings["passes"]["left"]["veil"][inner].mean((0, 1)) / ss[inner].mean((0, 1))
+    np.testing.assert_allclose(ratio, 1.0, atol=0.02)
+
+
+def test_light_model_agrees_with_volumetric_mitsuba_on_a_plane():
+    """Jerlov II at 5 m, a textured wall 3 m away: analytic vs raw path-traced Mitsuba.
+
+    Direct part within 5 %, total within 5 %, veil within 12 % (channel means). Measured: direct
+    0.99-1.00, veil 0.89-0.93 (the model's veil is brighter in front of a wall this wide: its
+    shading of the forward-scattered light is an approximation, media.light), total 0.97-0.99.
+    """
+    from aquastereo.render.analytic import render_pair_analytic
+
+    h, w = 24, 32
+    cal = Calibration(fx=30.0, fy=30.0, cx=15.5, cy=11.5, baseline=0.1)
+    d = np.full((h, w), cal.fx * cal.baseline / 3.0, np.float32)
+    tex = np.full((h, w, 3), 0.4, np.float32)
+    tex[::4] = 0.2
+    cond = WaterCondition(water_type="II", depth_m=5.0)
+    opt = resolve_optics(cond)
+    light = in_water_light(cond, opt)
+    m = _volumetric(tex, d, cal, opt, light, 512)
+    a = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=light)
+    inner = (slice(3, -3), slice(3, -3))
+    passes = m.settings["passes"]["left"]
+    md, mv = passes["surface"][inner].mean((0, 1)), passes["veil"][inner].mean((0, 1))
+    ad, av = a.direct[0][inner].mean((0, 1)), a.veil[0][inner].mean((0, 1))
+    np.testing.assert_allclose(md / ad, 1.0, atol=0.05)
+    np.testing.assert_allclose(mv / av, 1.0, atol=0.12)
+    np.testing.assert_allclose((md + mv) / (ad + av), 1.0, atol=0.05)
+
+
+def test_denoisers_keep_the_mean_and_lower_the_error():
+    from aquastereo.render.denoise import denoise_pass, oidn_available
+    from aquastereo.render.mitsuba_render import render_pair
+    from aquastereo.render.variant import select_variant
+    from aquastereo.sources import open_source
+    from aquastereo.io import srgb_to_linear
+    from aquastereo.geometry import fill_disparity_holes
+
+    select_variant()
+    s = open_source("procedural:48x64", 0).get(0)
+    tex, d = srgb_to_linear(s.left), fill_disparity_holes(s.disparity)
+    opt = resolve_optics(WaterCondition(water_type="II", depth_m=5.0))
+    ref = render_pair(tex, d, s.calibration, opt, spp=512, denoise=False, keep_passes=True, seed=11)
+    raw = render_pair(tex, d, s.calibration, opt, spp=16, denoise=False, keep_passes=True, seed=12)
+    truth, noisy = ref.settings["passes"]["left"]["surface"], raw.settings["passes"]["left"]["surface"]
+    rmse = lambda x: float(np.sqrt(np.mean((x - truth) ** 2)))  # noqa: E731
+    for method in ["bilateral"] + (["oidn"] if oidn_available() else []):
+        out, used = denoise_pass(noisy, raw.left_range, tex, method)
+        assert used == method
+        np.testing.assert_allclose(out.mean((0, 1)) / noisy.mean((0, 1)), 1.0, atol=0.01, err_msg=method)
+        assert rmse(out) < 0.7 * rmse(noisy), method
