@@ -132,7 +132,10 @@ def _add_generate(sub) -> None:
     p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba")
     p.add_argument("--spp", type=int, default=None, help="samples per pixel (mitsuba)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
-    p.add_argument("--no-denoise", action="store_true", help="skip the range-guided denoise")
+    p.add_argument("--no-denoise", action="store_true", help="skip the denoise of the path-traced passes")
+    p.add_argument("--veil", choices=["table", "volumetric"], default="table",
+                   help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "
+                        "through the sea surface at --depth-m (the slow witness)")
     p.add_argument("--exposure", default="auto", help="'auto' or a linear gain for the 8-bit images")
     p.set_defaults(func=_run_generate)
 

@@ -59,6 +59,7 @@ class GenerateConfig:
     renderer: str = "mitsuba"
     spp: int = 16
     denoise: bool = True
+    veil: str = "table"
     exposure: str = "auto"
     workers: int = 1
     command: list[str] = field(default_factory=list)
@@ -79,7 +80,8 @@ class GenerateConfig:
             depth_m=args.depth_m, turbidity=args.turbidity, lights=args.lights, g=args.g,
             iop_source=args.iop_source, iops=iops, sweeps=list(args.sweep),
             renderer=args.renderer, spp=DEFAULT_SPP[args.renderer] if args.spp is None else args.spp,
-            denoise=not args.no_denoise, exposure=args.exposure, workers=args.workers,
+            denoise=not args.no_denoise, veil=getattr(args, "veil", "table"), exposure=args.exposure,
+            workers=args.workers,
             command=list(argv or []),
         )
         cfg.validate()
@@ -92,6 +94,10 @@ class GenerateConfig:
             raise InputError(f"--spp must be at least 1, got {self.spp}")
         if self.workers < 1:
             raise InputError(f"--workers must be at least 1, got {self.workers}")
+        if self.veil not in ("table", "volumetric"):
+            raise InputError(f"--veil must be 'table' or 'volumetric', got {self.veil!r}")
+        if self.veil == "volumetric" and self.renderer != "mitsuba":
+            raise InputError("--veil volumetric path-traces the veil: it needs --renderer mitsuba")
         if not (0 < self.scale <= 4):
             raise InputError(f"--scale must be in (0, 4], got {self.scale}")
         if self.exposure != "auto":
@@ -201,7 +207,7 @@ def plan(config: GenerateConfig, source_size: int | None) -> list[PlannedSample]
 
 def package_versions() -> dict[str, str]:
     names = ["aquastereo", "numpy", "torch", "mitsuba", "drjit", "jerlov", "colour-science", "trimesh",
-             "kornia", "OpenEXR", "opencv-python-headless", "scikit-image"]
+             "kornia", "OpenEXR", "opencv-python-headless", "scikit-image", "pyoidn"]
     out = {"python": platform.python_version()}
     for name in names:
         try:
@@ -269,7 +275,8 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
 
         r = render_pair(left_lin_clean, fill_disparity_holes(src.disparity), src.calibration, optics,
                         lights=cond.lights, sun_zenith_deg=cond.sun_zenith_deg, spot_power=cond.spot_power,
-                        spp=config.spp, seed=render_seed, denoise=config.denoise, depth_m=cond.depth_m)
+                        spp=config.spp, seed=render_seed, denoise=config.denoise, depth_m=cond.depth_m,
+                        veil=config.veil)
         left, right, right_valid = r.left_linear, r.right_linear, r.right_valid
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
@@ -339,6 +346,22 @@ def _work(config: GenerateConfig, item: PlannedSample, root: str) -> dict[str, A
     return render_sample(config, item, _worker_source["source"].get(item.source_index), Path(root))
 
 
+def _check_sea_surface(first: StereoSample, items: list["PlannedSample"]) -> None:
+    """A path-traced veil needs the scene under the sea surface: check the first pair before writing anything."""
+    from .render.mesh import lift_disparity
+
+    points, valid = lift_disparity(first.disparity, first.calibration)
+    if not valid.any():
+        return
+    top = float(-np.min(points[..., 1][valid]))
+    shallow = min(it.condition.depth_m for it in items if it.source_index == 0)
+    if top > shallow:
+        raise InputError(
+            f"--veil volumetric: the scene rises {top:.2f} m above the cameras but the sea surface is only "
+            f"{shallow:g} m above them: give --depth-m of at least {top + 0.05:.2f}, or use the table veil"
+        )
+
+
 def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     """Run the main job: plan, render what the store lacks, write the contact sheet."""
     from tqdm import tqdm
@@ -346,9 +369,10 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     from .io.contact_sheet import write_contact_sheet
 
     source = open_source(config.source, config.seed)
-    if source.size is not None:
-        source.get(0)  # fail early on unreadable source files
+    first = source.get(0) if source.size is not None else None  # fail early on unreadable source files
     items = plan(config, source.size)
+    if config.veil == "volumetric" and first is not None:
+        _check_sea_surface(first, items)
     info = {"command": config.command, "config": dataclasses.asdict(config), "packages": package_versions(),
             "num_samples": len(items)}
     store = DatasetStore.open(config.out, config.identity(), info)

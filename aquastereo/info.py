@@ -17,6 +17,10 @@ def collect_info() -> dict[str, Any]:
         out["variant reason"] = v.reason
     except Exception as exc:  # noqa: BLE001 - info must report, not fail
         out["mitsuba variant"] = f"unavailable ({exc})"
+    from .render.denoise import oidn_available
+
+    out["denoiser"] = ("Intel Open Image Denoise (pyoidn)" if oidn_available()
+                       else "joint bilateral (pyoidn not importable: pip install pyoidn)")
     out["pretrained weights"] = ("local files named in a model config (backbone_weights, dino_weights, "
                                  "x3d_weights, weights); nothing is downloaded")
     return out

@@ -6,6 +6,10 @@ Reports, at one image size (default 384 x 736, procedural scenes so the size is 
 - Mitsuba: seconds per pair at each spp, for each variant (one subprocess per variant);
 - pipeline overhead: whole `generate` time per pair over the bare `mi.render` time
   of the same two views (every radiance pass plus the range AOV), target <= 1.15;
+- the pair against two views of a hand-written single-pass scene (same medium,
+  sun and sea surface, a textured rectangle 3 m away, volpath max_depth 16),
+  timed in the same process: the ratio, without and with building the
+  condition's light model (once per condition);
 - noise: relative RMSE against a high-spp reference at equal time, with and
   without the denoise (at a smaller size, since the reference is expensive).
 
@@ -87,6 +91,39 @@ def bench_analytic(height: int, width: int, num: int = 4) -> dict:
     return {"pairs_per_s": num / dt, "s_per_pair": dt / num, "render_only_pairs_per_s": num / dr}
 
 
+def reference_view_seconds(height: int, width: int, spp: int) -> float:
+    """One view of a hand-written single-pass scene: the same medium, sun and sea surface, a textured
+    diffuse rectangle 3 m away, volpath max_depth 16. Seconds of ``mi.render`` (median of 3)."""
+    import math
+
+    import mitsuba as mi
+
+    from aquastereo.render.mitsuba_render import _bitmap_texture, medium_dict, sensor_dict, surface_dict
+
+    s, tex, _, optics = _scene(height, width)
+    t = math.radians(30.0)
+
+    def scene():
+        return {
+            "type": "scene", "integrator": {"type": "volpath", "max_depth": 16}, "water": medium_dict(optics),
+            "sensor": sensor_dict(s.calibration, height, width, "left", spp, 1), "water_surface": surface_dict(-5.0),
+            "sun": {"type": "directional", "direction": [0.0, math.cos(t), math.sin(t)],
+                    "irradiance": {"type": "rgb", "value": [3.0, 3.0, 3.0]}},
+            "wall": {"type": "rectangle",
+                     "to_world": mi.ScalarTransform4f().translate([0, 0, 3.0]) @ mi.ScalarTransform4f().scale([4, 4, 1])
+                     @ mi.ScalarTransform4f().rotate([0, 1, 0], 180),
+                     "bsdf": {"type": "diffuse", "reflectance": _bitmap_texture(tex)}},
+        }
+
+    times = []
+    for _ in range(3):
+        sc = mi.load_dict(scene())
+        t0 = time.perf_counter()
+        np.array(mi.render(sc, spp=spp))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
 def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
     """Run inside a subprocess whose variant is fixed by AQUASTEREO_MITSUBA_VARIANT.
 
@@ -115,8 +152,13 @@ def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
             line = render_sample(cfg, item, pair, store.root)
             whole = time.perf_counter() - t
         bare = line["timings"]["render_mi_render"]
+        light = line["timings"].get("render_light", 0.0)
+        ref = reference_view_seconds(height, width, spp)
         out["spp"][spp] = {"s_per_pair": whole, "bare_render_s": bare, "overhead_ratio": whole / bare,
-                           "stages": line["timings"], "break_px": line["lr_consistency"]["break_px"]}
+                           "stages": line["timings"], "break_px": line["lr_consistency"]["break_px"],
+                           "light_model_s": light, "reference_view_s": ref,
+                           "ratio_to_two_reference_views": (whole - light) / (2 * ref),
+                           "ratio_with_light_model": whole / (2 * ref)}
         print(f"  {info.variant} {spp} spp: {whole:.1f} s/pair (bare mi.render {bare:.1f} s)", file=sys.stderr,
               flush=True)
     return out
@@ -204,15 +246,18 @@ def main() -> None:
              f"analytic: **{result['analytic']['pairs_per_s']:.2f} pairs/s** written to the store "
              f"({result['analytic']['s_per_pair']:.3f} s/pair: render, encode PNG/EXR/PFM, LR check, checksums); "
              f"the renderer alone {result['analytic']['render_only_pairs_per_s']:.2f} pairs/s",
-             "", "| variant | spp | s / pair (generate) | bare mi.render s | overhead ratio | Break px |",
-             "|---|---|---|---|---|---|"]
+             "", "| variant | spp | s / pair (generate) | bare mi.render s | overhead ratio | light model s | "
+             "reference view s | pair / 2 reference views | Break px |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for m in result["mitsuba"]:
         if "error" in m:
-            lines.append(f"| {m['variant']} | - | error: {m['error']} | | | |")
+            lines.append(f"| {m['variant']} | - | error: {m['error']} | | | | | | |")
             continue
         for spp, v in m["spp"].items():
             lines.append(f"| {m['variant']} | {spp} | {v['s_per_pair']:.1f} | {v['bare_render_s']:.1f} | "
-                         f"{v['overhead_ratio']:.3f} | {v['break_px']:.2f} |")
+                         f"{v['overhead_ratio']:.3f} | {v['light_model_s']:.1f} | {v['reference_view_s']:.2f} | "
+                         f"{v['ratio_to_two_reference_views']:.2f} (with the light model: "
+                         f"{v['ratio_with_light_model']:.2f}) | {v['break_px']:.2f} |")
     for n in result["noise"]:
         if "error" in n:
             continue

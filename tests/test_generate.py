@@ -109,6 +109,11 @@ BAD = [
     (["--iop-source", "nope"], "iop source"),
     (["--g", "1.5"], "g must"),
     (["--iops", "/nonexistent.json"], "--iops"),
+    (["--sweep", "sun_zenith_deg=95"], "sun_zenith_deg"),
+    (["--g", "-1"], "g must"),
+    (["--veil", "volumetric"], "--renderer mitsuba"),
+    (["--renderer", "mitsuba", "--veil", "volumetric", "--water", "IB", "--depth-m", "0.2", "--lights", "sun"],
+     "sea surface"),
 ]
 
 

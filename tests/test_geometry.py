@@ -59,6 +59,17 @@ def test_right_view_disparity_hand_case():
     assert np.allclose(dr[0, 10:18], 2.0) and np.allclose(xs[0, 10:18], np.arange(12, 20))
 
 
+def test_right_view_disparity_cuts_on_depth_with_doffs():
+    """Neighbours 2.0 and 2.4 px apart differ by 20 % in d but, with doffs 100, by 0.4 % in depth (d + doffs):
+    one surface (a slanted segment spans the right pixels between them) exactly as the mesh cuts on z."""
+    d = np.full((1, 12), 2.0)
+    d[0, :6] = 2.4  # near on the left: the right view could see a gap behind the step
+    plain, _ = right_view_disparity(d)  # doffs 0: a depth step of 20 %, cut: right pixel 3 is disoccluded
+    with_doffs, _ = right_view_disparity(d, doffs=100.0)  # one slanted surface: pixel 3 lies on it
+    assert np.isnan(plain[0, 3]) and np.isfinite(with_doffs[0, 3])
+    assert 2.0 < with_doffs[0, 3] < 2.4
+
+
 def test_fill_holes_takes_the_farther_side():
     d = np.array([[5.0, np.nan, np.nan, 2.0, np.nan]])
     assert np.array_equal(fill_disparity_holes(d), [[5.0, 2.0, 2.0, 2.0, 2.0]])

@@ -71,8 +71,9 @@ from aquastereo.errors import InputError
 from aquastereo.media.condition import WaterCondition
 from aquastereo.media.optics import WaterOptics
 
-#: Photons per band of the downwelling walk and of the forward-spread walk.
+#: Photons per band of the open-water walk, and of the (cached, unit-attenuation) forward-spread walk.
 PHOTONS = 1 << 16
+SPREAD_PHOTONS = 1 << 14
 #: Backward paths per tabulated view direction and band of the multiple-scattering veil.
 VEIL_PATHS = 1 << 10
 #: View-direction grid of a veil table: points per axis over the block of
@@ -467,6 +468,45 @@ def forward_spread(
     return unscattered, spread / photons
 
 
+#: Optical depths (c r) of the unit-attenuation spread table that every band's spread is read from.
+SPREAD_TAU = np.concatenate([[0.0], np.geomspace(1e-3, 200.0, 72)])
+
+
+@lru_cache(maxsize=512)
+def _unit_spread(albedo: float, g: float, photons: int) -> np.ndarray:
+    """:func:`forward_spread` for c = 1 on :data:`SPREAD_TAU` (seeded by albedo and g), (len(tau), n_bins).
+
+    Lengths scale with 1/c and angles do not, so the spread of any c at range
+    r is this one at optical depth c r: one walk serves every band and
+    condition of the same albedo and phase function.
+    """
+    rng = np.random.default_rng(_seed_of("spread", albedo, g, photons))
+    return forward_spread(1.0, albedo, g, photons, rng, ranges=SPREAD_TAU)[1]
+
+
+def spread_for(c: float, albedo: float, g: float, photons: int) -> np.ndarray:
+    """The forward-scattering spread of one band on :data:`SPREAD_RANGES_M`, (R, n_bins).
+
+    Read from :func:`_unit_spread` (albedo to 1e-3) at optical depth ``c r``,
+    linearly in log optical depth.
+    """
+    n_bins = len(SPREAD_EDGES_DEG) - 1
+    if c <= 0 or albedo <= 0:
+        return np.zeros((len(SPREAD_RANGES_M), n_bins))
+    unit = _unit_spread(round(float(albedo), 3), round(float(g), 6), int(photons))
+    tau = c * SPREAD_RANGES_M
+    log_t = np.log(SPREAD_TAU[1:])
+    out = np.zeros((len(SPREAD_RANGES_M), n_bins))
+    for i, t in enumerate(tau):
+        if t <= 0:
+            continue
+        x = np.clip(np.log(t), log_t[0], log_t[-1])
+        k = min(int(np.searchsorted(log_t, x, side="right")) - 1, len(log_t) - 2)
+        f = (x - log_t[k]) / (log_t[k + 1] - log_t[k])
+        out[i] = (1 - f) * unit[k + 1] + f * unit[k + 2]
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class VeilTable:
     """Multiple-scattering veil on a grid of view directions and ranges, image units.
@@ -843,7 +883,7 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
     for band in range(3):
         ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m, photons, rng)
         fields.append(field_)
-        spread[:, :, band] = forward_spread(c[band], albedo[band], optics.g, photons, rng)[1]
+        spread[:, :, band] = spread_for(c[band], albedo[band], optics.g, SPREAD_PHOTONS)
     ed_cam = math.pi * np.asarray(optics.sun_at_depth, dtype=np.float64)
     scale = np.divide(ed_cam, ed, out=np.zeros(3), where=ed > 0)  # F, the irradiance just below the surface
     return InWaterLight(

@@ -25,9 +25,15 @@ class WaterOptics:
     kd: diffuse attenuation of downwelling light.
     sun_at_depth: downwelling daylight at the camera depth relative to the
         surface, per band (exp(-Kd depth) integrated over the band; unitless, <= 1).
-    beta_d, beta_b, b_inf: the revised-model (Sea-thru) coefficients for the
-        analytic renderer: direct-signal attenuation, backscatter attenuation
-        (1/m) and veiling light (linear radiance relative to the surface's).
+    beta_d, beta_b, b_inf: the revised-model (Sea-thru) band integrals:
+        direct-signal attenuation, backscatter attenuation (1/m) and veiling
+        light (linear radiance relative to the surface's). ``b_inf`` here is
+        the band integral of ``b E / c``, i.e. an isotropic light field of
+        radiance E / pi: an upper bound, about 2 / B(g) (~87x at g = 0.9) too
+        bright. The renderers do not use these three: the veil and the
+        direct transmission come from :mod:`aquastereo.media.light`, whose
+        B_inf per view direction is recorded with every sample
+        (``renderer.light.b_inf_horizontal``).
     camera: the camera sensitivity the bands were integrated against.
     warnings: provenance warnings from the IOP source, surfaced to the user.
 
@@ -36,8 +42,8 @@ class WaterOptics:
         the condition's lights at the camera, relative to the same target
         lit by surface daylight (= sun_at_depth for lights "sun"; unitless).
     beta_d_forward: beta_d with c replaced by a + (1 - g) b (similarity
-        relation): the attenuation a volumetric render with forward-peaked
-        HG scattering shows, between a and c (1/m).
+        relation), between a and c (1/m); a rough estimate: the light model's
+        own (``renderer.light.beta_d_forward_1m``) is what the renderers use.
     reference_range_m: range (m) at which beta_d, beta_b, beta_d_forward
         were evaluated (they depend on range; see media.resolve.beta_d_at).
     iop_source: the jerlov source actually used ("user" for custom IOPs).

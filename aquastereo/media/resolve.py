@@ -13,12 +13,11 @@ Band weighting (stated once, used everywhere):
   (:mod:`aquastereo.media.seathru`) for a white target at
   :data:`REFERENCE_RANGE_M`; :func:`beta_d_at` and :func:`beta_b_at` give
   them at any range.
-- b_inf: ``∫ S_c E b/c dλ / ∫ S_c D65 dλ``: in the units where a white
-  Lambertian target lit by the surface daylight is 1, so that the analytic
-  renderer uses ``I = J exp(-beta_d r) + b_inf (1 - exp(-beta_b r))`` with
-  ``J = clean linear image * sun_at_depth`` (``* light_at_camera`` when the
-  rig's lights are on). ``b_inf / light_at_camera`` is the veil relative to
-  a white target at the camera under the same light.
+- b_inf: ``∫ S_c E b/c dλ / ∫ S_c D65 dλ``, in the units where a white
+  Lambertian target lit by the surface daylight is 1: the Sea-thru band
+  integral with an isotropic light field, an upper bound that ignores the
+  phase function (see :class:`WaterOptics`). The renderers take the veil
+  from :mod:`aquastereo.media.light` instead.
 """
 
 from __future__ import annotations
