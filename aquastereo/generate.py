@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
-from .geometry import lr_consistency, occlusion_mask
+from .geometry import lr_consistency, seen_by_both
 from .io.images import to_uint8
 from .io import linear_to_srgb, srgb_to_linear, write_exr, write_mask, write_pfm, write_png
 from .io.store import DatasetStore
@@ -287,13 +287,7 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
 
     # Left pixels with ground truth that the right camera sees: not occluded, landing on a covered right pixel.
     disp = src.disparity
-    valid = np.isfinite(disp) & ~occlusion_mask(disp)
-    xr = np.round(np.arange(disp.shape[1])[None, :] - np.nan_to_num(disp, nan=-1e9)).astype(np.int64)
-    inside = (xr >= 0) & (xr < disp.shape[1])
-    rows = np.broadcast_to(np.arange(disp.shape[0])[:, None], disp.shape)
-    lands = np.zeros_like(valid)
-    lands[inside] = right_valid[rows[inside], xr[inside]]
-    valid &= lands
+    valid = seen_by_both(disp, right_valid)
     # Measured on the 8-bit images that are written, so `check` reproduces it exactly.
     lr = lr_consistency(to_uint8(left_s) / np.float32(255), to_uint8(right_s) / np.float32(255), disp, valid)
 

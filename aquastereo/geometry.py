@@ -233,6 +233,23 @@ def right_view_disparity(
     return d_right, xsrc.reshape(h, w).astype(np.float32)
 
 
+def seen_by_both(disparity: np.ndarray, right_valid: np.ndarray) -> np.ndarray:
+    """Left pixels with ground truth that the right camera sees, H x W bool.
+
+    Known, not occluded (:func:`occlusion_mask`), and landing (at ``x - d``,
+    rounded) on a right pixel that ``right_valid`` marks as covered.
+    """
+    d = np.asarray(disparity)
+    h, w = d.shape
+    valid = np.isfinite(d) & ~occlusion_mask(d)
+    xr = np.round(np.arange(w)[None, :] - np.nan_to_num(d, nan=-1e9)).astype(np.int64)
+    inside = (xr >= 0) & (xr < w)
+    rows = np.broadcast_to(np.arange(h)[:, None], d.shape)
+    lands = np.zeros_like(valid)
+    lands[inside] = np.asarray(right_valid)[rows[inside], xr[inside]]
+    return valid & lands
+
+
 def fill_disparity_holes(disparity: np.ndarray) -> np.ndarray:
     """Fill NaN disparity along each row with the farther (smaller) of the nearest known values.
 

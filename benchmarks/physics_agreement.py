@@ -12,8 +12,8 @@ pixel coverage, ranges within 1 %): channel means of the direct part, the
 veil and the total, and the median per-pixel relative difference of the
 total after a 7 x 7 box filter. Then:
 
-- the data path (``veil="table"``, 16 spp, denoised) against the raw
-  high-spp render: relative RMSE of the total, and Break px of the pair;
+- the data path (``veil="table"``, 16 spp, denoised): relative RMSE of the
+  total against the same path at high spp (its noise), and Break px;
 - a 9C render's veil: how smooth it is (relative std of the veil after
   removing its smooth trend);
 - the field check: the far-field horizontal veil looking away from the sun
@@ -98,8 +98,9 @@ def compare(water: str, scale: float, spp: int) -> dict:
 
 
 def data_path(water: str, scale: float, turbidity: float, ref_spp: int) -> dict:
-    """The default Mitsuba path (table veil, 16 spp, denoised) against a raw high-spp volumetric render."""
-    from aquastereo.geometry import fill_disparity_holes, lr_consistency, occlusion_mask
+    """The default Mitsuba path (table veil, 16 spp, denoised): its noise against itself at ``ref_spp``
+    (raw), and the pair's Break px (its bias against the path-traced veil is in the agreement rows)."""
+    from aquastereo.geometry import fill_disparity_holes, lr_consistency, seen_by_both
     from aquastereo.io import linear_to_srgb
     from aquastereo.media import WaterCondition, resolve_optics
     from aquastereo.media.light import in_water_light
@@ -113,18 +114,12 @@ def data_path(water: str, scale: float, turbidity: float, ref_spp: int) -> dict:
     t0 = time.perf_counter()
     fast = render_pair(left, d, src.calibration, optics, spp=16, denoise=True, depth_m=5.0, light=light, seed=2)
     t_fast = time.perf_counter() - t0
-    ref = render_pair(left, d, src.calibration, optics, spp=ref_spp, denoise=False, veil="volumetric", depth_m=5.0,
-                      max_depth=-1, light=light, seed=3)
+    ref = render_pair(left, d, src.calibration, optics, spp=ref_spp, denoise=False, depth_m=5.0, light=light, seed=3)
     ok = np.isfinite(ref.left_linear).all(axis=2) & (ref.left_coverage > 0.99)
     err = float(np.sqrt(np.mean((fast.left_linear[ok] - ref.left_linear[ok]) ** 2)) / np.mean(ref.left_linear[ok]))
     gain = 0.9 / np.percentile(fast.left_linear.max(axis=2), 99.5)
     q = lambda x: np.round(linear_to_srgb(np.clip(x * gain, 0, None)) * 255) / 255  # noqa: E731
-    xr = np.round(np.arange(src.width)[None, :] - np.nan_to_num(src.disparity, nan=1e9)).astype(int)
-    inside = (xr >= 0) & (xr < src.width)
-    rows = np.broadcast_to(np.arange(src.height)[:, None], xr.shape)
-    seen = np.zeros(xr.shape, bool)
-    seen[inside] = fast.right_valid[rows[inside], xr[inside]]
-    valid = np.isfinite(src.disparity) & ~occlusion_mask(src.disparity) & seen
+    valid = seen_by_both(src.disparity, fast.right_valid)
     lr = lr_consistency(q(fast.left_linear), q(fast.right_linear), src.disparity, valid)
     return {"water": water, "turbidity": turbidity, "rel_rmse_vs_ref": err, "ref_spp": ref_spp,
             "break_px": lr.break_px, "seconds_16spp": t_fast}
@@ -152,27 +147,15 @@ def veil_smoothness(water: str = "9C", scale: float = 0.25) -> dict:
 
 def tyler_check(spp: int = 1024) -> dict:
     """pi B_inf / E_d looking horizontally away from the sun, water of Tyler's c and K, both renderers."""
-    import jerlov
-
     from aquastereo.geometry import ray_directions
-    from aquastereo.media.light import light_for
+    from aquastereo.media.light import light_for, tyler1958_field
     from aquastereo.media.optics import WaterOptics
     from aquastereo.render.mitsuba_render import render_pair
     from aquastereo.sample import Calibration
 
-    t = jerlov.tyler1958_radiance(4.24)
-    tilt = np.radians(t.tilt_deg)
-    per_tilt = 2 * np.trapezoid(t.radiance, np.radians(t.azimuth_deg), axis=1)
-    up = tilt <= math.pi / 2
-    ed = np.trapezoid((per_tilt * np.cos(tilt) * np.sin(tilt))[up], tilt[up])
-    tyler = math.pi * t.radiance[list(t.tilt_deg).index(90.0), -1] / ed
-    c = float(t.beam_attenuation)
-    # a from Tyler's own Kd (4.24 -> 10.4 m) through Gordon's Kd = 1.04 (a + bb) / mu_w: a ~ 0.1 /m.
-    t2 = jerlov.tyler1958_radiance(10.4)
-    per2 = 2 * np.trapezoid(t2.radiance, np.radians(t2.azimuth_deg), axis=1)
-    ed2 = np.trapezoid((per2 * np.cos(tilt) * np.sin(tilt))[up], tilt[up])
-    kd = math.log(ed / ed2) / (10.4 - 4.24)
-    zenith = math.degrees(math.asin(math.sin(math.radians(90 - t.sun_altitude_deg)) / 1.333))
+    field = tyler1958_field()
+    tyler, c, kd = field["pi_lh_over_ed"], field["c"], field["kd"]
+    zenith = math.degrees(math.asin(math.sin(math.radians(90 - field['sun_altitude_deg'])) / 1.333))
     mu = math.cos(math.radians(zenith))
     bb_share = 0.0234  # HG g = 0.9
     b = (c - kd * mu / 1.0395) / (1 - bb_share)
@@ -235,7 +218,7 @@ def main() -> None:
     for r in result["rows"]:
         lines.append(f"| {r['water']} | {r['pixels_compared']:.0%} | {f3(r['total_ratio'])} | {f3(r['direct_ratio'])} | "
                      f"{f3(r['veil_ratio'])} | {f3(r['median_rel_diff_7x7'])} | {f3(r['veil_share'])} |")
-    lines += ["", f"Data path (table veil, 16 spp, denoised) vs raw {args.ref_spp} spp volumetric, scale {small}:", "",
+    lines += ["", f"Data path (table veil, 16 spp, denoised) vs itself raw at {args.ref_spp} spp, scale {small}:", "",
               "| water | turbidity | rel. RMSE | Break px | s / pair |", "|---|---|---|---|---|"]
     for d in result["data_path"]:
         lines.append(f"| {d['water']} | {d['turbidity']} | {d['rel_rmse_vs_ref']:.4f} | {d['break_px']:.2f} | "

@@ -164,32 +164,44 @@ def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
     return out
 
 
-def bench_noise(height: int, width: int, spp: int, ref_spp: int) -> dict:
-    """Relative RMSE against a ref_spp render, raw and denoised, and raw at the denoised run's time."""
+def bench_noise(height: int, width: int, spp: int, ref_spp: int, waters: tuple[str, ...] = ("II", "3C")) -> list[dict]:
+    """Per water type: relative RMSE of the data path (table veil) at ``spp`` against itself at
+    ``ref_spp``, raw and denoised, raw at the denoised run's time, and the denoise's effect on the mean."""
+    from aquastereo.media import WaterCondition, resolve_optics
+    from aquastereo.media.light import in_water_light
     from aquastereo.render.mitsuba_render import render_pair
     from aquastereo.render.variant import select_variant
 
     info = select_variant()
-    s, tex, disp, optics = _scene(height, width)
-    kw = dict(lights="sun", seed=0)
-    ref = render_pair(tex, disp, s.calibration, optics, spp=ref_spp, denoise=False, seed=99).left_linear
-
-    def rel_rmse(img):
+    s, tex, disp, _ = _scene(height, width)
+    out = []
+    for water in waters:
+        cond = WaterCondition(**{**CONDITION, "water_type": water})
+        optics = resolve_optics(cond)
+        light = in_water_light(cond, optics)
+        kw = dict(lights="sun", seed=0, depth_m=cond.depth_m, light=light)
+        ref = render_pair(tex, disp, s.calibration, optics, spp=ref_spp, denoise=False,
+                          **{**kw, "seed": 99}).left_linear
         m = np.isfinite(ref).all(axis=2)
-        return float(np.sqrt(np.mean((img[m] - ref[m]) ** 2)) / np.sqrt(np.mean(ref[m] ** 2)))
 
-    t = time.perf_counter()
-    raw = render_pair(tex, disp, s.calibration, optics, spp=spp, denoise=False, **kw)
-    t_raw = time.perf_counter() - t
-    t = time.perf_counter()
-    den = render_pair(tex, disp, s.calibration, optics, spp=spp, denoise=True, **kw)
-    t_den = time.perf_counter() - t
-    eq_spp = max(spp, int(round(spp * t_den / t_raw)))
-    eq = render_pair(tex, disp, s.calibration, optics, spp=eq_spp, denoise=False, **kw)
-    return {"variant": info.variant, "size": [height, width], "spp": spp, "ref_spp": ref_spp,
-            "rel_rmse_raw": rel_rmse(raw.left_linear), "rel_rmse_denoised": rel_rmse(den.left_linear),
-            "equal_time_spp": eq_spp, "rel_rmse_raw_equal_time": rel_rmse(eq.left_linear),
-            "seconds_raw": t_raw, "seconds_denoised": t_den}
+        def rel_rmse(img):
+            return float(np.sqrt(np.mean((img[m] - ref[m]) ** 2)) / np.sqrt(np.mean(ref[m] ** 2)))
+
+        t = time.perf_counter()
+        raw = render_pair(tex, disp, s.calibration, optics, spp=spp, denoise=False, **kw)
+        t_raw = time.perf_counter() - t
+        t = time.perf_counter()
+        den = render_pair(tex, disp, s.calibration, optics, spp=spp, denoise=True, **kw)
+        t_den = time.perf_counter() - t
+        eq_spp = max(spp, int(round(spp * t_den / t_raw)))
+        eq = render_pair(tex, disp, s.calibration, optics, spp=eq_spp, denoise=False, **kw)
+        out.append({"variant": info.variant, "water": water, "size": [height, width], "spp": spp, "ref_spp": ref_spp,
+                    "denoiser": den.settings.get("denoiser"),
+                    "rel_rmse_raw": rel_rmse(raw.left_linear), "rel_rmse_denoised": rel_rmse(den.left_linear),
+                    "mean_denoised_over_raw": (den.left_linear[m].mean(axis=0) / raw.left_linear[m].mean(axis=0)).tolist(),
+                    "equal_time_spp": eq_spp, "rel_rmse_raw_equal_time": rel_rmse(eq.left_linear),
+                    "seconds_raw": t_raw, "seconds_denoised": t_den})
+    return out
 
 
 def _sub(kind: str, variant: str, args: argparse.Namespace) -> dict:
@@ -236,7 +248,8 @@ def main() -> None:
         return
     variants = args.variants.split(",")
     result["mitsuba"] = [_sub("mitsuba", v, args) for v in variants]
-    result["noise"] = [_sub("noise", v, args) for v in variants[-1:]]
+    noise = _sub("noise", variants[-1], args)
+    result["noise"] = noise if isinstance(noise, list) else [noise]
     result["load_avg_end"] = os.getloadavg()[0]
 
     RESULTS.mkdir(exist_ok=True)
@@ -261,7 +274,8 @@ def main() -> None:
     for n in result["noise"]:
         if "error" in n:
             continue
-        lines += ["", f"noise at {n['size'][0]} x {n['size'][1]}, {n['variant']}, vs {n['ref_spp']} spp reference:",
+        lines += ["", f"noise in {n['water']} at {n['size'][0]} x {n['size'][1]}, {n['variant']}, vs {n['ref_spp']} spp "
+                  f"(denoiser {n['denoiser']}; denoised mean / raw mean {', '.join(f'{x:.4f}' for x in n['mean_denoised_over_raw'])}):",
                   "", "| render | relative RMSE |", "|---|---|",
                   f"| {n['spp']} spp raw | {n['rel_rmse_raw']:.4f} |",
                   f"| {n['spp']} spp + denoise | {n['rel_rmse_denoised']:.4f} |",
@@ -293,8 +307,9 @@ def _plot(result: dict, path: Path) -> None:
     for n in result["noise"]:
         if "error" in n:
             continue
-        names = [f"{n['spp']} raw", f"{n['spp']} denoised", f"{n['equal_time_spp']} raw\n(equal time)"]
+        names = [f"{n['water']} {n['spp']} raw", f"{n['water']} {n['spp']} den.", f"{n['water']} {n['equal_time_spp']} raw"]
         ax[1].bar(names, [n["rel_rmse_raw"], n["rel_rmse_denoised"], n["rel_rmse_raw_equal_time"]])
+        ax[1].tick_params(axis="x", labelrotation=30)
         ax[1].set_ylabel("relative RMSE vs reference")
         ax[1].set_title(f"noise ({n['variant']})")
     fig.tight_layout()

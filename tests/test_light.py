@@ -90,22 +90,13 @@ def test_field_matches_tyler_1958_horizontal_radiance_within_1_5x():
     Water of that c and of the lake's diffuse attenuation (K ~ 0.128 /m from Tyler's own E_d at
     4.24 and 10.4 m, so a ~ 0.1 /m), sun 24.4 deg from the vertical in the water.
     """
-    import warnings
+    from aquastereo.media.light import tyler1958_field
 
-    import jerlov
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        t = jerlov.tyler1958_radiance(4.24)
-    tilt = np.radians(t.tilt_deg)
-    per_tilt = 2 * np.trapezoid(t.radiance, np.radians(t.azimuth_deg), axis=1)
-    up = tilt <= math.pi / 2
-    ed = np.trapezoid((per_tilt * np.cos(tilt) * np.sin(tilt))[up], tilt[up])
-    tyler = math.pi * t.radiance[list(t.tilt_deg).index(90.0), -1] / ed
-    assert 0.025 < tyler < 0.04
-    c = t.beam_attenuation
+    field_ = tyler1958_field(4.24)
+    tyler, c = field_["pi_lh_over_ed"], field_["c"]
+    assert 0.025 < tyler < 0.04 and 0.1 < field_["kd"] < 0.15
     opt = water(c=(c, c, c), albedo=(0.75, 0.75, 0.75), g=0.9, sun=(1.0, 1.0, 1.0))
-    light = light_for(opt, 4.24, math.degrees(math.asin(math.sin(math.radians(90 - t.sun_altitude_deg)) / 1.333)))
+    light = light_for(opt, 4.24, math.degrees(math.asin(math.sin(math.radians(90 - field_['sun_altitude_deg'])) / 1.333)))
     ours = math.pi * light.b_inf(np.array([0.0, 0.0, 1.0]))[1] / light.ed_at_camera[1]
     assert tyler / 1.5 < ours < tyler * 1.5, (ours, tyler)
 

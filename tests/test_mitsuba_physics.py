@@ -5,7 +5,7 @@ import pytest
 
 mi = pytest.importorskip("mitsuba")
 
-from aquastereo.geometry import fill_disparity_holes, lr_consistency, occlusion_mask  # noqa: E402
+from aquastereo.geometry import fill_disparity_holes, lr_consistency, seen_by_both  # noqa: E402
 from aquastereo.io import linear_to_srgb, srgb_to_linear  # noqa: E402
 from aquastereo.media import WaterCondition, resolve_optics  # noqa: E402
 from aquastereo.media.optics import WaterOptics  # noqa: E402
@@ -80,12 +80,7 @@ def test_motorcycle_pair_at_demo_spp_is_lr_consistent_after_denoise():
     gain = 0.9 / np.percentile(np.nan_to_num(r.left_linear).max(axis=2), 99.5)
     q = lambda x: np.round(linear_to_srgb(np.nan_to_num(x) * gain) * 255) / 255  # noqa: E731
     # left pixels that the right view sees (coverage and disparity agree there)
-    xr = np.round(np.arange(s.width)[None, :] - np.nan_to_num(s.disparity, nan=1e9)).astype(int)
-    inside = (xr >= 0) & (xr < s.width)
-    rows = np.broadcast_to(np.arange(s.height)[:, None], xr.shape)
-    seen = np.zeros(xr.shape, bool)
-    seen[inside] = r.right_valid[rows[inside], xr[inside]]
-    valid = np.isfinite(s.disparity) & ~occlusion_mask(s.disparity) & seen
+    valid = seen_by_both(s.disparity, r.right_valid)
     lr = lr_consistency(q(r.left_linear), q(r.right_linear), s.disparity, valid)
     assert lr.n > 0.6 * s.disparity.size
     assert lr.break_px <= 2.0, lr

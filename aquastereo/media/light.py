@@ -525,34 +525,32 @@ class VeilTable:
         """Bilinear in direction, linear in range (in 1/r past the last finite one). (..., 3) -> (..., 3)."""
         tx = np.abs(dirs[..., 0]) / dirs[..., 2]
         ty = dirs[..., 1] / dirs[..., 2]
-        fx = _fraction(self.tan_x, tx)
-        fy = _fraction(self.tan_y, ty)
-        x0, y0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
-        x0 = np.minimum(x0, max(len(self.tan_x) - 2, 0))
-        y0 = np.minimum(y0, max(len(self.tan_y) - 2, 0))
+        fx, fy = _fraction(self.tan_x, tx), _fraction(self.tan_y, ty)
+        x0 = np.minimum(np.floor(fx).astype(np.int64), max(len(self.tan_x) - 2, 0))
+        y0 = np.minimum(np.floor(fy).astype(np.int64), max(len(self.tan_y) - 2, 0))
         x1, y1 = np.minimum(x0 + 1, len(self.tan_x) - 1), np.minimum(y0 + 1, len(self.tan_y) - 1)
-        tx_, ty_ = (fx - x0)[..., None, None], (fy - y0)[..., None, None]
-        t = self.values
-        per_range = ((1 - ty_) * (1 - tx_) * t[y0, x0] + (1 - ty_) * tx_ * t[y0, x1]
-                     + ty_ * (1 - tx_) * t[y1, x0] + ty_ * tx_ * t[y1, x1])  # (..., R, 3)
+        wx, wy = (fx - x0)[..., None], (fy - y0)[..., None]
+        # Range: V(0) = 0, linear in r up to the last finite range, then linear in 1/r out to open water.
         r = np.asarray(ranges, dtype=np.float64)
         r = np.where(np.isfinite(r) & (r >= 0), r, np.inf)
         finite = self.ranges[:-1]
-        # V(0) = 0; linear in r up to the last finite range, then linear in 1/r out to open water.
+        n = len(finite)
         grid = np.concatenate([[0.0], finite])
-        vals = np.concatenate([np.zeros(per_range.shape[:-2] + (1, 3)), per_range], axis=-2)  # (..., n+2, 3)
-        k = np.clip(np.searchsorted(grid, r, side="right"), 1, len(grid))  # upper neighbour index
+        hi = np.clip(np.searchsorted(grid, r, side="right"), 1, n)  # upper neighbour in [0, r_1 .. r_n]
         inside = r <= finite[-1]
-        lo_r = grid[k - 1]
-        hi_r = np.where(inside, grid[np.minimum(k, len(grid) - 1)], np.inf)
         with np.errstate(invalid="ignore", divide="ignore"):
-            frac_in = (r - lo_r) / np.where(inside, hi_r - lo_r, 1.0)
-            frac_out = 1.0 - finite[-1] / r  # 1/r from 1/r_n (0) to 0 (1)
-        frac = np.clip(np.where(inside, frac_in, frac_out), 0.0, 1.0)[..., None]
-        take = lambda idx: np.take_along_axis(vals, idx[..., None, None].repeat(3, axis=-1), axis=-2)[..., 0, :]  # noqa: E731
-        lo = take(k - 1)
-        hi = take(np.where(inside, np.minimum(k, len(grid) - 1), len(grid)))
-        return lo + frac * (hi - lo)
+            frac = np.where(inside, (r - grid[hi - 1]) / (grid[hi] - grid[hi - 1]), 1.0 - finite[-1] / r)
+        frac = np.clip(np.nan_to_num(frac, nan=1.0), 0.0, 1.0)[..., None]
+        # Table columns: 0 .. n-1 the finite ranges, n open water; "column -1" is V(0) = 0.
+        col_lo = np.where(inside, hi - 2, n - 1)
+        col_hi = np.where(inside, hi - 1, n)
+
+        def at(yi, xi):
+            lo = np.where((col_lo >= 0)[..., None], self.values[yi, xi, np.maximum(col_lo, 0)], 0.0)
+            return lo + frac * (self.values[yi, xi, col_hi] - lo)
+
+        return ((1 - wy) * ((1 - wx) * at(y0, x0) + wx * at(y0, x1))
+                + wy * ((1 - wx) * at(y1, x0) + wx * at(y1, x1)))
 
 
 def _fraction(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -761,10 +759,15 @@ def blocker_range(rng: np.ndarray) -> np.ndarray:
     finite = np.isfinite(r)
     if not finite.any():
         return r
-    sigma = BLOCKER_SIGMA * r.shape[1]
-    num = gaussian_filter(np.where(finite, r, 0.0), sigma, mode="nearest")
-    den = gaussian_filter(finite.astype(float), sigma, mode="nearest")
-    smooth = np.divide(num, den, out=np.full_like(num, np.inf), where=den > 1e-6)
+    # A smooth field: filtered at reduced resolution, then taken back up (nearest).
+    f = max(1, int(r.shape[1] // 96))
+    h, w = r.shape
+    sub = (slice(None, None, f), slice(None, None, f))
+    sigma = BLOCKER_SIGMA * w / f
+    num = gaussian_filter(np.where(finite, r, 0.0)[sub], sigma, mode="nearest")
+    den = gaussian_filter(finite.astype(float)[sub], sigma, mode="nearest")
+    small = np.divide(num, den, out=np.full_like(num, np.inf), where=den > 1e-6)
+    smooth = np.repeat(np.repeat(small, f, axis=0), f, axis=1)[:h, :w]
     return np.where(finite, np.maximum(smooth, r), np.inf)
 
 
@@ -847,6 +850,37 @@ def spot_veil(dirs: np.ndarray, ranges: np.ndarray, origin: np.ndarray, baseline
         hi = np.take_along_axis(grid, (k + 1)[..., None, None].repeat(3, axis=-1), axis=2)[:, :, 0]
         out += wt * (lo + frac * (hi - lo))
     return out
+
+
+def tyler1958_field(depth_m: float = 4.24) -> dict[str, float]:
+    """Tyler's (1958) measured field at one depth, for the field check of the veil.
+
+    Returns ``pi_lh_over_ed`` (pi times the horizontal radiance looking away
+    from the sun, azimuth 180 degrees, over the downwelling irradiance
+    integrated from his table), ``c`` (his beam attenuation, 1/m), ``kd``
+    (from his own E_d at this depth and the next), ``sun_altitude_deg``.
+    """
+    import warnings
+
+    import jerlov
+
+    def ed_and_table(depth):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the suspect cells lie in the sun's direction, not the horizon
+            t = jerlov.tyler1958_radiance(depth)
+        tilt = np.radians(t.tilt_deg)
+        per_tilt = 2 * np.trapezoid(t.radiance, np.radians(t.azimuth_deg), axis=1)  # symmetric about the sun
+        up = tilt <= math.pi / 2  # looking up: light travelling down
+        return float(np.trapezoid((per_tilt * np.cos(tilt) * np.sin(tilt))[up], tilt[up])), t
+
+    depths = list(jerlov.TYLER1958_DEPTHS)
+    ed, t = ed_and_table(depth_m)
+    nxt = depths[min(depths.index(depth_m) + 1, len(depths) - 1)]
+    ed2, _ = ed_and_table(nxt)
+    horizontal = float(t.radiance[list(t.tilt_deg).index(90.0), -1])
+    return {"pi_lh_over_ed": math.pi * horizontal / ed, "c": float(t.beam_attenuation),
+            "kd": math.log(ed / ed2) / (nxt - depth_m) if nxt != depth_m else float("nan"),
+            "sun_altitude_deg": float(t.sun_altitude_deg)}
 
 
 def _path_integral(k: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -643,7 +643,7 @@ def render_pair(
     images = {}
     for view in ("left", "right"):
         total = np.zeros((h, w, 3), dtype=np.float32)
-        for name, img in views[view]["passes"].items():
+        for name, img in list(views[view]["passes"].items()):
             if denoise:
                 img, denoiser = denoise_pass(img, views[view]["range"], textures[view], denoiser)
                 if keep_passes:
