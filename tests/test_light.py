@@ -146,14 +146,15 @@ def test_single_scattering_equals_mitsuba_with_one_bounce():
 def test_light_model_agrees_with_volumetric_mitsuba_on_a_plane():
     """Jerlov II at 5 m, a textured wall 3 m away: analytic vs raw path-traced Mitsuba.
 
-    Direct part within 5 %, total within 5 %, veil within 12 % (channel means). Measured: direct
-    0.99-1.00, veil 0.89-0.93 (the model's veil is brighter in front of a wall this wide: its
-    shading of the forward-scattered light is an approximation, media.light), total 0.97-0.99.
+    Direct part within 5 %, total within 5 %, veil within 12 % (channel means; the Mitsuba side
+    is not bit-reproducible with LLVM). In front of a wall the model's shading of the forward-
+    scattered light is an approximation (media.light): its veil is a few % brighter here, up to
+    ~11 % in blue for a view twice as wide.
     """
     from aquastereo.render.analytic import render_pair_analytic
 
     h, w = 24, 32
-    cal = Calibration(fx=30.0, fy=30.0, cx=15.5, cy=11.5, baseline=0.1)
+    cal = Calibration(fx=60.0, fy=60.0, cx=15.5, cy=11.5, baseline=0.1)  # a 30 degree view, as the Motorcycle's
     d = np.full((h, w), cal.fx * cal.baseline / 3.0, np.float32)
     tex = np.full((h, w, 3), 0.4, np.float32)
     tex[::4] = 0.2
