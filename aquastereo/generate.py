@@ -342,18 +342,12 @@ def _work(config: GenerateConfig, item: PlannedSample, root: str) -> dict[str, A
 
 def _check_sea_surface(first: StereoSample, items: list["PlannedSample"]) -> None:
     """A path-traced veil needs the scene under the sea surface: check the first pair before writing anything."""
-    from .render.mesh import lift_disparity
+    from .geometry import fill_disparity_holes
+    from .render.mesh import disparity_to_mesh
+    from .render.mitsuba_render import surface_y
 
-    points, valid = lift_disparity(first.disparity, first.calibration)
-    if not valid.any():
-        return
-    top = float(-np.min(points[..., 1][valid]))
-    shallow = min(it.condition.depth_m for it in items if it.source_index == 0)
-    if top > shallow:
-        raise InputError(
-            f"--veil volumetric: the scene rises {top:.2f} m above the cameras but the sea surface is only "
-            f"{shallow:g} m above them: give --depth-m of at least {top + 0.05:.2f}, or use the table veil"
-        )
+    mesh = disparity_to_mesh(fill_disparity_holes(first.disparity), first.calibration)
+    surface_y(mesh, min(it.condition.depth_m for it in items if it.source_index == 0))
 
 
 def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:

@@ -12,22 +12,24 @@ water surface is at the true depth), so the two can be compared directly.
 
 What is computed, once per condition (:func:`light_for`, cached):
 
-- **The downwelling irradiance** ``E_d`` at the camera depth, beam plus the
-  diffuse light the water makes of it: a seeded forward photon walk from the
-  surface (HG scattering, survival weights, Russian roulette) counting the
-  weight that crosses the camera's depth going down.
+- **The open-water field** around the camera depth (:func:`open_water_field`):
+  a seeded forward photon walk from the surface (HG scattering, survival
+  weights, Russian roulette) gives the downwelling irradiance ``E_d`` at the
+  camera (beam plus the diffuse light the water makes of it), and the
+  diffuse radiance per direction bin from a track-length estimator, whence
+  the source of scattering orders >= 2, ``J_ms``, and its decay with depth.
 - **Single scattering, exactly.** The unscattered beam at depth ``d`` has
   irradiance ``E_perp exp(-c d / mu_s)`` on a plane normal to it; scattered
   once into a view ray it gives the source ``b p(cos) E_perp exp(-c d / mu_s)``,
   whose integral along the ray is closed-form.
 - **Multiple scattering, tabulated** (:meth:`InWaterLight.veil_table`, per
-  block of view directions): a seeded backward path tracer from the camera
-  (free flights, HG scattering, next-event estimation of the sun's beam at
-  every vertex after the first) gives the path radiance of every order >= 2
-  along a view ray that ends on a black plane, normal to the ray, at each
-  tabulated range (a surface filling the view there: it blocks the light
-  from beyond it and, when the sun is on its far side, the beam), and in
-  open water. Paths leave through the sea surface into a dark sky.
+  block of view directions; :func:`multiple_scattering_veil`): the path
+  radiance of orders >= 2 along a view ray that ends, at each tabulated
+  range, on a black rectangle normal to the optical axis and as wide as the
+  view (a surface lifted from the picture), and in open water. A backward
+  walk from the camera takes the open-water source at each collision, takes
+  off the open-water light of directions that come from the rectangle and
+  traces those on. Paths leave through the sea surface into a dark sky.
 - **The veil of a view ray** of direction ``v`` and range ``r``: single plus
   multiple scattering, interpolated in direction and range. Its limit at
   ``r -> inf`` is B_inf per view direction, the path radiance at infinity
@@ -244,14 +246,15 @@ def open_water_field(
     Forward walk: the beam's first collisions at depth ``mu_s Exp(c)``, then
     HG scattering with survival weights and Russian roulette; photons that
     reach the surface going up leave the water. Every crossing of the camera
-    depth going down adds the photon's weight to ``E_d``. Collisions of
-    photons that have already scattered, in a window around the camera
-    depth, are binned by their arrival direction: a collision estimator of
-    the diffuse radiance per direction bin (``L = collision density /
-    (c dOmega)``), whose depth bins give its decay with depth. The source of
-    orders >= 2 follows as ``J_ms(w) = b sum_bins L_bin int_bin p(w' . w) dw'``,
-    the phase function integrated over each bin: no single collision can
-    spike it, as a pointwise phase function at g = 0.9 would.
+    depth going down adds the photon's weight to ``E_d``. The flights of
+    photons that have already scattered add ``weight x length`` inside each
+    depth bin of a window around the camera to their direction bin: a
+    track-length estimator of the diffuse radiance per direction bin
+    (``L = sum w l / (dz dOmega)``), whose depth bins give its decay with
+    depth. The source of orders >= 2 follows as
+    ``J_ms(w) = b sum_bins L_bin int_bin p(w' . w) dw'``, the phase function
+    integrated over each bin: no single flight can spike it, as a pointwise
+    phase function at g = 0.9 would.
     """
     mu_s = float(sun_dir[1])
     beam = math.exp(-c * depth_m / mu_s) if c > 0 else 1.0

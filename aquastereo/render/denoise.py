@@ -3,9 +3,9 @@
 :func:`denoise_pass` is what the renderer calls: Intel Open Image Denoise
 (``pyoidn``, the renderer community's denoiser, with the noise-free surface
 texture as its albedo guide) when it is installed, else the joint bilateral
-:func:`denoise` below. Measured on the surface pass at 16 spp against 1024
-spp (``benchmarks/physics_agreement.py``): both keep the mean within 1 %,
-OIDN lowers the error further. Neither clamps fireflies (a clamp removes
+:func:`denoise` below. On the surface pass at 16 spp both keep the mean
+within 1 % (``tests/test_light.py``); OIDN lowers the error further
+(``benchmarks/render_speed.py``, the noise table). Neither clamps fireflies (a clamp removes
 energy and biases the mean).
 
 A joint bilateral filter (``kornia.filters.joint_bilateral_blur``) whose

@@ -307,8 +307,8 @@ def surface_y(mesh: trimesh.Trimesh, depth_m: float) -> float:
     y = -max(float(depth_m), MIN_SURFACE_DEPTH_M)
     if top < y:
         raise InputError(
-            f"the scene rises {-top:.2f} m above the cameras but the sea surface is only {depth_m:g} m above "
-            f"them: give a depth of at least {-top + 0.05:.2f} m (--depth-m)"
+            f"--veil volumetric: the scene rises {-top:.2f} m above the cameras but the sea surface is only "
+            f"{depth_m:g} m above them: give --depth-m of at least {-top + 0.05:.2f}, or use the table veil"
         )
     return y
 
@@ -426,8 +426,9 @@ def build_view_scenes(
 def build_view_scene(*args: Any, pass_name: str | None = None, **kwargs: Any) -> dict[str, Any]:
     """One scene dict of :func:`build_view_scenes` (same arguments).
 
-    Without ``pass_name`` it is the radiance pass of ``lights`` "spot"; the
-    sun has two ("surface", "veil"), so name one or use
+    Without ``pass_name`` it is the scene's only radiance pass ("surface" for
+    the sun with the table veil, "spot" for the spots); with several
+    ("sun+spot", or ``veil="volumetric"``) name one or use
     :func:`build_view_scenes`. ``pass_name="aov"`` gives the AOV pass.
     """
     scenes = build_view_scenes(*args, **kwargs)
@@ -526,10 +527,12 @@ def table_veil(light: InWaterLight, calib: Calibration, view: str, rng: np.ndarr
     """The light model's veil for one view's pixels, H x W x 3 (mixed pixels: by coverage, open water beyond)."""
     h, w = rng.shape
     dirs = ray_directions(h, w, view_calibration(calib, view))
-    far = light.veil(dirs, np.full((h, w), np.inf))
     r = np.where(np.isfinite(rng), rng, np.inf)
     near = light.veil(dirs, r, blocker_range(r))
     cov = np.clip(np.nan_to_num(coverage, nan=0.0), 0.0, 1.0)[..., None]
+    if np.all(cov >= 1.0):
+        return near.astype(np.float32)
+    far = light.veil(dirs, np.full((h, w), np.inf))
     return (cov * near + (1.0 - cov) * far).astype(np.float32)
 
 
@@ -566,7 +569,8 @@ def render_pair(
         spot_power: spot light scale.
         spp: samples per pixel of each radiance pass.
         seed: base seed of the samplers.
-        denoise: apply the range- and texture-guided joint bilateral filter to the path-traced passes.
+        denoise: denoise the path-traced passes (``denoiser``; the surface and spot passes with the
+            view's texture as guide, a path-traced veil without).
         aov_spp: samples per pixel of the range/coverage pass.
         max_depth: volpath's longest path.
         mesh_ratio, mesh_grazing_deg: the mesh cuts (see :func:`disparity_to_mesh`).
@@ -645,7 +649,8 @@ def render_pair(
         total = np.zeros((h, w, 3), dtype=np.float32)
         for name, img in list(views[view]["passes"].items()):
             if denoise:
-                img, denoiser = denoise_pass(img, views[view]["range"], textures[view], denoiser)
+                guide = None if name == "veil" else textures[view]  # the veil has no texture
+                img, denoiser = denoise_pass(img, views[view]["range"], guide, denoiser)
                 if keep_passes:
                     views[view]["passes"][name + "_denoised"] = img
             total += img
