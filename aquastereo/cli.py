@@ -11,7 +11,7 @@ import os
 import sys
 import warnings
 
-from .errors import InputError
+from .errors import InputError, RunError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,8 +48,12 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"aquastereo {args.verb}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
+    except RunError as exc:
+        print(f"aquastereo {args.verb}: failed: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
-        print(f"aquastereo {args.verb}: interrupted", file=sys.stderr)
+        print(f"aquastereo {args.verb}: interrupted (what finished is kept; rerun the same command to resume)",
+              file=sys.stderr)
         return 130
 
 
@@ -131,7 +135,12 @@ def _add_generate(sub) -> None:
                    help="vary one parameter over values, geometry and the rest fixed")
     p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba")
     p.add_argument("--spp", type=int, default=None, help="samples per pixel (mitsuba)")
-    p.add_argument("--workers", type=int, default=1, help="local worker processes")
+    p.add_argument("--workers", type=int, default=1,
+                   help="samples rendered at once: local worker processes, or the CPUs of a local Ray cluster")
+    p.add_argument("--executor", default="local", help="local (this machine) or ray (Ray tasks; pip install -e '.[ray]')")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="with --executor ray: a running cluster (HOST:PORT from 'ray start --head'); "
+                        "without it a local cluster of --workers CPUs is started")
     p.add_argument("--no-denoise", action="store_true", help="skip the denoise of the path-traced passes")
     p.add_argument("--veil", choices=["table", "volumetric"], default="table",
                    help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "
@@ -155,12 +164,18 @@ def _add_check(sub) -> None:
     p = sub.add_parser("check", help="integrity, checksums, LR consistency, statistics")
     p.add_argument("dir", help="dataset folder")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--repair", action="store_true",
+                   help="rebuild manifest.jsonl from its intact lines and the intact sample folders "
+                        "(the old file is kept as manifest.jsonl.bak-TIME; no sample is deleted)")
     p.set_defaults(func=_run_check)
 
 
 def _run_check(args) -> int:
-    from .io.check import check_dataset
+    from .io.check import check_dataset, repair_dataset
 
+    if args.repair:
+        for line in repair_dataset(args.dir):
+            print(line)
     report = check_dataset(args.dir)
     if args.json:
         import json

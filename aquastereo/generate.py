@@ -17,7 +17,7 @@ import platform
 import sys
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -25,17 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .geometry import lr_consistency, seen_by_both
-from .io.images import to_uint8
-from .io import linear_to_srgb, srgb_to_linear, write_exr, write_mask, write_pfm, write_png
-from .io.store import DatasetStore
+from .errors import InputError, RunError
+from .io.store import ClaimState, DatasetStore
 from .media import WaterCondition, apply_sweep, get_prompt, parse_sweep, random_prompt, resolve_optics, sample_condition
 from .sample import StereoSample
 from .sources import open_source, resize_sample
 
 DEFAULT_NUM = 4
 DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
+EXECUTORS = ("local", "ray")
 
 
 @dataclass
@@ -62,6 +60,8 @@ class GenerateConfig:
     veil: str = "table"
     exposure: str = "auto"
     workers: int = 1
+    executor: str = "local"
+    ray_address: str | None = None
     command: list[str] = field(default_factory=list)
 
     @classmethod
@@ -81,7 +81,8 @@ class GenerateConfig:
             iop_source=args.iop_source, iops=iops, sweeps=list(args.sweep),
             renderer=args.renderer, spp=DEFAULT_SPP[args.renderer] if args.spp is None else args.spp,
             denoise=not args.no_denoise, veil=getattr(args, "veil", "table"), exposure=args.exposure,
-            workers=args.workers,
+            workers=args.workers, executor=getattr(args, "executor", "local"),
+            ray_address=getattr(args, "ray_address", None),
             command=list(argv or []),
         )
         cfg.validate()
@@ -94,6 +95,10 @@ class GenerateConfig:
             raise InputError(f"--spp must be at least 1, got {self.spp}")
         if self.workers < 1:
             raise InputError(f"--workers must be at least 1, got {self.workers}")
+        if self.executor not in EXECUTORS:
+            raise InputError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
+        if self.ray_address and self.executor != "ray":
+            raise InputError("--ray-address names a Ray cluster: it needs --executor ray")
         if self.veil not in ("table", "volumetric"):
             raise InputError(f"--veil must be 'table' or 'volumetric', got {self.veil!r}")
         if self.veil == "volumetric" and self.renderer != "mitsuba":
@@ -149,7 +154,7 @@ class GenerateConfig:
     def identity(self) -> dict[str, Any]:
         """What must match to resume into an existing store (not the count or workers)."""
         d = dataclasses.asdict(self)
-        for key in ("out", "num", "workers", "command"):
+        for key in ("out", "num", "workers", "executor", "ray_address", "command"):
             d.pop(key)
         return d
 
@@ -245,11 +250,14 @@ def _announce_provenance(items: list["PlannedSample"]) -> None:
                 print(f"warning: {msg.splitlines()[0]}", file=sys.stderr)
 
 
-def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample, root: Path) -> dict[str, Any]:
-    """Render one planned sample into the store's partial folder and commit it. Returns its manifest line."""
-    import torch
+def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
+    """Render one planned sample: its files' bytes, its meta record and its timings (no store is touched)."""
+    import tempfile
 
-    torch.set_num_threads(1 if config.workers > 1 else torch.get_num_threads())
+    from .geometry import lr_consistency, seen_by_both
+    from .io import linear_to_srgb, srgb_to_linear, write_exr, write_mask, write_pfm, write_png
+    from .io.images import to_uint8
+
     t0 = time.perf_counter()
     src = resize_sample(source, config.scale)
     cond = item.condition
@@ -281,6 +289,8 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
+    repaired = {"left": int(np.count_nonzero(~np.isfinite(left).all(axis=2))),
+                "right": int(np.count_nonzero(~np.isfinite(right).all(axis=2)))}
     gain = _exposure_gain(config, left)
     left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
     left_s, right_s = linear_to_srgb(left_x), linear_to_srgb(right_x)
@@ -288,22 +298,29 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     # Left pixels with ground truth that the right camera sees: not occluded, landing on a covered right pixel.
     disp = src.disparity
     valid = seen_by_both(disp, right_valid)
+    if not valid.any():
+        raise InputError(f"source pair {item.source_index} ({src.id}): no pixel is seen by both views; "
+                         "check its disparity and calibration")
     # Measured on the 8-bit images that are written, so `check` reproduces it exactly.
     lr = lr_consistency(to_uint8(left_s) / np.float32(255), to_uint8(right_s) / np.float32(255), disp, valid)
 
-    store_partial = DatasetStore.partial_dir(root, item.id)
-    write_png(store_partial / "left.png", left_s)
-    write_png(store_partial / "right.png", right_s)
-    write_exr(store_partial / "left.exr", left_x)
-    write_exr(store_partial / "right.exr", right_x)
-    write_png(store_partial / "clean_left.png", src.left)
-    write_png(store_partial / "clean_right.png", src.right)
-    write_pfm(store_partial / "disparity.pfm", disp)
-    write_mask(store_partial / "valid.png", valid)
+    writers = {
+        "left.png": lambda p: write_png(p, left_s), "right.png": lambda p: write_png(p, right_s),
+        "left.exr": lambda p: write_exr(p, left_x), "right.exr": lambda p: write_exr(p, right_x),
+        "clean_left.png": lambda p: write_png(p, src.left), "clean_right.png": lambda p: write_png(p, src.right),
+        "disparity.pfm": lambda p: write_pfm(p, disp), "valid.png": lambda p: write_mask(p, valid),
+    }
+    files: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
+        for name, write in writers.items():
+            path = Path(tmp) / name
+            write(path)
+            files[name] = path.read_bytes()
     meta = {
         "id": item.id,
         "source": {"spec": config.source, "reference": f"{src.source}#{src.id}", "index": item.source_index},
-        "seed": [config.seed, item.index],
+        "seed": {"seed": config.seed, "base_index": item.base_index, "condition_rng": [config.seed, item.base_index, 0xC0],
+                 "render_rng": [config.seed, item.base_index, 0x5E], "render_seed": render_seed},
         "base_index": item.base_index,
         "sweep": {k: v for k, v in item.sweep},
         "size": [src.height, src.width],
@@ -314,6 +331,7 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         "optics": optics.to_dict(),
         "renderer": settings,
         "exposure_gain": gain,
+        "repaired_pixels": {"non_finite_set_to_0": repaired},
         "encodings": {"left.png": "sRGB 8-bit", "left.exr": "linear float32, exposure applied",
                       "disparity.pfm": "left disparity px, NaN invalid, x_right = x_left - d",
                       "valid.png": "255 = ground truth seen by both views"},
@@ -321,23 +339,161 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         "stats": {"disparity_min": float(np.nanmin(disp)), "disparity_max": float(np.nanmax(disp)),
                   "valid_fraction": float(valid.mean()), "left_mean_srgb": [float(v) for v in left_s.mean(axis=(0, 1))]},
     }
-    (store_partial / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     timings["total_s"] = time.perf_counter() - t0
-    record = {k: meta[k] for k in ("source", "seed", "calibration", "ndisp", "condition", "optics", "renderer",
-                                   "lr_consistency")}
-    record["timings"] = {k: round(float(v), 4) for k, v in timings.items()}
-    return DatasetStore.finalise(root, item.id, record)
+    return files, meta, {k: round(float(v), 4) for k, v in timings.items()}
 
+
+# --- executors: where samples are rendered ---------------------------------------------------
+#
+# The driver (the `generate` process) claims each sample in the store, hands it to an executor,
+# and commits what comes back. Executors only compute: they return the files' bytes, so a Ray
+# worker on another machine needs no access to the dataset's file system. At most `capacity`
+# samples are claimed and in flight at once: nothing is queued that an interrupt would have to
+# wait for, and other writers on the same store find the rest unclaimed.
 
 # Worker processes keep their source open between samples.
 _worker_source: dict[str, Any] = {}
 
 
-def _work(config: GenerateConfig, item: PlannedSample, root: str) -> dict[str, Any]:
+def _work(config: GenerateConfig, item: PlannedSample):
+    """Render one sample in a worker (pool process or Ray task), one thread, source kept open."""
+    import torch
+
+    torch.set_num_threads(1)
     key = (config.source, config.seed)
     if _worker_source.get("key") != key:
         _worker_source.update(key=key, source=open_source(config.source, config.seed))
-    return render_sample(config, item, _worker_source["source"].get(item.source_index), Path(root))
+    return render_sample(config, item, _worker_source["source"].get(item.source_index))
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        if os.getppid() != parent:  # the driver died (reparented): stop rendering for nobody
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def _pool_worker_init(parent: int) -> None:
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle: it terminates us
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
+class _InlineExecutor:
+    """Render in this process, one sample at a time."""
+
+    name = "inline"
+
+    def __init__(self, config: GenerateConfig, source) -> None:
+        self.config, self.source, self.capacity = config, source, 1
+
+    def submit(self, item: PlannedSample) -> Future:
+        fut: Future = Future()
+        try:
+            fut.set_result(render_sample(self.config, item, self.source.get(item.source_index)))
+        except InputError as exc:
+            fut.set_exception(exc)
+        return fut
+
+    def close(self, cancel: bool = False) -> None:
+        pass
+
+
+class _PoolExecutor:
+    """Local worker processes (spawned; they ignore SIGINT and exit when the driver dies)."""
+
+    name = "local"
+
+    def __init__(self, config: GenerateConfig, todo: int) -> None:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.config = config
+        self.capacity = max(1, min(config.workers, todo))
+        self.pool = ProcessPoolExecutor(self.capacity, mp_context=mp.get_context("spawn"),
+                                        initializer=_pool_worker_init, initargs=(os.getpid(),))
+
+    def submit(self, item: PlannedSample) -> Future:
+        return self.pool.submit(_work, self.config, item)
+
+    def close(self, cancel: bool = False) -> None:
+        if cancel:
+            for proc in list(getattr(self.pool, "_processes", {}).values()):
+                proc.terminate()  # running renders are abandoned; their claims die with this process
+        self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+
+
+def _check_ray_address(address: str) -> None:
+    import socket
+
+    if address == "auto":
+        return
+    host, _, port = address.rpartition(":")
+    if address.startswith("ray://"):
+        host, _, port = address[len("ray://"):].rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--ray-address must be HOST:PORT (or ray://HOST:PORT, or auto), got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        raise InputError(f"no Ray cluster answers at {address} ({exc.strerror or exc}); "
+                         "start one with 'ray start --head' or drop --ray-address for a local one") from None
+
+
+class _RayExecutor:
+    """Samples as Ray tasks: one CPU each, retried by Ray when a worker or node is lost."""
+
+    name = "ray"
+    MAX_RETRIES = 3
+
+    def __init__(self, config: GenerateConfig, ray_address: str | None) -> None:
+        import ray
+
+        self.ray = ray
+        self.started_here = not ray.is_initialized()
+        if self.started_here:
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                      "logging_level": "ERROR", "configure_logging": True}
+            if ray_address:
+                kwargs["address"] = ray_address
+            else:  # a local cluster of --workers CPUs
+                kwargs["num_cpus"] = config.workers
+            ray.init(**kwargs)
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.capacity = max(1, cpus if ray_address else config.workers)
+        self.config = config
+        self.remote = ray.remote(num_cpus=1, max_retries=self.MAX_RETRIES)(_work)
+        self.refs: list[Any] = []
+
+    def submit(self, item: PlannedSample) -> Future:
+        ref = self.remote.remote(self.config, item)
+        self.refs.append(ref)
+        fut = ref.future()
+        fut.add_done_callback(lambda _f, r=ref: self.refs.remove(r) if r in self.refs else None)
+        return fut
+
+    def close(self, cancel: bool = False) -> None:
+        if cancel:
+            for ref in list(self.refs):
+                try:
+                    self.ray.cancel(ref, force=True)
+                except Exception:  # noqa: BLE001 - a task that has just finished cannot be cancelled
+                    pass
+        if self.started_here:
+            self.ray.shutdown()
+
+
+def make_executor(config: GenerateConfig, source, todo: int, ray_address: str | None = None):
+    if config.executor == "ray":
+        return _RayExecutor(config, ray_address)
+    if config.workers == 1:
+        return _InlineExecutor(config, source)
+    return _PoolExecutor(config, todo)
+
+
+# --- the run -------------------------------------------------------------------------------
 
 
 def _check_sea_surface(first: StereoSample, items: list["PlannedSample"]) -> None:
@@ -350,43 +506,137 @@ def _check_sea_surface(first: StereoSample, items: list["PlannedSample"]) -> Non
     surface_y(mesh, min(it.condition.depth_m for it in items if it.source_index == 0))
 
 
+def _precheck_source(source, items: list[PlannedSample]) -> None:
+    """Refuse a bad source before anything is written: every pair the plan uses is checked (cheaply)."""
+    used = sorted({it.source_index for it in items})
+    if source.size is None:
+        return
+    first = source.get(used[0])  # the first pair in full
+    disp = first.disparity
+    xs = np.broadcast_to(np.arange(disp.shape[1], dtype=np.float32), disp.shape)
+    known = np.isfinite(disp)
+    if not np.any(xs[known] - disp[known] >= -0.5):
+        raise InputError(f"source pair {used[0]} ({first.id}): no pixel lands inside the right image "
+                         f"(disparity up to {float(np.nanmax(disp)):.0f} px on a {disp.shape[1]} px wide image)")
+    for index in used[1:]:
+        source.check(index)
+
+
+def _drive(store: DatasetStore, items: list[PlannedSample], executor, bar, progress: bool) -> int:
+    """Claim, render and commit until every planned sample is complete. Returns how many this run rendered."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    pending = [it for it in items if it.id not in store.completed_ids()]
+    pending.reverse()  # pop() takes them in plan order
+    inflight: dict[Future, tuple[PlannedSample, Any]] = {}
+    busy: list[PlannedSample] = []
+    rendered, waiting_said, failure = 0, False, None
+    try:
+        while pending or inflight or busy:
+            while pending and len(inflight) < executor.capacity and failure is None:
+                item = pending.pop()
+                state, claim = store.claim(item.id)
+                if state is ClaimState.DONE:
+                    bar.update()
+                elif state is ClaimState.BUSY:
+                    busy.append(item)
+                else:
+                    inflight[executor.submit(item)] = (item, claim)
+            if not inflight:
+                if failure is not None:
+                    break
+                if busy:  # others are rendering these: wait, and take over any whose holder dies
+                    if progress and not waiting_said:
+                        bar.write(f"waiting for {len(busy)} samples that another process is rendering")
+                        waiting_said = True
+                    time.sleep(0.5)
+                    pending.extend(reversed(busy))
+                    busy.clear()
+                continue
+            done, _ = wait(list(inflight), timeout=1.0, return_when=FIRST_COMPLETED)
+            for fut in done:
+                item, claim = inflight.pop(fut)
+                try:
+                    files, meta, timings = fut.result()
+                except InputError as exc:
+                    store.release(claim)
+                    failure = failure or exc
+                    continue
+                except Exception as exc:  # noqa: BLE001 - a lost worker (killed, out of memory)
+                    store.release(claim)
+                    name = type(exc).__name__
+                    if name in ("BrokenProcessPool", "WorkerCrashedError", "NodeDiedError", "TaskCancelledError"):
+                        raise RunError(f"a worker died while rendering sample {item.id} ({name}); what finished is "
+                                       "kept: rerun the same command to resume") from None
+                    raise
+                store.commit(claim, files, meta, {"timings": timings})
+                rendered += 1
+                bar.update()
+    finally:
+        for _item, claim in inflight.values():
+            store.release(claim)
+    if failure is not None:
+        raise InputError(f"{str(failure).splitlines()[0]} (the samples already complete are kept; "
+                         "fix the source and rerun the same command)")
+    return rendered
+
+
 def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
-    """Run the main job: plan, render what the store lacks, write the contact sheet."""
+    """Run the main job: plan, render what the store lacks (with other writers), write the contact sheet."""
     from tqdm import tqdm
 
     from .io.contact_sheet import write_contact_sheet
 
     source = open_source(config.source, config.seed)
-    first = source.get(0) if source.size is not None else None  # fail early on unreadable source files
     items = plan(config, source.size)
-    if config.veil == "volumetric" and first is not None:
-        _check_sea_surface(first, items)
+    _precheck_source(source, items)
+    if config.veil == "volumetric" and source.size is not None:
+        _check_sea_surface(source.get(0), items)
+    ray_address = config.ray_address
+    if config.executor == "ray":
+        _require_ray()
+        if ray_address:
+            _check_ray_address(ray_address)
+    cpus = os.cpu_count() or 1
+    if config.workers > cpus and progress:
+        print(f"warning: --workers {config.workers} is more than the {cpus} CPUs here; "
+              "each worker holds its own renderer (about 1 GB)", file=sys.stderr)
     info = {"command": config.command, "config": dataclasses.asdict(config), "packages": package_versions(),
             "num_samples": len(items)}
     store = DatasetStore.open(config.out, config.identity(), info)
     if progress:
         _announce_provenance(items)
-    done = store.completed_ids()
-    todo = [it for it in items if it.id not in done]
+    done = store.completed_ids() & {it.id for it in items}
+    todo = len(items) - len(done)
     if done and progress:
-        print(f"resuming: {len(done)} samples already complete, {len(todo)} to go", file=sys.stderr)
-    bar = tqdm(total=len(items), initial=len(items) - len(todo), desc="generate", unit="pair",
-               disable=not progress, file=sys.stderr)
-    if config.workers == 1:
-        for it in todo:
-            store.append(render_sample(config, it, source.get(it.source_index), store.root))
-            bar.update()
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(_work, config, it, str(store.root)) for it in todo]
-            for fut in futures:  # appended in plan order, so the manifest's order is deterministic
-                store.append(fut.result())
-                bar.update()
-    bar.close()
-    write_contact_sheet(store.root)
+        print(f"resuming: {len(done)} samples already complete, {todo} to go", file=sys.stderr)
+    bar = tqdm(total=len(items), initial=len(done), desc="generate", unit="pair", disable=not progress,
+               file=sys.stderr)
+    executor = None
+    try:
+        executor = make_executor(config, source, todo, ray_address) if todo else None
+        if executor is not None:
+            _drive(store, items, executor, bar, progress)
+    except BaseException:
+        if executor is not None:
+            executor.close(cancel=True)
+        raise
+    finally:
+        bar.close()  # the bar's line ends before any message that follows
+    if executor is not None:
+        executor.close()
+    try:
+        write_contact_sheet(store.root)
+    except OSError as exc:
+        raise InputError(f"cannot write the contact sheet in {store.root}: {exc.strerror or exc}") from None
     if progress:
         print(f"wrote {len(items)} samples to {store.root} (contact sheet: {store.root / 'contact_sheet.png'})",
               file=sys.stderr)
     return store
+
+
+def _require_ray() -> None:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        raise InputError("--executor ray needs Ray: pip install -e '.[ray]' (or pip install 'ray>=2.9')") from None

@@ -1,13 +1,26 @@
-"""File formats (images, disparity, HDR, calibration) and the dataset store."""
+"""File formats (images, disparity, HDR, calibration) and the dataset store.
 
-from .exr import read_exr, write_exr
-from .images import linear_to_srgb, read_image, read_mask, srgb_to_linear, write_mask, write_png
-from .kitti import read_kitti_disparity, write_kitti_disparity
-from .middlebury import read_calib, write_calib
-from .pfm import read_pfm, write_pfm
+The names below are imported on first use, so that ``aquastereo.io.store``
+(and the command line's flag checks) do not pay for the image libraries.
+"""
 
-__all__ = [
-    "read_exr", "write_exr", "linear_to_srgb", "srgb_to_linear", "read_image", "write_png",
-    "read_mask", "write_mask", "read_kitti_disparity", "write_kitti_disparity",
-    "read_calib", "write_calib", "read_pfm", "write_pfm",
-]
+from importlib import import_module
+
+_WHERE = {
+    "read_exr": "exr", "write_exr": "exr",
+    "linear_to_srgb": "images", "srgb_to_linear": "images", "read_image": "images", "write_png": "images",
+    "read_mask": "images", "write_mask": "images",
+    "read_kitti_disparity": "kitti", "write_kitti_disparity": "kitti",
+    "read_calib": "middlebury", "write_calib": "middlebury",
+    "read_pfm": "pfm", "write_pfm": "pfm",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        value = getattr(import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -14,7 +14,10 @@ from ..errors import InputError
 from ..geometry import lr_consistency
 from .images import read_image, read_mask
 from .pfm import read_pfm
-from .store import DATASET_JSON, PARTIAL, SAMPLES, read_manifest, sha256_file
+from .store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, plan_repair, read_dataset_json,
+                    repair_manifest, scan_manifest, sha256_file)
+
+REQUIRED = ("left.png", "right.png", "disparity.pfm", "valid.png")
 
 
 @dataclass
@@ -27,6 +30,7 @@ class CheckReport:
     valid_fraction: float = float("nan")
     water_types: dict[str, int] = field(default_factory=dict)
     renderers: dict[str, int] = field(default_factory=dict)
+    in_progress: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -44,7 +48,8 @@ class CheckReport:
     def to_dict(self) -> dict[str, Any]:
         return {"root": self.root, "ok": self.ok, "samples": self.samples, "problems": self.problems,
                 "lr_consistency": self.summary(), "disparity_range": list(self.disparity_range),
-                "valid_fraction": self.valid_fraction, "water_types": self.water_types, "renderers": self.renderers}
+                "valid_fraction": self.valid_fraction, "water_types": self.water_types, "renderers": self.renderers,
+                "in_progress": self.in_progress}
 
     def to_text(self) -> str:
         s = self.summary()
@@ -59,6 +64,9 @@ class CheckReport:
             f"water types  {', '.join(f'{k}: {v}' for k, v in sorted(self.water_types.items()))}",
             f"renderers    {', '.join(f'{k}: {v}' for k, v in sorted(self.renderers.items()))}",
         ]
+        if self.in_progress:
+            lines.append(f"in progress  {len(self.in_progress)}: {', '.join(self.in_progress[:5])}"
+                         + (" ..." if len(self.in_progress) > 5 else ""))
         lines += [f"problem      {p}" for p in self.problems[:50]]
         if len(self.problems) > 50:
             lines.append(f"problem      ... and {len(self.problems) - 50} more")
@@ -66,61 +74,111 @@ class CheckReport:
 
 
 def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
-    """Verify every manifest line's files and checksums, find orphans, recompute LR consistency."""
+    """Verify every manifest line's files and checksums, find orphans and damage, recompute LR consistency.
+
+    Each problem says what a repair (``check --repair``, or rerunning generate) would do about it.
+    """
     root = Path(root)
     if not (root / DATASET_JSON).is_file():
         raise InputError(f"{root} is not an AquaStereo dataset (no {DATASET_JSON})")
+    info = read_dataset_json(root)
     report = CheckReport(str(root))
-    lines = read_manifest(root)
+    scan = scan_manifest(root)
+    repair = plan_repair(root, scan)
+    hint = "; 'aquastereo check --repair' re-derives the manifest from the sample folders"
+    for number, what in scan.bad:
+        report.problems.append(f"manifest line {number}: {what}{hint}")
+    for number, sid in scan.duplicates:
+        report.problems.append(f"manifest line {number}: {sid} listed twice in the manifest (a repair keeps one)")
+    if scan.torn:
+        report.problems.append("manifest ends in a torn line (a writer killed mid-append); the next append cuts it off")
+    lines = scan.lines
     report.samples = len(lines)
     seen = set()
     lo, hi, valid_px, total_px = np.inf, -np.inf, 0, 0
     water, renderers = Counter(), Counter()
     for line in lines:
-        sid = line.get("id")
-        if sid in seen:
-            report.problems.append(f"{sid}: listed twice in the manifest")
+        sid = line["id"]
         seen.add(sid)
         files_ok = True
-        for name, entry in sorted(line.get("files", {}).items()):
-            path = root / entry["path"]
-            if not path.is_file():
-                report.problems.append(f"{sid}: missing {entry['path']}")
+        for name, entry in sorted(line["files"].items()):
+            path = root / entry.get("path", "") if isinstance(entry, dict) else None
+            if path is None or not path.is_file():
+                report.problems.append(f"{sid}: missing {name}")
                 files_ok = False
-            elif sha256_file(path) != entry["sha256"]:
+            elif sha256_file(path) != entry.get("sha256"):
                 report.problems.append(f"{sid}: checksum mismatch in {entry['path']}")
                 files_ok = False
-        water[line.get("condition", {}).get("water_type", "?")] += 1
-        renderers[line.get("renderer", {}).get("name", "?")] += 1
+        for name in REQUIRED:
+            if name not in line["files"]:
+                report.problems.append(f"{sid}: its manifest line lists no {name}")
+                files_ok = False
+        water[(line.get("condition") or {}).get("water_type", "?")] += 1
+        renderers[(line.get("renderer") or {}).get("name", "?")] += 1
         if not files_ok:
             continue
-        folder = root / SAMPLES / sid
-        disp = read_pfm(folder / "disparity.pfm")
-        valid = read_mask(folder / "valid.png")
+        disp = read_pfm(root / line["files"]["disparity.pfm"]["path"])
+        valid = read_mask(root / line["files"]["valid.png"]["path"])
         if np.isfinite(disp).any():
             lo, hi = min(lo, float(np.nanmin(disp))), max(hi, float(np.nanmax(disp)))
+        if not valid.any():
+            report.problems.append(f"{sid}: no pixel is valid (seen by both views)")
         valid_px += int(valid.sum())
         total_px += valid.size
         if recompute_lr:
-            lr = lr_consistency(read_image(folder / "left.png"), read_image(folder / "right.png"), disp, valid).to_dict()
-            recorded = line.get("lr_consistency", {})
-            if recorded and abs(recorded.get("break_px", 0) - lr["break_px"]) > 1e-6 * max(1, lr["break_px"]):
+            lr = lr_consistency(read_image(root / line["files"]["left.png"]["path"]),
+                                read_image(root / line["files"]["right.png"]["path"]), disp, valid).to_dict()
+            recorded = line.get("lr_consistency") or {}
+            if recorded and abs((recorded.get("break_px") or 0) - lr["break_px"]) > 1e-6 * max(1, lr["break_px"]):
                 report.problems.append(f"{sid}: LR consistency differs from the manifest "
                                        f"({lr['break_px']:.4f} vs {recorded['break_px']:.4f} break px)")
             report.lr.append(lr)
         elif "lr_consistency" in line:
             report.lr.append(line["lr_consistency"])
+    added = {line["id"] for line in repair.add}
     samples_dir = root / SAMPLES
     if samples_dir.is_dir():
         for folder in sorted(samples_dir.iterdir()):
-            if folder.name not in seen:
-                report.problems.append(f"orphan folder {SAMPLES}/{folder.name} (not in the manifest)")
-    if (root / PARTIAL).exists() and any((root / PARTIAL).iterdir()):
-        report.problems.append(f"partial samples left in {PARTIAL}/ (an interrupted run; rerun generate to finish)")
-    info = json.loads((root / DATASET_JSON).read_text())
-    if info.get("num_samples") is not None and info["num_samples"] != len(lines):
-        report.problems.append(f"{len(lines)} of {info['num_samples']} planned samples complete (rerun generate to resume)")
+            if folder.name in seen:
+                continue
+            if folder.name in added:
+                report.problems.append(f"{SAMPLES}/{folder.name}: complete but not in the manifest "
+                                       "(a repair or the next generate adds its line)")
+            else:
+                report.problems.append(f"orphan folder {SAMPLES}/{folder.name} (not in the manifest and not a "
+                                       "complete sample; generate leaves it alone)")
+    busy = [p.name for p in sorted((root / CLAIMS).iterdir())] if (root / CLAIMS).is_dir() else []
+    busy = [f"{sid} ({who})" for sid in busy if (who := claim_holder(root / CLAIMS / sid))]
+    report.in_progress = busy
+    partial = root / PARTIAL
+    leftovers = [p.name for p in partial.iterdir()] if partial.is_dir() else []
+    if leftovers and not busy:
+        report.problems.append(f"partial samples left in {PARTIAL}/ (an interrupted run; rerunning generate "
+                               "replaces them)")
+    planned = info.get("num_samples")
+    if planned is not None and planned > len(lines):
+        what = "being rendered now" if busy else "rerun generate to resume"
+        report.problems.append(f"{len(lines)} of {planned} planned samples complete ({what})")
     report.disparity_range = (lo, hi) if np.isfinite(lo) else (float("nan"), float("nan"))
     report.valid_fraction = valid_px / total_px if total_px else float("nan")
     report.water_types, report.renderers = dict(water), dict(renderers)
     return report
+
+
+def repair_dataset(root: str | Path) -> list[str]:
+    """Rebuild the manifest (``check --repair``); returns what was done, one line each."""
+    root = Path(root)
+    if not (root / DATASET_JSON).is_file():
+        raise InputError(f"{root} is not an AquaStereo dataset (no {DATASET_JSON})")
+    read_dataset_json(root)
+    try:
+        plan, backup = repair_manifest(root)
+    except OSError as exc:
+        raise InputError(f"cannot repair {root}: {exc.strerror or exc}") from None
+    if backup is None:
+        return ["repair: the manifest needs no repair"]
+    out = [f"repair: kept {len(plan.keep)} lines, re-derived {len(plan.add)} from their folders; "
+           f"the old manifest is {backup.name}"]
+    out += [f"repair: dropped {d}" for d in plan.drop]
+    out += [f"repair: {u}" for u in plan.unowned]
+    return out

@@ -35,7 +35,7 @@ def _label(sample: dict) -> str:
 def write_contact_sheet(root: str | Path, max_rows: int = 8, thumb_width: int = 240) -> Path:
     """Write ``root/contact_sheet.png`` from up to ``max_rows`` samples of the manifest (evenly spread)."""
     root = Path(root)
-    lines = read_manifest(root)
+    lines = sorted(read_manifest(root), key=lambda x: x["id"])
     if not lines:
         raise ValueError(f"{root}: no samples to show")
     pick = np.unique(np.linspace(0, len(lines) - 1, min(max_rows, len(lines))).round().astype(int))

@@ -37,6 +37,21 @@ def read_pfm(path: str | Path) -> np.ndarray:
     return arr[..., 0] if channels == 1 else arr
 
 
+def pfm_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) from a PFM's header, checking that the file holds all its data."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(256)
+    m = _HEADER.match(head)
+    if m is None:
+        raise InputError(f"{path}: not a PFM file (bad header)")
+    width, height = int(m.group(2)), int(m.group(3))
+    need = m.end() + width * height * (3 if m.group(1) == b"PF" else 1) * 4
+    if path.stat().st_size < need:
+        raise InputError(f"{path}: PFM truncated ({path.stat().st_size} of {need} bytes)")
+    return width, height
+
+
 def write_pfm(path: str | Path, array: np.ndarray, little_endian: bool = True) -> None:
     """Write an H x W or H x W x 3 float array as PFM, bottom row first."""
     arr = np.asarray(array, dtype=np.float32)

@@ -1,25 +1,49 @@
-"""The dataset store, format v1 (see DESIGN.md).
+"""The dataset store, format v1 (see DESIGN.md): crash-safe, with many writers.
 
 ::
 
-    DIR/dataset.json        format version, command, resolved config, package versions
+    DIR/dataset.json        format version, identity, command, packages, planned sample count
     DIR/manifest.jsonl      one line per complete sample, appended last
-    DIR/samples/<id>/...    one self-describing sample per folder
+    DIR/samples/<id>/...    one self-describing sample per folder (meta.json lists its files' checksums)
+    DIR/.claims/<id>        a lock file per sample being rendered (flock; released by the kernel on death)
+    DIR/.partial/<id>       a sample being written by the process that holds its claim
+    DIR/.manifest.lock      serialises appends to and rewrites of the manifest
+    DIR/.damaged/           sample folders whose files failed their checksums, moved aside, never deleted
 
-A sample is written into ``DIR/.partial/<id>`` and renamed into
-``samples/<id>``; only then is its manifest line appended (one ``write`` of
-one line, then fsync). A killed run therefore leaves at most a partial
-folder, or a renamed folder without a manifest line; :meth:`DatasetStore.open`
-removes both, so rerunning the same command completes the dataset.
+Writing one sample (:meth:`DatasetStore.commit`): every file is written into
+``.partial/<id>`` and fsynced, then ``meta.json`` (with the other files'
+checksums), the folder is fsynced and renamed to ``samples/<id>``, the
+``samples`` folder is fsynced, and only then is the manifest line appended
+under the manifest lock (one ``write``, then fsync). The line is a pure
+function of the folder (:func:`line_from_folder`), so a folder whose line was
+lost (a crash between rename and append) is completed by re-deriving it.
+
+Many writers: a sample is rendered only by the process that holds the
+exclusive ``flock`` on ``.claims/<id>``. A dead process's locks are released
+by the kernel (on NFS, by the lock lease), so its samples are reclaimed by
+the next writer that asks. Nothing a writer does touches a sample it has not
+claimed, and nothing in ``samples/`` is ever deleted.
+
+One manifest reader for the whole project: :func:`scan_manifest` (every
+line, with line numbers and problems) and :func:`read_manifest` (the lines,
+refusing a corrupt one). A torn last line (a writer killed mid-append) is
+ignored by readers and cut off by the next append.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import math
 import os
 import shutil
+import socket
+import time
 from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +54,31 @@ MANIFEST = "manifest.jsonl"
 DATASET_JSON = "dataset.json"
 SAMPLES = "samples"
 PARTIAL = ".partial"
+CLAIMS = ".claims"
+DAMAGED = ".damaged"
+MANIFEST_LOCK = ".manifest.lock"
+META = "meta.json"
+# What a manifest line copies from the sample's meta.json (besides id and files).
+LINE_FIELDS = ("source", "seed", "calibration", "ndisp", "condition", "optics", "renderer", "lr_consistency",
+               "repaired_pixels")
+
+
+# --- strict JSON ---------------------------------------------------------------------------
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def dumps_strict(obj: Any, **kw: Any) -> str:
+    """JSON with every non-finite float written as null (never a bare NaN)."""
+    return json.dumps(_finite(obj), allow_nan=False, sort_keys=True, **kw)
 
 
 def sha256_file(path: str | Path) -> str:
@@ -40,53 +89,234 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def read_manifest(root: str | Path) -> list[dict[str, Any]]:
-    """The complete manifest lines of a store; a torn last line (killed mid-write) is ignored."""
+# --- durable writes ------------------------------------------------------------------------
+
+
+def fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_durable(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``path`` by a uniquely named temporary file, fsync, rename, fsync the folder."""
+    tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
+    try:
+        write_durable(tmp, data)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    fsync_dir(path.parent)
+
+
+# --- the manifest reader -------------------------------------------------------------------
+
+
+@dataclass
+class ManifestScan:
+    """Every line of a manifest: the good ones and what is wrong with the rest."""
+
+    path: Path
+    lines: list[dict[str, Any]] = field(default_factory=list)  # good lines, file order, first of duplicates
+    numbers: list[int] = field(default_factory=list)  # their 1-based line numbers
+    bad: list[tuple[int, str]] = field(default_factory=list)  # (line number, what is wrong)
+    duplicates: list[tuple[int, str]] = field(default_factory=list)  # (line number, id listed again)
+    torn: bool = False  # the last line has no newline: a writer killed mid-append
+    end: int = 0  # byte offset just past the last complete line
+
+    @property
+    def ids(self) -> set[str]:
+        return {line["id"] for line in self.lines}
+
+    @property
+    def clean(self) -> bool:
+        return not self.bad and not self.duplicates
+
+
+def _line_problem(obj: Any) -> str | None:
+    if not isinstance(obj, dict):
+        return "not a JSON object"
+    if not isinstance(obj.get("id"), str) or not obj["id"]:
+        return "no sample id"
+    if not isinstance(obj.get("files"), dict):
+        return "no files"
+    return None
+
+
+def scan_manifest(root: str | Path) -> ManifestScan:
+    """Parse ``root/manifest.jsonl`` line by line, keeping line numbers and problems."""
     path = Path(root) / MANIFEST
+    scan = ManifestScan(path)
     if not path.exists():
-        return []
-    lines = []
-    for raw in path.read_text().splitlines(keepends=True):
-        if not raw.endswith("\n"):
+        return scan
+    data = path.read_bytes()
+    seen: set[str] = set()
+    offset = 0
+    for number, raw in enumerate(data.splitlines(keepends=True), 1):
+        if not raw.endswith(b"\n"):
+            scan.torn = True
             break
+        offset += len(raw)
+        scan.end = offset
+        if not raw.strip():
+            continue
         try:
-            lines.append(json.loads(raw))
-        except json.JSONDecodeError:
-            break
-    return lines
+            obj = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            scan.bad.append((number, f"not JSON ({getattr(exc, 'msg', exc)})"))
+            continue
+        problem = _line_problem(obj)
+        if problem:
+            scan.bad.append((number, problem))
+        elif obj["id"] in seen:
+            scan.duplicates.append((number, obj["id"]))
+        else:
+            seen.add(obj["id"])
+            scan.lines.append(obj)
+            scan.numbers.append(number)
+    return scan
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def repair_hint(root: Path) -> str:
+    return f"'aquastereo check {root} --repair' rebuilds it from the sample folders"
+
+
+def read_manifest(root: str | Path) -> list[dict[str, Any]]:
+    """The complete manifest lines of a store, in file order.
+
+    A torn last line (a writer killed mid-append) is ignored; any other bad
+    line raises :class:`InputError` naming its line number.
+    """
+    scan = scan_manifest(root)
+    if scan.bad:
+        number, what = scan.bad[0]
+        raise InputError(f"{scan.path}:{number}: {what}; {repair_hint(Path(root))}")
+    if scan.duplicates:
+        number, sid = scan.duplicates[0]
+        raise InputError(f"{scan.path}:{number}: sample {sid} is listed twice; {repair_hint(Path(root))}")
+    return scan.lines
+
+
+# --- one sample's folder ---------------------------------------------------------------------
+
+
+def make_line(sample_id: str, meta: dict[str, Any], meta_sha256: str, meta_bytes: int,
+              extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The manifest line of a sample: a pure function of its meta.json (plus optional extras such as timings)."""
+    files = {name: {"path": f"{SAMPLES}/{sample_id}/{name}", **rec} for name, rec in meta.get("files", {}).items()}
+    files[META] = {"path": f"{SAMPLES}/{sample_id}/{META}", "sha256": meta_sha256, "bytes": meta_bytes}
+    line = {"id": sample_id, **{k: meta[k] for k in LINE_FIELDS if k in meta}, "files": dict(sorted(files.items()))}
+    if extra:
+        line.update(extra)
+    return _finite(line)
+
+
+def line_from_folder(folder: Path) -> tuple[dict[str, Any] | None, str]:
+    """Re-derive a sample's manifest line from its folder: (line, "") if every file checks out, else (None, why)."""
+    meta_path = folder / META
+    if not meta_path.is_file():
+        return None, f"no {META}"
+    try:
+        meta = json.loads(meta_path.read_bytes())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+        return None, f"{META} unreadable ({exc})"
+    if not isinstance(meta, dict) or not isinstance(meta.get("files"), dict) or meta.get("id") != folder.name:
+        return None, f"{META} does not describe sample {folder.name}"
+    for name, rec in meta["files"].items():
+        path = folder / name
+        if not path.is_file():
+            return None, f"missing {name}"
+        if sha256_file(path) != rec.get("sha256"):
+            return None, f"checksum mismatch in {name}"
+    return make_line(folder.name, meta, sha256_file(meta_path), meta_path.stat().st_size, {"rederived": True}), ""
+
+
+def sample_files_bytes(meta: dict[str, Any], files: dict[str, bytes]) -> bytes:
+    """meta.json's bytes, with the checksums of ``files`` recorded in it."""
+    meta = dict(meta, files={n: {"sha256": hashlib.sha256(b).hexdigest(), "bytes": len(b)}
+                             for n, b in sorted(files.items())})
+    return (dumps_strict(meta, indent=2) + "\n").encode()
+
+
+# --- the store ------------------------------------------------------------------------------
+
+
+class ClaimState(Enum):
+    CLAIMED = "claimed"  # this process holds the sample; render it
+    DONE = "done"  # complete already (possibly just completed from its folder)
+    BUSY = "busy"  # another live process holds it
+
+
+@dataclass
+class Claim:
+    sample_id: str
+    fd: int
+    path: Path
+
+
+def _owner_text(fd: int) -> str:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        info = json.loads(os.read(fd, 4096) or b"{}")
+        return f"pid {info.get('pid')} on {info.get('host')}"
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return "another process"
+
+
+def claim_holder(path: Path) -> str | None:
+    """Who holds a claim file now (None when nobody does: the claim is stale or free)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _owner_text(fd)
+        os.close(fd)
+        return holder
+    os.close(fd)
+    return None
 
 
 class DatasetStore:
     """A dataset folder opened for writing (use :meth:`open`)."""
 
     def __init__(self, root: Path, info: dict[str, Any]) -> None:
-        self.root = root
+        self.root = Path(root)
         self.info = info
+        self._done: set[str] = set()
+        self._offset = 0
+
+    # -- opening ------------------------------------------------------------------------------
 
     @classmethod
     def open(cls, root: str | Path, identity: dict[str, Any], info: dict[str, Any]) -> "DatasetStore":
-        """Create ``root`` or reopen it to resume.
+        """Create ``root`` or reopen it to resume or to join other writers.
 
         ``identity`` is what makes two runs the same dataset (the resolved
         config less the sample count and worker settings). Reopening a store
-        whose identity differs, or a non-empty folder that is not a store,
-        raises :class:`InputError` and touches nothing.
+        whose identity differs, a non-empty folder that is not a store, or a
+        store whose manifest has a corrupt line raises :class:`InputError` and
+        touches nothing. ``info["num_samples"]`` grows the plan recorded in
+        dataset.json (it never shrinks).
         """
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise InputError(f"output {root} exists and is not a folder")
         meta_path = root / DATASET_JSON
         if meta_path.exists():
-            try:
-                existing = json.loads(meta_path.read_text())
-            except (json.JSONDecodeError, OSError) as exc:
-                raise InputError(f"{meta_path} is unreadable ({exc}); not touching {root}") from None
+            existing = read_dataset_json(root)
             if existing.get("format_version") != FORMAT_VERSION:
                 raise InputError(f"{root} holds a dataset of format {existing.get('format_version')!r}, not {FORMAT_VERSION}")
             if existing.get("identity") != identity:
@@ -95,74 +325,264 @@ class DatasetStore:
                 raise InputError(
                     f"{root} holds a different dataset (differs in: {', '.join(keys) or 'config'}); choose another --out"
                 )
+            scan = scan_manifest(root)
+            if scan.bad or scan.duplicates:
+                number, what = scan.bad[0] if scan.bad else (scan.duplicates[0][0], f"sample {scan.duplicates[0][1]} listed twice")
+                raise InputError(f"{scan.path}:{number}: {what}; nothing was changed; {repair_hint(root)}")
         elif root.exists() and any(root.iterdir()):
             raise InputError(f"{root} is not empty and holds no AquaStereo dataset; choose another --out")
+        store = cls(root, info)
         try:
             root.mkdir(parents=True, exist_ok=True)
-            (root / SAMPLES).mkdir(exist_ok=True)
-            if not meta_path.exists():
-                record = {"format_version": FORMAT_VERSION, "identity": identity, **info}
-                _atomic_write_text(meta_path, json.dumps(record, indent=2, sort_keys=True) + "\n")
+            for sub in (SAMPLES, CLAIMS, PARTIAL):
+                (root / sub).mkdir(exist_ok=True)
+            with store.manifest_lock():
+                store._write_plan(identity, info)
         except OSError as exc:
             raise InputError(f"cannot write to {root}: {exc.strerror or exc}") from None
-        store = cls(root, info)
-        store._tidy()
+        store.refresh()
         return store
 
-    def _tidy(self) -> None:
-        """Remove what a killed run left: partial folders, and renamed folders without a manifest line."""
-        shutil.rmtree(self.root / PARTIAL, ignore_errors=True)
-        done = self.completed_ids()
-        for folder in (self.root / SAMPLES).iterdir():
-            if folder.is_dir() and folder.name not in done:
-                shutil.rmtree(folder)
-        path = self.root / MANIFEST
+    def _write_plan(self, identity: dict[str, Any], info: dict[str, Any]) -> None:
+        """Create dataset.json, or grow its planned count (called under the manifest lock)."""
+        path = self.root / DATASET_JSON
         if path.exists():
-            text = path.read_text()
-            good = "".join(json.dumps(line, sort_keys=True) + "\n" for line in read_manifest(self.root))
-            if good != text:  # drop a torn last line so the next append starts clean
-                _atomic_write_text(path, good)
+            record = read_dataset_json(self.root)
+            planned = info.get("num_samples")
+            if planned is None or (record.get("num_samples") or 0) >= planned:
+                return
+            record["num_samples"] = planned
+            record.setdefault("grown_by", []).append(info.get("command"))
+        else:
+            record = {"format_version": FORMAT_VERSION, "identity": identity, **info}
+        atomic_write_bytes(path, (dumps_strict(record, indent=2) + "\n").encode())
+
+    # -- the manifest ---------------------------------------------------------------------------
+
+    @contextmanager
+    def manifest_lock(self):
+        fd = os.open(self.root / MANIFEST_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
+    def refresh(self) -> set[str]:
+        """Read what other writers appended since the last call; returns the complete ids."""
+        path = self.root / MANIFEST
+        if not path.exists():
+            return self._done
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size < self._offset:  # rewritten by a repair: read it again
+                self._done, self._offset = set(), 0
+            f.seek(self._offset)
+            chunk = f.read(size - self._offset)
+        end = chunk.rfind(b"\n") + 1
+        for raw in chunk[:end].splitlines():
+            try:
+                obj = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue  # reported by scan_manifest; open() refuses such a store
+            if isinstance(obj, dict) and isinstance(obj.get("id"), str):
+                self._done.add(obj["id"])
+        self._offset += end
+        return self._done
 
     def completed_ids(self) -> set[str]:
-        return {line["id"] for line in read_manifest(self.root)}
-
-    @staticmethod
-    def partial_dir(root: Path, sample_id: str) -> Path:
-        """A fresh folder to write one sample into before :meth:`finalise` (worker-safe)."""
-        path = Path(root) / PARTIAL / sample_id
-        shutil.rmtree(path, ignore_errors=True)
-        path.mkdir(parents=True)
-        return path
-
-    @staticmethod
-    def finalise(root: Path, sample_id: str, record: dict[str, Any]) -> dict[str, Any]:
-        """Checksum the partial folder's files and rename it into place; returns the manifest line.
-
-        Safe to call from a worker process: it touches only this sample's folders.
-        """
-        partial = root / PARTIAL / sample_id
-        files = {
-            p.name: {"path": f"{SAMPLES}/{sample_id}/{p.name}", "sha256": sha256_file(p), "bytes": p.stat().st_size}
-            for p in sorted(partial.iterdir())
-        }
-        final = root / SAMPLES / sample_id
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(partial, final)
-        return {"id": sample_id, **record, "files": files}
+        return set(self.refresh())
 
     def append(self, line: dict[str, Any]) -> None:
-        """Append one manifest line: the sample is complete once this returns."""
-        data = (json.dumps(line, sort_keys=True) + "\n").encode()
-        fd = os.open(self.root / MANIFEST, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        """Append one manifest line under the lock: the sample is complete once this returns."""
+        data = (dumps_strict(line) + "\n").encode()
+        with self.manifest_lock():
+            fd = os.open(self.root / MANIFEST, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                size = os.fstat(fd).st_size
+                if size:
+                    os.lseek(fd, size - 1, os.SEEK_SET)
+                    if os.read(fd, 1) != b"\n":  # a writer died mid-append: cut its torn line off
+                        os.ftruncate(fd, scan_manifest(self.root).end)
+                os.write(fd, data)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        self.refresh()
+
+    # -- claims ---------------------------------------------------------------------------------
+
+    def claim(self, sample_id: str) -> tuple[ClaimState, Claim | None]:
+        """Try to take ``sample_id`` for this process.
+
+        DONE when it is complete (a folder whose manifest line was lost is
+        completed here, from its files); BUSY when a live process holds it;
+        CLAIMED with the claim otherwise. A claim left by a dead process is
+        free again (the kernel released its lock) and is taken over.
+        """
+        if sample_id in self.refresh():
+            return ClaimState.DONE, None
+        path = self.root / CLAIMS / sample_id
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            os.write(fd, data)
-            os.fsync(fd)
-        finally:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
             os.close(fd)
+            return ClaimState.BUSY, None
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:  # the holder finished and removed the file between our open and lock
+            os.close(fd)
+            return self.claim(sample_id)
+        claim = Claim(sample_id, fd, path)
+        if sample_id in self.refresh():
+            self.release(claim, remove=True)
+            return ClaimState.DONE, None
+        folder = self.root / SAMPLES / sample_id
+        if folder.exists():
+            line, why = line_from_folder(folder)
+            if line is not None:  # complete on disk, its manifest line lost in a crash
+                self.append(line)
+                self.release(claim, remove=True)
+                return ClaimState.DONE, None
+            self._move_aside(folder, why)
+        shutil.rmtree(self.root / PARTIAL / sample_id, ignore_errors=True)  # a dead holder's half-written folder
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}).encode())
+        return ClaimState.CLAIMED, claim
+
+    def release(self, claim: Claim, remove: bool = False) -> None:
+        if remove:
+            try:
+                claim.path.unlink()
+            except FileNotFoundError:
+                pass
+        os.close(claim.fd)
+
+    def _move_aside(self, folder: Path, why: str) -> Path:
+        dest_root = self.root / DAMAGED
+        dest_root.mkdir(exist_ok=True)
+        dest = dest_root / f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"
+        os.replace(folder, dest)
+        (dest / "WHY.txt").write_text(f"moved aside by generate: {why}\n")
+        return dest
+
+    # -- committing a sample --------------------------------------------------------------------
+
+    def commit(self, claim: Claim, files: dict[str, bytes], meta: dict[str, Any],
+               extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Write one claimed sample durably and append its manifest line; returns the line."""
+        sid = claim.sample_id
+        partial = self.root / PARTIAL / sid
+        shutil.rmtree(partial, ignore_errors=True)
+        partial.mkdir(parents=True)
+        for name, data in sorted(files.items()):
+            write_durable(partial / name, data)
+        meta_bytes = sample_files_bytes(dict(meta, id=sid), files)
+        write_durable(partial / META, meta_bytes)
+        fsync_dir(partial)
+        final = self.root / SAMPLES / sid
+        if final.exists():
+            self._move_aside(final, "replaced by a new render")
+        os.replace(partial, final)
+        fsync_dir(final.parent)
+        fsync_dir(partial.parent)
+        line = make_line(sid, json.loads(meta_bytes), hashlib.sha256(meta_bytes).hexdigest(), len(meta_bytes), extra)
+        self.append(line)
+        self.release(claim, remove=True)
+        return line
 
     def write_file(self, name: str, writer: Callable[[Path], None]) -> None:
-        """Write a top-level file (e.g. the contact sheet) atomically."""
-        tmp = self.root / f".{name}.tmp"
-        writer(tmp)
-        os.replace(tmp, self.root / name)
+        """Write a top-level file (e.g. the contact sheet) atomically, by a temporary name unique to this process."""
+        tmp = self.root / f".{name}.{socket.gethostname()}.{os.getpid()}.tmp"
+        try:
+            writer(tmp)
+            os.replace(tmp, self.root / name)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+
+def read_dataset_json(root: Path) -> dict[str, Any]:
+    path = root / DATASET_JSON
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+        raise InputError(f"{path} is unreadable ({getattr(exc, 'msg', None) or exc}); not touching {root}") from None
+    if not isinstance(record, dict):
+        raise InputError(f"{path} is not a JSON object; not touching {root}")
+    return record
+
+
+
+
+# --- repair ---------------------------------------------------------------------------------
+
+
+@dataclass
+class RepairPlan:
+    """What a manifest rebuild would keep, add and drop, each with the reason."""
+
+    keep: list[dict[str, Any]] = field(default_factory=list)
+    add: list[dict[str, Any]] = field(default_factory=list)  # re-derived from intact folders
+    drop: list[str] = field(default_factory=list)  # manifest lines that cannot stand, with why
+    unowned: list[str] = field(default_factory=list)  # folders in samples/ that are not complete samples
+
+    @property
+    def changes(self) -> bool:
+        return bool(self.add or self.drop)
+
+
+def plan_repair(root: Path, scan: ManifestScan | None = None) -> RepairPlan:
+    scan = scan or scan_manifest(root)
+    plan = RepairPlan()
+    for number, what in scan.bad:
+        plan.drop.append(f"line {number}: {what}")
+    for number, sid in scan.duplicates:
+        plan.drop.append(f"line {number}: sample {sid} listed again")
+    listed = set()
+    for line in scan.lines:
+        folder = root / SAMPLES / line["id"]
+        ok = all((root / rec.get("path", "")).is_file() and sha256_file(root / rec["path"]) == rec.get("sha256")
+                 for rec in line["files"].values() if isinstance(rec, dict))
+        if ok:
+            plan.keep.append(line)
+            listed.add(line["id"])
+            continue
+        derived, why = line_from_folder(folder)
+        if derived is not None:
+            plan.add.append(derived)
+            listed.add(line["id"])
+            plan.drop.append(f"sample {line['id']}: its line does not match its files; re-derived from the folder")
+        else:
+            plan.drop.append(f"sample {line['id']}: {why} (generate renders it again)")
+    samples = root / SAMPLES
+    if samples.is_dir():
+        for folder in sorted(samples.iterdir()):
+            if folder.name in listed:
+                continue
+            derived, why = line_from_folder(folder) if folder.is_dir() else (None, "not a folder")
+            if derived is not None:
+                plan.add.append(derived)
+            else:
+                plan.unowned.append(f"{SAMPLES}/{folder.name} ({why}; left alone)")
+    return plan
+
+
+def repair_manifest(root: Path) -> tuple[RepairPlan, Path | None]:
+    """Rebuild the manifest from intact lines and intact folders; the old file is kept as a backup."""
+    store = DatasetStore(root, {})
+    with store.manifest_lock():
+        plan = plan_repair(root)
+        path = root / MANIFEST
+        if not plan.changes and not scan_manifest(root).torn:
+            return plan, None
+        backup = root / f"{MANIFEST}.bak-{time.strftime('%Y%m%dT%H%M%S')}"
+        if path.exists():
+            shutil.copy2(path, backup)
+        lines = sorted(plan.keep + plan.add, key=lambda x: x["id"])
+        atomic_write_bytes(path, "".join(dumps_strict(x) + "\n" for x in lines).encode())
+    return plan, backup if backup.exists() else None

@@ -25,6 +25,13 @@ class Source(ABC):
     def get(self, index: int) -> StereoSample:
         """The ``index``-th pair (for finite sources, ``index < size``)."""
 
+    def check(self, index: int) -> None:
+        """Raise :class:`InputError` if pair ``index`` is unusable; run before anything is written.
+
+        The default reads the pair; sources with many large pairs check headers only.
+        """
+        self.get(index)
+
 
 def resize_sample(sample: StereoSample, scale: float) -> StereoSample:
     """Resize a pair by ``scale``: images by area/linear filtering, disparity scaled by ``scale``.

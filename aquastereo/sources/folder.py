@@ -94,6 +94,31 @@ class FolderSource(Source):
                 raise InputError(f"{scene}: missing {', '.join(missing)}")
             self.items.append((scene.name, *files))
 
+    def check(self, index: int) -> None:
+        """Headers only (sizes, readability, calibration): cheap enough for every pair before a run.
+
+        Pixel values (NaN, negative disparity) are checked when the pair is rendered.
+        """
+        from PIL import Image, UnidentifiedImageError
+
+        stem, left, right, disp, calib = self.items[index]
+        sizes = {}
+        for name, path in (("left", left), ("right", right)) + ((("disparity", disp),) if disp.suffix == ".png" else ()):
+            try:
+                with Image.open(path) as im:
+                    sizes[name] = im.size
+            except (OSError, UnidentifiedImageError) as exc:
+                raise InputError(f"cannot read {path}: {exc}") from None
+        if disp.suffix == ".pfm":
+            from ..io.pfm import pfm_size
+
+            sizes["disparity"] = pfm_size(disp)
+        if sizes["left"] != sizes["right"]:
+            raise InputError(f"{stem}: left and right images differ in size: {sizes['left']} vs {sizes['right']}")
+        if sizes["disparity"] != sizes["left"]:
+            raise InputError(f"{stem}: disparity has shape {sizes['disparity'][::-1]}, expected {sizes['left'][::-1]}")
+        _read_calibration(calib)
+
     def get(self, index: int) -> StereoSample:
         stem, left, right, disp, calib = self.items[index]
         ndisp = _read_ndisp(calib)

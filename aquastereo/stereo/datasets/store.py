@@ -9,11 +9,11 @@ as ``condition.water_type``), else ``all``.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ...errors import InputError
 from ...io import read_image, read_mask, read_pfm
+from ...io.store import read_manifest
 from ...sample import Calibration, StereoSample
 from .base import Dataset, Entry, check_sign, layout_error, require_root
 
@@ -40,21 +40,15 @@ def _file(root: Path, line: dict, sid: str, name: str) -> Path:
 
 
 def open_store(root=None, split_by: str | None = None, **_: object) -> Dataset:
-    """Samples of an aquastereo dataset folder, in manifest order."""
+    """Samples of an aquastereo dataset folder, in id order (the manifest is in completion order)."""
     root = require_root(root, "aquastereo", EXPECTED)
     manifest = root / "manifest.jsonl"
     if not manifest.is_file():
         raise layout_error("aquastereo", root, EXPECTED)
     entries = []
-    for n, text in enumerate(manifest.read_text().splitlines(), 1):
-        if not text.strip():
-            continue
-        try:
-            line = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"aquastereo: {manifest}:{n}: not JSON ({exc.msg})") from None
-        if "id" not in line or "calibration" not in line:
-            raise InputError(f"aquastereo: {manifest}:{n}: a manifest line needs 'id' and 'calibration'")
+    for line in sorted(read_manifest(root), key=lambda x: x["id"]):
+        if "calibration" not in line:
+            raise InputError(f"aquastereo: {manifest}: sample {line['id']} has no 'calibration'")
         sid = str(line["id"])
         split = line.get("split") or (_dotted(line, split_by) if split_by else None) or "all"
         entries.append(Entry(sid, str(split), _loader(root, line, sid)))
@@ -72,6 +66,10 @@ def _loader(root: Path, line: dict, sid: str):
                 raise InputError(f"aquastereo: sample {sid}: missing {paths[n]}")
         disp = read_pfm(paths["disparity.pfm"])
         check_sign(disp, str(paths["disparity.pfm"]))
+        listed = any(Path(rec.get("path", "")).name == "valid.png" for rec in (line.get("files") or {}).values()
+                     if isinstance(rec, dict))
+        if listed and not paths["valid.png"].is_file():
+            raise InputError(f"aquastereo: sample {sid}: missing {paths['valid.png']} (listed in the manifest)")
         valid = read_mask(paths["valid.png"]) if paths["valid.png"].is_file() else None
         return StereoSample(left=read_image(paths["left.png"]), right=read_image(paths["right.png"]),
                             disparity=disp, calibration=Calibration.from_dict(line["calibration"]),
