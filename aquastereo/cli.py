@@ -221,6 +221,8 @@ def _run_evaluate(args) -> int:
                             limit=args.limit, config=args.config, dataset_options=options,
                             progress=not args.no_progress)
     result, paths = run_evaluate(config)
+    for warning in result.get("warnings", []):
+        print(f"warning: {warning}", file=sys.stderr)
     print(result_table(result), end="")
     print(f"protocol {result['protocol']['name']}; wrote {', '.join(str(p) for p in paths)}")
     return 0

@@ -535,7 +535,10 @@ def _drive(store: DatasetStore, items: list[PlannedSample], executor, bar, progr
         while pending or inflight or busy:
             while pending and len(inflight) < executor.capacity and failure is None:
                 item = pending.pop()
-                state, claim = store.claim(item.id)
+                try:
+                    state, claim = store.claim(item.id)
+                except OSError as exc:
+                    raise InputError(f"cannot claim sample {item.id} in {store.root}: {exc.strerror or exc}") from None
                 if state is ClaimState.DONE:
                     bar.update()
                 elif state is ClaimState.BUSY:
@@ -569,7 +572,10 @@ def _drive(store: DatasetStore, items: list[PlannedSample], executor, bar, progr
                         raise RunError(f"a worker died while rendering sample {item.id} ({name}); what finished is "
                                        "kept: rerun the same command to resume") from None
                     raise
-                store.commit(claim, files, meta, {"timings": timings})
+                try:
+                    store.commit(claim, files, meta, {"timings": timings})
+                except OSError as exc:
+                    raise InputError(f"cannot write sample {item.id} to {store.root}: {exc.strerror or exc}") from None
                 rendered += 1
                 bar.update()
     finally:
@@ -612,11 +618,11 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
         print(f"resuming: {len(done)} samples already complete, {todo} to go", file=sys.stderr)
     bar = tqdm(total=len(items), initial=len(done), desc="generate", unit="pair", disable=not progress,
                file=sys.stderr)
-    executor = None
+    executor, rendered = None, 0
     try:
         executor = make_executor(config, source, todo, ray_address) if todo else None
         if executor is not None:
-            _drive(store, items, executor, bar, progress)
+            rendered = _drive(store, items, executor, bar, progress)
     except BaseException:
         if executor is not None:
             executor.close(cancel=True)
@@ -630,8 +636,8 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     except OSError as exc:
         raise InputError(f"cannot write the contact sheet in {store.root}: {exc.strerror or exc}") from None
     if progress:
-        print(f"wrote {len(items)} samples to {store.root} (contact sheet: {store.root / 'contact_sheet.png'})",
-              file=sys.stderr)
+        print(f"{len(items)} samples complete in {store.root}, {rendered} rendered by this run "
+              f"(contact sheet: {store.root / 'contact_sheet.png'})", file=sys.stderr)
     return store
 
 

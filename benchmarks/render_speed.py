@@ -58,6 +58,15 @@ def _config(out: str, height: int, width: int, renderer: str, spp: int, num: int
     return cfg
 
 
+def _render_and_commit(store, cfg, item, pair) -> dict:
+    """What `generate` does per sample: render and encode, then claim and commit durably."""
+    from aquastereo.generate import render_sample
+
+    files, meta, timings = render_sample(cfg, item, pair)
+    _state, claim = store.claim(item.id)
+    return store.commit(claim, files, meta, {"timings": timings})
+
+
 def bench_analytic(height: int, width: int, num: int = 4) -> dict:
     """Pairs per second of the analytic path (source pair already in memory)."""
     from aquastereo.generate import plan, render_sample
@@ -70,10 +79,10 @@ def bench_analytic(height: int, width: int, num: int = 4) -> dict:
         items = plan(cfg, None)
         pairs = [source.get(it.source_index) for it in items]
         store = DatasetStore.open(tmp, cfg.identity(), {})
-        render_sample(cfg, items[0], pairs[0], store.root)  # warm-up
+        render_sample(cfg, items[0], pairs[0])  # warm-up
         t = time.perf_counter()
         for it, p in zip(items, pairs):
-            render_sample(cfg, it, p, store.root)
+            _render_and_commit(store, cfg, it, p)
         dt = time.perf_counter() - t
     # The renderer alone, on the same pair (disparity to ranges, right view, revised model).
     from aquastereo.io import srgb_to_linear
@@ -149,7 +158,7 @@ def bench_mitsuba_variant(height: int, width: int, spps: list[int]) -> dict:
             pair = open_source(cfg.source, 0).get(0)
             store = DatasetStore.open(tmp, cfg.identity(), {})
             t = time.perf_counter()
-            line = render_sample(cfg, item, pair, store.root)
+            line = _render_and_commit(store, cfg, item, pair)
             whole = time.perf_counter() - t
         bare = line["timings"]["render_mi_render"]
         light = line["timings"].get("render_light", 0.0)

@@ -165,3 +165,17 @@ def test_a_models_wrong_sign_output_is_scored_not_refused():
     result, _ = evaluate(Backwards(), open_dataset("middlebury-motorcycle"), get_protocol("paper"), progress=False)
     assert result["total"]["d1"] == pytest.approx(100.0)
     assert result["total"]["epe"] > 10
+
+
+def test_all_nan_predictions_are_scored_with_a_warning(capsys):
+    from aquastereo.stereo.methods import Method, Prediction
+
+    class Nothing(Method):
+        name = "nothing"
+
+        def predict(self, sample):
+            return Prediction(np.full_like(sample.disparity, np.nan))
+
+    result, _ = evaluate(Nothing(), open_dataset("middlebury-motorcycle"), get_protocol("paper"), progress=False)
+    assert result["samples"][0]["pred_holes_pct"] == 100.0
+    assert "1 of 1 predictions have no finite" in result["warnings"][0]

@@ -119,3 +119,14 @@ def test_small_preset_overfits_four_procedural_pairs():
                 break
     print(f"overfit: EPE {epe:.3f} px after {step} steps, {time.perf_counter() - t0:.0f} s")
     assert epe < 1.0
+
+
+def test_missing_dataset_is_refused_before_anything_is_written(tmp_path):
+    from aquastereo.stereo.train import train
+
+    out = tmp_path / "run"
+    cfg = TrainConfig.from_dict({"train": [f"aquastereo:{tmp_path / 'no-such-dataset'}"], "out": str(out),
+                                 "model": {"preset": "small"}, "steps": 1, "crop": [64, 96]})
+    with pytest.raises(InputError, match="no-such-dataset"):
+        train(cfg, progress=False)
+    assert not out.exists()

@@ -262,6 +262,7 @@ class Claim:
     sample_id: str
     fd: int
     path: Path
+    released: bool = False
 
 
 def _owner_text(fd: int) -> str:
@@ -455,6 +456,10 @@ class DatasetStore:
         return ClaimState.CLAIMED, claim
 
     def release(self, claim: Claim, remove: bool = False) -> None:
+        """Give a claim up (remove its file once the sample is complete); safe to call twice."""
+        if claim.released:
+            return
+        claim.released = True
         if remove:
             try:
                 claim.path.unlink()

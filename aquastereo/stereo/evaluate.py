@@ -170,6 +170,10 @@ def evaluate(method: Method, dataset: Dataset, protocol: Protocol, limit: int | 
         },
         "samples": records,
     }
+    empty = [r["id"] for r in records if r["pred_holes_pct"] >= 100.0]
+    if empty:
+        result["warnings"] = [f"{len(empty)} of {len(records)} predictions have no finite non-negative pixel "
+                              f"(e.g. {empty[0]}); they were scored after filling, so their EPE measures the fill"]
     timing = {"pairs": len(records), "wall_s": wall, "method_s": t_method,
               "pairs_per_s": len(records) / wall if wall > 0 else None}
     return _round_all(result), timing

@@ -322,11 +322,10 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> d
     if resume:
         load_weights_into(model, out / "last.safetensors")
     model.to(device)
+    data = PairDataset(config)  # a missing or empty dataset is refused before anything is written
     if main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
-
-    data = PairDataset(config)
     sampler = None
     if world > 1:
         sampler = torch.utils.data.distributed.DistributedSampler(data, shuffle=True, seed=config.seed)
@@ -371,44 +370,46 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> d
                         "step": step, "epoch": epoch}, tmp)
             os.replace(tmp, state_path)
 
-    while step < config.steps:
-        data.epoch = epoch
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        for batch in loader:
-            net.train()
-            if config.freeze_bn:
-                model.freeze_bn()
-            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16):
-                initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
-            loss, metrics = sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
-                                          config.loss_gamma, config.loss_gamma_adjusted)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, config.clip)
-            optimizer.step()
-            scheduler.step()
-            step += 1
-            for k, v in metrics.items():
-                meter.setdefault(k, []).append(v)
-            bar.update(1)
-            bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics['epe']:.3f}")
-            if step % config.log_every == 0 or step == config.steps:
-                last_metrics = {k: float(np.nanmean(v)) for k, v in meter.items()}
-                logger.log(step, {**{f"train/{k}": v for k, v in last_metrics.items()},
-                                  "lr": scheduler.get_last_lr()[0], "time_s": time.perf_counter() - t0})
-                meter = {}
-            if config.val and step % config.val_every == 0 and main:
-                logger.log(step, validate(model, config, device))
-            if step % config.save_every == 0 or step == config.steps:
-                save_state()
-                if step % config.save_every == 0:
-                    save(f"step_{step}")
-            if step >= config.steps:
-                break
-        epoch += 1
-    bar.close()
+    try:
+        while step < config.steps:
+            data.epoch = epoch
+            if sampler is not None:
+                sampler.set_epoch(epoch)
+            for batch in loader:
+                net.train()
+                if config.freeze_bn:
+                    model.freeze_bn()
+                batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16):
+                    initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
+                loss, metrics = sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
+                                              config.loss_gamma, config.loss_gamma_adjusted)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, config.clip)
+                optimizer.step()
+                scheduler.step()
+                step += 1
+                for k, v in metrics.items():
+                    meter.setdefault(k, []).append(v)
+                bar.update(1)
+                bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics['epe']:.3f}")
+                if step % config.log_every == 0 or step == config.steps:
+                    last_metrics = {k: float(np.nanmean(v)) for k, v in meter.items()}
+                    logger.log(step, {**{f"train/{k}": v for k, v in last_metrics.items()},
+                                      "lr": scheduler.get_last_lr()[0], "time_s": time.perf_counter() - t0})
+                    meter = {}
+                if config.val and step % config.val_every == 0 and main:
+                    logger.log(step, validate(model, config, device))
+                if step % config.save_every == 0 or step == config.steps:
+                    save_state()
+                    if step % config.save_every == 0:
+                        save(f"step_{step}")
+                if step >= config.steps:
+                    break
+            epoch += 1
+    finally:
+        bar.close()  # the bar's line ends before any message that follows
     save("final")
     logger.close()
     if world > 1:
