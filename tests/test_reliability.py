@@ -288,3 +288,19 @@ def test_ray_survives_a_killed_worker_and_writes_the_same_bytes(tmp_path, refere
     report = check_dataset(out)
     assert report.ok, report.problems
     assert sample_bytes(out) == sample_bytes(reference)
+
+
+def test_check_reports_a_line_without_its_disparity_and_the_loader_a_missing_mask(tmp_path):
+    from aquastereo.stereo.datasets import open_dataset
+    from aquastereo.errors import InputError
+
+    out = tmp_path / "ds"
+    assert main(["generate", "--out", str(out), "--num", "1", *FAST]) == 0
+    line = json.loads((out / "manifest.jsonl").read_text())
+    (out / "samples" / "000000" / "valid.png").unlink()
+    with pytest.raises(InputError, match="missing .*valid.png"):
+        open_dataset(f"aquastereo:{out}")[0]  # never read as "all valid"
+    del line["files"]["disparity.pfm"]
+    (out / "manifest.jsonl").write_text(json.dumps(line) + "\n")
+    r = run_cli("check", str(out))
+    assert r.returncode == 1 and "lists no disparity.pfm" in r.stdout and "missing valid.png" in r.stdout, r.stdout + r.stderr
