@@ -333,3 +333,35 @@ def test_registry_names_roots_and_config(tmp_path):
     cfg.write_text(f"datasets:\n  aquastereo: {tmp_path / 'store'}\n")
     assert len(open_dataset("aquastereo", config=cfg)) == 2
     assert open_dataset("middlebury-motorcycle").entries[0].id == "motorcycle"
+
+
+def test_rectified_depth_on_a_rotated_rig_matches_ray_plane_geometry():
+    """A tilted plane seen by a rig whose right camera is rotated 3.7 deg: depth in the rectified
+    camera, from the raw depth map, against the ray-plane intersection computed directly."""
+    import cv2
+
+    from aquastereo.stereo.datasets.rectify import (StereoRig, rectification, rectified_depth_from_depth,
+                                                     rectified_depth_from_range)
+
+    w, h = 160, 120
+    K = np.array([[150.0, 0, 80], [0, 150.0, 60], [0, 0, 1]])
+    R, _ = cv2.Rodrigues(np.array([0.02, np.deg2rad(3.7), 0.01]))
+    rig = StereoRig(K1=K, D1=np.zeros(5), K2=K, D2=np.zeros(5), R=R, T=np.array([-0.1, 0.004, 0.002]))
+    rect = rectification(rig, w, h)
+    assert np.degrees(np.arccos(np.clip((np.trace(rect.R1) - 1) / 2, -1, 1))) > 1.0  # a real rotation
+    normal, offset = np.array([0.1, -0.2, 1.0]), 3.0  # plane n . X = offset in the raw left camera
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays_raw = np.stack([(u - 80) / 150, (v - 60) / 150, np.ones_like(u)], -1)
+    t = offset / (rays_raw @ normal)  # X = t * ray, so planar raw depth z = t
+    depth_raw = t.astype(np.float32)
+    range_raw = (t * np.linalg.norm(rays_raw, axis=-1)).astype(np.float32)
+    c = rect.calibration
+    rays_rect = np.stack([(u - c.cx) / c.fx, (v - c.cy) / c.fy, np.ones_like(u)], -1)
+    in_raw = rays_rect @ rect.R1  # R1^T r, row-wise
+    z_true = offset / (in_raw @ normal)  # rectified depth: X_rect = z * r_rect
+    for got in (rectified_depth_from_depth(depth_raw, rect), rectified_depth_from_range(range_raw, rect)):
+        ok = np.isfinite(got)
+        assert ok.mean() > 0.8
+        # nearest-neighbour resampling of a smooth plane: within one raw pixel's change of depth
+        rel = np.abs(got[ok] - z_true[ok]) / z_true[ok]
+        assert np.median(rel) < 2e-3 and rel.max() < 2e-2

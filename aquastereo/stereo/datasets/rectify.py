@@ -151,7 +151,7 @@ def rectified_depth_from_depth(depth_raw: np.ndarray, rect: Rectification) -> np
     """Planar depth in the rectified left camera from the raw left camera's planar depth."""
     h, w = depth_raw.shape
     z = remap_nearest(depth_raw, rect.map_left)
-    raw_z = _rays(rect.calibration, w, h) @ rect.R1[2]  # (R1^T r)_z = R1[2] . r
+    raw_z = _rays(rect.calibration, w, h) @ rect.R1[:, 2]  # (R1^T r)_z = (column 2 of R1) . r
     return (z / raw_z).astype(np.float32)
 
 
