@@ -318,7 +318,8 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
             files[name] = path.read_bytes()
     meta = {
         "id": item.id,
-        "source": {"spec": config.source, "reference": f"{src.source}#{src.id}", "index": item.source_index},
+        "source": {"spec": config.source, "reference": f"{src.source}#{src.id}", "index": item.source_index,
+                   **({"gt_masked": src.meta["gt_masked"]} if src.meta.get("gt_masked") else {})},
         "seed": {"seed": config.seed, "base_index": item.base_index, "condition_rng": [config.seed, item.base_index, 0xC0],
                  "render_rng": [config.seed, item.base_index, 0x5E], "render_seed": render_seed},
         "base_index": item.base_index,

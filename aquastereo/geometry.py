@@ -49,6 +49,23 @@ def check_sign(disparity: np.ndarray, where: str) -> None:
                          "expected x_right = x_left - d with d >= 0")
 
 
+def clean_ground_truth(disparity: np.ndarray, where: str) -> tuple[np.ndarray, dict[str, int]]:
+    """Mask unusable ground truth and count it, per kind; never fatal for a few pixels.
+
+    Mostly-negative disparity is refused (the other sign convention, see ``check_sign``);
+    otherwise negative and infinite values become NaN (not counted by any protocol).
+    Matches that fall outside the right image are kept: benchmarks count them.
+    Returns the cleaned disparity and the counts.
+    """
+    d = np.asarray(disparity, dtype=np.float32)
+    if d.ndim == 3:
+        d = d[..., 0]
+    check_sign(d, where)
+    finite = np.isfinite(d)
+    counts = {"inf": int(np.count_nonzero(np.isinf(d))), "negative": int(np.count_nonzero(finite & (d < 0)))}
+    return np.where(finite & (d >= 0), d, np.nan).astype(np.float32), counts
+
+
 def ray_norm(height: int, width: int, calib: Calibration) -> np.ndarray:
     """Per-pixel ``sqrt(1 + ((u-cx)/fx)^2 + ((v-cy)/fy)^2)``: range over depth. H x W."""
     u = (np.arange(width, dtype=np.float64) - calib.cx) / calib.fx

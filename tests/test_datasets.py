@@ -365,3 +365,17 @@ def test_rectified_depth_on_a_rotated_rig_matches_ray_plane_geometry():
         # nearest-neighbour resampling of a smooth plane: within one raw pixel's change of depth
         rel = np.abs(got[ok] - z_true[ok]) / z_true[ok]
         assert np.median(rel) < 2e-3 and rel.max() < 2e-2
+
+
+def test_stray_invalid_ground_truth_is_masked_and_counted_not_fatal(tmp_path):
+    d = _disp()
+    d[0, 0], d[0, 1], d[1, 0] = -3.0, np.inf, -0.5  # what the UWStereo release holds here and there
+    _pair(tmp_path / "Default/images/left/1.png", tmp_path / "Default/images/right/1.png")
+    (tmp_path / "Default/disparity").mkdir()
+    write_pfm(tmp_path / "Default/disparity/1.pfm", d)
+    sample = open_dataset(f"uwstereo:{tmp_path}")[0]
+    assert sample.meta["gt_masked"] == {"inf": 1, "negative": 2}
+    assert np.isnan(sample.disparity[[0, 0, 1], [0, 1, 0]]).all()
+    keep = np.ones_like(d, bool)
+    keep[[0, 0, 1], [0, 1, 0]] = False
+    np.testing.assert_allclose(sample.disparity[keep], d[keep], atol=1e-6)

@@ -20,6 +20,7 @@ import json
 from pathlib import Path
 
 from ..errors import InputError
+from ..geometry import clean_ground_truth
 from ..io import read_calib, read_image, read_kitti_disparity, read_pfm
 from ..sample import Calibration, StereoSample
 from .base import Source
@@ -122,8 +123,12 @@ class FolderSource(Source):
     def get(self, index: int) -> StereoSample:
         stem, left, right, disp, calib = self.items[index]
         ndisp = _read_ndisp(calib)
+        disparity, masked = clean_ground_truth(_read_disparity(disp), str(disp))
+        meta = {"gt_masked": masked} if any(masked.values()) else {}
+        if ndisp:
+            meta["ndisp"] = ndisp
         return StereoSample(
-            left=read_image(left), right=read_image(right), disparity=_read_disparity(disp),
+            left=read_image(left), right=read_image(right), disparity=disparity,
             calibration=_read_calibration(calib), id=stem, source=self.spec,
-            meta={"ndisp": ndisp} if ndisp else {},
+            meta=meta,
         )

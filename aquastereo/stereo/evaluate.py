@@ -104,6 +104,9 @@ def score_sample(pred: np.ndarray, sample, protocol: Protocol) -> tuple[ImageSta
     }
     if noc_source:
         record["noc_source"] = noc_source
+    masked = sample.meta.get("gt_masked")
+    if masked and any(masked.values()):
+        record["gt_masked"] = masked  # invalid ground truth pixels, excluded
     return stats, record
 
 

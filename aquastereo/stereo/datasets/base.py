@@ -9,7 +9,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from ...errors import InputError
-from ...geometry import check_sign  # noqa: F401 - loaders import it from here
+from ...geometry import check_sign, clean_ground_truth  # noqa: F401 - loaders import them from here
 from ...sample import Calibration, StereoSample
 
 

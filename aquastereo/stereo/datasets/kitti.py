@@ -25,7 +25,7 @@ import numpy as np
 from ...errors import InputError
 from ...io import read_image, read_kitti_disparity
 from ...sample import Calibration, StereoSample
-from .base import Dataset, Entry, check_sign, layout_error, require_root
+from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
 
 LAYOUTS = {
     "kitti15": {"left": ["image_2"], "right": ["image_3"], "occ": "disp_occ_0", "noc": "disp_noc_0",
@@ -87,8 +87,8 @@ def _loader(paths: dict[str, Path], keys: tuple[str, str], version: str):
             if not paths[k].is_file():
                 raise InputError(f"{version}: {k} image not found: {paths[k]}")
         disp = read_kitti_disparity(paths["occ"])
-        check_sign(disp, str(paths["occ"]))
-        meta = {}
+        disp, gt_masked = clean_ground_truth(disp, str(paths["occ"]))
+        meta = {"gt_masked": gt_masked}
         if paths["noc"].is_file():
             meta["noc"] = np.isfinite(read_kitti_disparity(paths["noc"]))
         return StereoSample(left=read_image(paths["left"]), right=read_image(paths["right"]), disparity=disp,

@@ -25,7 +25,7 @@ from PIL import Image
 from ...errors import InputError
 from ...io import read_calib, read_image, read_pfm
 from ...sample import StereoSample
-from .base import Dataset, Entry, check_sign, layout_error, require_root
+from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
 
 MB_EXPECTED = ("ROOT/<scene>/im0.png, im1.png, disp0GT.pfm, calib.txt (MiddEval3) or "
                "ROOT/<Scene>-perfect/im0.png, im1.png, disp0.pfm, calib.txt (2014)")
@@ -97,9 +97,10 @@ def _loader(scene: Path, gt: Path, mask: Path, name: str):
         disp = read_pfm(gt)
         if disp.ndim == 3:
             disp = disp[..., 0]
-        check_sign(disp, str(gt))
+        disp, gt_masked = clean_ground_truth(disp, str(gt))
         calib, extra = read_calib(scene / "calib.txt")
         meta = {k: extra[k] for k in ("ndisp", "vmin", "vmax") if k in extra}
+        meta["gt_masked"] = gt_masked
         if mask.is_file():
             meta["noc"] = read_nocc_mask(mask)
         return StereoSample(left=read_image(scene / "im0.png"), right=read_image(scene / "im1.png"),

@@ -19,7 +19,7 @@ from pathlib import Path
 from ...errors import InputError
 from ...io import read_image, read_pfm
 from ...sample import Calibration, StereoSample
-from .base import Dataset, Entry, check_sign, layout_error, require_root
+from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
 
 EXPECTED = ("ROOT[/FlyingThings3D|Driving|Monkaa]/frames_cleanpass|frames_finalpass/.../left/*.png, "
             ".../right/*.png and disparity/.../left/*.pfm")
@@ -76,8 +76,8 @@ def _loader(left: Path, right: Path, disp: Path, calib: Calibration, sid: str):
         d = read_pfm(disp)
         if d.ndim == 3:
             d = d[..., 0]
-        check_sign(d, str(disp))
+        d, gt_masked = clean_ground_truth(d, str(disp))
         return StereoSample(left=read_image(left), right=read_image(right), disparity=d,
                             calibration=calib, source=f"sceneflow:{left}",
-                            meta={"baseline_unit": "scene units (Blender), not metres"})
+                            meta={"baseline_unit": "scene units (Blender), not metres", "gt_masked": gt_masked})
     return load

@@ -15,7 +15,7 @@ from ...errors import InputError
 from ...io import read_image, read_mask, read_pfm
 from ...io.store import read_manifest
 from ...sample import Calibration, StereoSample
-from .base import Dataset, Entry, check_sign, layout_error, require_root
+from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
 
 EXPECTED = "DIR/manifest.jsonl and DIR/samples/<id>/left.png, right.png, disparity.pfm[, valid.png]"
 
@@ -65,7 +65,7 @@ def _loader(root: Path, line: dict, sid: str):
             if not paths[n].is_file():
                 raise InputError(f"aquastereo: sample {sid}: missing {paths[n]}")
         disp = read_pfm(paths["disparity.pfm"])
-        check_sign(disp, str(paths["disparity.pfm"]))
+        disp, gt_masked = clean_ground_truth(disp, str(paths["disparity.pfm"]))
         listed = any(Path(rec.get("path", "")).name == "valid.png" for rec in (line.get("files") or {}).values()
                      if isinstance(rec, dict))
         if listed and not paths["valid.png"].is_file():
@@ -74,5 +74,5 @@ def _loader(root: Path, line: dict, sid: str):
         return StereoSample(left=read_image(paths["left.png"]), right=read_image(paths["right.png"]),
                             disparity=disp, calibration=Calibration.from_dict(line["calibration"]),
                             source=f"aquastereo:{root}#{sid}", valid=valid,
-                            meta={"ndisp": line["ndisp"]} if line.get("ndisp") else {})
+                            meta={"gt_masked": gt_masked, **({"ndisp": line["ndisp"]} if line.get("ndisp") else {})})
     return load

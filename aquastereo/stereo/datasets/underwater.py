@@ -37,7 +37,7 @@ from ...errors import InputError
 from ...geometry import depth_to_disparity
 from ...io import read_image, read_pfm
 from ...sample import StereoSample
-from .base import Dataset, Entry, check_sign, layout_error, nominal_calibration, require_root
+from .base import Dataset, Entry, clean_ground_truth, layout_error, nominal_calibration, require_root
 from .rectify import (load_rig, read_tiff, rectification, rectified_depth_from_depth,
                       rectified_depth_from_range, remap_image, to_rgb01)
 
@@ -97,11 +97,11 @@ def _uw_loader(left: Path, right: Path, disp: Path):
         d = read_pfm(disp)
         if d.ndim == 3:
             d = d[..., 0]
-        check_sign(d, str(disp))
+        d, gt_masked = clean_ground_truth(d, str(disp))
         l_img = read_image(left)
         return StereoSample(left=l_img, right=read_image(right), disparity=d,
                             calibration=nominal_calibration(l_img.shape[1], l_img.shape[0]),
-                            source=f"uwstereo:{left}", meta={"calibration": "nominal (UWStereo ships none)"})
+                            source=f"uwstereo:{left}", meta={"calibration": "nominal (UWStereo ships none)", "gt_masked": gt_masked})
     return load
 
 
