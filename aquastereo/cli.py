@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     # --- end evaluate verb ---
     _add_predict(sub)
     _add_train(sub)
+    _add_import_weights(sub)
     return parser
 
 
@@ -276,6 +277,28 @@ def _run_train(args) -> int:
     metrics = ", ".join(f"{k} {v:.4g}" for k, v in summary["metrics"].items())
     print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({metrics}); wrote {summary['final']}")
     return 0
+
+def _add_import_weights(sub) -> None:
+    p = sub.add_parser("import-weights", help="convert released weights (official IGEV++) to an AquaStereo checkpoint")
+    p.add_argument("kind", choices=["igev++"], help="whose release: igev++ (gangweix/IGEV-plusplus .pth files)")
+    p.add_argument("src", help="the released file, e.g. sceneflow.pth")
+    p.add_argument("out", help="the checkpoint to write (.safetensors, with its .yaml beside it)")
+    p.set_defaults(func=_run_import_weights)
+
+
+def _run_import_weights(args) -> int:
+    from pathlib import Path
+
+    from .stereo.models.official import import_official_igev
+
+    out = Path(args.out)
+    if out.suffix not in ("", ".safetensors"):
+        raise InputError(f"the output must be a .safetensors file, got {out}")
+    info = import_official_igev(args.src, out)
+    print(f"mapped {info['mapped_keys']} tensors ({info['official_keys']} official keys, aliases dropped); "
+          f"wrote {info['checkpoint']} and {info['config']}; feed it 0..1 images")
+    return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

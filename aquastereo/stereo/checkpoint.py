@@ -82,7 +82,11 @@ def load_weights_into(model: nn.Module, path: str | Path) -> None:
     """Load a full matcher checkpoint's tensors into ``model``, strictly (one line naming the keys)."""
     from .models.weights import load_strict, read_state_dict
 
+    from .models.official import convert_official, looks_official
+
     state = read_state_dict(path, "an AquaStereo matcher checkpoint")
+    if looks_official(state):  # a released IGEV++ file (sceneflow.pth, ...): rename its keys
+        state = convert_official(state, path)
     load_strict(getattr(model, "module", model), state, "matcher", path)
 
 
@@ -94,8 +98,24 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     path = Path(path)
     if not path.is_file():
         raise InputError(f"checkpoint not found: {path}")
-    doc = read_checkpoint_config(path)
+    if path.suffix != ".safetensors" and not config_path(path).is_file():
+        doc = _official_doc(path)  # an official IGEV++ release file, used as it is
+    else:
+        doc = read_checkpoint_config(path)
     config = ModelConfig.from_dict(doc["model"], where=f"{config_path(path)}: model")
     model = build_model(config, pretrained=False)
     load_weights_into(model, path)
     return model.to(device).eval(), doc
+
+
+def _official_doc(path: Path) -> dict[str, Any]:
+    """The config of an official IGEV++ file (no YAML beside it): the igev preset, when its keys say so."""
+    from .models.official import looks_official
+    from .models.weights import read_state_dict
+
+    state = read_state_dict(path, "a matcher checkpoint")
+    if not looks_official(state):
+        raise InputError(f"checkpoint {path} has no config: expected {config_path(path)} (the model config YAML "
+                         "written beside it), or an official IGEV++ state dict")
+    return {"format": FORMAT, "model": {"variant": "igev"},
+            "meta": {"imported_from": str(path), "source_format": "official IGEV++ (IGEV-plusplus)"}}

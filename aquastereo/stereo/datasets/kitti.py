@@ -25,7 +25,7 @@ import numpy as np
 from ...errors import InputError
 from ...io import read_image, read_kitti_disparity
 from ...sample import Calibration, StereoSample
-from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
+from .base import Dataset, Entry, clean_ground_truth, layout_error, nominal_calibration, require_root
 
 LAYOUTS = {
     "kitti15": {"left": ["image_2"], "right": ["image_3"], "occ": "disp_occ_0", "noc": "disp_noc_0",
@@ -59,7 +59,7 @@ def open_kitti(root=None, version: str = "kitti15", **_: object) -> Dataset:
     """KITTI training pairs with ground truth. Split: ``training``; ids ``000000_10``."""
     lay = LAYOUTS[version]
     expected = (f"ROOT/training/{lay['left'][0]}/*_10.png, {lay['right'][0]}/, {lay['occ']}/, "
-                f"{lay['noc']}/ and {lay['calib']}/")
+                f"{lay['noc']}/ [and {lay['calib']}/]")
     root = require_root(root, version, expected)
     base = root / "training" if (root / "training").is_dir() else root
     left_dir = next((base / d for d in lay["left"] if (base / d).is_dir()), None)
@@ -78,7 +78,10 @@ def open_kitti(root=None, version: str = "kitti15", **_: object) -> Dataset:
         entries.append(Entry(sid, "training", _loader(paths, lay["P"], version)))
     if not entries:
         raise layout_error(version, root, expected, f"no *_10.png in {occ_dir}")
-    return Dataset(version, f"{version}:{root}", entries, default_protocol="kitti")
+    calib_dir = base / lay["calib"]
+    return Dataset(version, f"{version}:{root}", entries, default_protocol="kitti",
+                   info={"calibration": str(calib_dir) if calib_dir.is_dir() else
+                         f"nominal: {calib_dir.name}/ is a separate download, not needed for disparity metrics"})
 
 
 def _loader(paths: dict[str, Path], keys: tuple[str, str], version: str):
@@ -91,7 +94,13 @@ def _loader(paths: dict[str, Path], keys: tuple[str, str], version: str):
         meta = {"gt_masked": gt_masked}
         if paths["noc"].is_file():
             meta["noc"] = np.isfinite(read_kitti_disparity(paths["noc"]))
-        return StereoSample(left=read_image(paths["left"]), right=read_image(paths["right"]), disparity=disp,
-                            calibration=_read_projection(paths["calib"], keys),
+        left = read_image(paths["left"])
+        if paths["calib"].is_file():
+            calib = _read_projection(paths["calib"], keys)
+            meta["calibration"] = str(paths["calib"])
+        else:  # the calibration is a separate download; disparity is scored without it
+            calib = nominal_calibration(left.shape[1], left.shape[0])
+            meta["calibration"] = f"nominal ({paths['calib'].parent.name}/ not found; disparity metrics do not use it)"
+        return StereoSample(left=left, right=read_image(paths["right"]), disparity=disp, calibration=calib,
                             source=f"{version}:{paths['left']}", meta=meta)
     return load

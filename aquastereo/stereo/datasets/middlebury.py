@@ -29,7 +29,8 @@ from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
 
 MB_EXPECTED = ("ROOT/<scene>/im0.png, im1.png, disp0GT.pfm, calib.txt (MiddEval3) or "
                "ROOT/<Scene>-perfect/im0.png, im1.png, disp0.pfm, calib.txt (2014)")
-ETH_EXPECTED = "ROOT/<scene>/im0.png, im1.png, calib.txt with disp0GT.pfm beside them or in ROOT_gt/<scene>/"
+ETH_EXPECTED = ("ROOT/<scene>/im0.png, im1.png, calib.txt with disp0GT.pfm beside them or in ROOT_gt/<scene>/ "
+                "(or ROOT/two_view_training/ beside ROOT/two_view_training_gt/)")
 
 
 def read_nocc_mask(path: Path) -> np.ndarray:
@@ -71,6 +72,10 @@ def open_middlebury(root=None, **_: object) -> Dataset:
 def open_eth3d(root=None, gt: str | None = None, **_: object) -> Dataset:
     """ETH3D two-view training scenes; ``gt`` overrides where the ground truth folders are."""
     root = require_root(root, "eth3d", ETH_EXPECTED)
+    if (root / "two_view_training").is_dir():  # ROOT is where both downloads were extracted
+        if gt is None and (root / "two_view_training_gt").is_dir():
+            gt = str(root / "two_view_training_gt")
+        root = root / "two_view_training"
     gt_root = Path(gt) if gt else None
     if gt_root is None:
         for cand in (root.parent / f"{root.name}_gt", root.parent / "two_view_training_gt"):

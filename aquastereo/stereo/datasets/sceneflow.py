@@ -21,9 +21,10 @@ from ...io import read_image, read_pfm
 from ...sample import Calibration, StereoSample
 from .base import Dataset, Entry, clean_ground_truth, layout_error, require_root
 
-EXPECTED = ("ROOT[/FlyingThings3D|Driving|Monkaa]/frames_cleanpass|frames_finalpass/.../left/*.png, "
-            ".../right/*.png and disparity/.../left/*.pfm")
-PASSES = {"clean": "frames_cleanpass", "final": "frames_finalpass"}
+EXPECTED = ("ROOT[/FlyingThings3D|Driving|Monkaa]/frames_cleanpass|frames_finalpass[_webp]/.../left/*.png|webp, "
+            ".../right/ and disparity/.../left/*.pfm")
+PASSES = {"clean": ("frames_cleanpass", "frames_cleanpass_webp"), "final": ("frames_finalpass", "frames_finalpass_webp")}
+IMAGE_EXT = (".png", ".webp")
 
 
 def _calibration(rel: Path) -> Calibration:
@@ -37,23 +38,37 @@ def _frames_dirs(root: Path, folder: str) -> list[Path]:
     return found
 
 
-def open_sceneflow(root=None, passes: str = "final", subset: str | None = None, **_: object) -> Dataset:
-    """SceneFlow pairs; ``passes``: ``clean``, ``final`` or ``both``; ``subset``: e.g. ``TEST``.
+def _pass_dirs(root: Path, name: str) -> list[Path]:
+    return [d for folder in PASSES[name] for d in _frames_dirs(root, folder)]
+
+
+def open_sceneflow(root=None, passes: str = "auto", subset: str | None = None, **_: object) -> Dataset:
+    """SceneFlow pairs; ``passes``: ``auto`` (final if present, else clean), ``clean``, ``final`` or ``both``;
+    ``subset``: e.g. ``TEST``. PNG or WebP frames (the ``*_webp`` downloads).
 
     Splits are the passes (``clean``, ``final``); ids are ``<pass>/<path to frame>``.
     """
     root = require_root(root, "sceneflow", EXPECTED)
-    chosen = ["clean", "final"] if passes == "both" else [passes]
-    for p in chosen:
-        if p not in PASSES:
-            raise InputError(f"sceneflow: passes must be clean, final or both, got {passes!r}")
+    if passes not in ("auto", "both", *PASSES):
+        raise InputError(f"sceneflow: passes must be auto, clean, final or both, got {passes!r}")
+    present = [p for p in PASSES if _pass_dirs(root, p)]
+    if passes == "auto":
+        chosen = ["final"] if "final" in present else present[:1]
+    else:
+        chosen = list(PASSES) if passes == "both" else [passes]
+        missing = [p for p in chosen if p not in present]
+        if missing and present:
+            raise InputError(f"sceneflow: passes={passes} asks for {', '.join(PASSES[m][0] for m in missing)} but "
+                             f"{root} holds only {', '.join(PASSES[p][0] for p in present)} (use passes=auto)")
     entries: list[Entry] = []
+    used: list[str] = []
     for p in chosen:
-        for frames in _frames_dirs(root, PASSES[p]):
+        for frames in _pass_dirs(root, p):
             disp_root = frames.parent / "disparity"
             if not disp_root.is_dir():
                 raise layout_error("sceneflow", root, EXPECTED, f"{frames} without a sibling disparity/ folder")
-            for left in sorted(frames.rglob("left/*.png")):
+            used.append(str(frames.relative_to(root)))
+            for left in sorted(x for x in frames.rglob("left/*") if x.suffix.lower() in IMAGE_EXT):
                 rel = left.relative_to(frames)
                 if subset and subset not in rel.parts:
                     continue
@@ -65,7 +80,7 @@ def open_sceneflow(root=None, passes: str = "final", subset: str | None = None, 
     if not entries:
         raise layout_error("sceneflow", root, EXPECTED)
     return Dataset("sceneflow", f"sceneflow:{root}", entries, default_protocol="sceneflow",
-                   info={"passes": chosen, "subset": subset})
+                   info={"passes": chosen, "passes_present": present, "folders": used, "subset": subset})
 
 
 def _loader(left: Path, right: Path, disp: Path, calib: Calibration, sid: str):

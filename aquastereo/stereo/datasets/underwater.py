@@ -42,8 +42,12 @@ from .rectify import (load_rig, read_tiff, rectification, rectified_depth_from_d
                       rectified_depth_from_range, remap_image, to_rgb01)
 
 UW_SPLITS = {"coral": "Coral", "default": "Default", "industry": "Industry", "ship": "Ship"}
-UW_EXPECTED = ("ROOT/<Split>.txt or ROOT/lists/<Split>.txt with lines 'left right disparity', or folders "
-               "ROOT/<coral|default|industry|ship ...>/.../images/left, images/right, disparity/*.pfm")
+UW_EXPECTED = ("ROOT/all_test.txt|all_train.txt (lines 'left right disparity', paths relative to ROOT), "
+               "ROOT/<Split>.txt or ROOT/lists/<Split>.txt, or folders "
+               "ROOT/<coral reef|default|industry|ship split ...>/.../images/left, images/right, disparity/*.pfm")
+UW_RELEASE_LISTS = {"test": "all_test.txt", "train": "all_train.txt"}
+# A list line: three paths that may contain spaces ("coral reef/coral/images/left/x.png").
+_UW_LINE = re.compile(r"^\s*(.+?\.(?:png|jpe?g))\s+(.+?\.(?:png|jpe?g))\s+(.+?\.(?:pfm|png))\s*$", re.IGNORECASE)
 
 
 def _uw_split(text: str) -> str | None:
@@ -54,23 +58,51 @@ def _uw_split(text: str) -> str | None:
     return None
 
 
-def open_uwstereo(root=None, **_: object) -> Dataset:
-    """UWStereo pairs; splits Coral, Default, Industry, Ship; ids ``<Split>/<stem>``."""
+def _uw_list_entries(root: Path, lst: Path, split_from_list: str | None) -> list[Entry]:
+    entries = []
+    for n, line in enumerate(lst.read_text().splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        m = _UW_LINE.match(line)
+        if m is None:
+            raise InputError(f"uwstereo: {lst}:{n}: expected 'left right disparity' (.png .png .pfm), "
+                             f"got {line.strip()!r}")
+        left, right, disp = (root / p.strip() for p in m.groups())
+        split = split_from_list or _uw_split(m.group(1))
+        if split is None:
+            raise InputError(f"uwstereo: {lst}:{n}: no split (coral, default, industry, ship) in {m.group(1)!r}")
+        entries.append(Entry(f"{split}/{Path(m.group(1)).stem}", split, _uw_loader(left, right, disp)))
+    return entries
+
+
+def open_uwstereo(root=None, split_list: str = "auto", **_: object) -> Dataset:
+    """UWStereo pairs; splits Coral, Default, Industry, Ship; ids ``<Split>/<stem>``.
+
+    ``split_list``: ``auto`` (the paper's ``all_test.txt`` when the release's lists are there),
+    ``test``, ``train``, or ``none`` (every pair found in the folders).
+    """
     root = require_root(root, "uwstereo", UW_EXPECTED)
+    if split_list not in ("auto", "none", *UW_RELEASE_LISTS):
+        raise InputError(f"uwstereo: split_list must be auto, test, train or none, got {split_list!r}")
     entries: list[Entry] = []
-    lists = [p for d in (root, root / "lists", root / "splits") if d.is_dir()
-             for p in sorted(d.glob("*.txt")) if _uw_split(p.stem)]
-    if lists:
-        for lst in lists:
-            split = _uw_split(lst.stem)
-            for n, line in enumerate(lst.read_text().splitlines(), 1):
-                parts = line.split()
-                if not parts:
-                    continue
-                if len(parts) < 3:
-                    raise InputError(f"uwstereo: {lst}:{n}: expected 'left right disparity', got {line.strip()!r}")
-                left, right, disp = (root / p for p in parts[:3])
-                entries.append(Entry(f"{split}/{Path(parts[0]).stem}", split, _uw_loader(left, right, disp)))
+    used = "folders"
+    release = {k: root / v for k, v in UW_RELEASE_LISTS.items() if (root / v).is_file()}
+    per_split = [p for d in (root, root / "lists", root / "splits") if d.is_dir()
+                 for p in sorted(d.glob("*.txt")) if _uw_split(p.stem)]
+    if split_list in UW_RELEASE_LISTS and split_list not in release:
+        raise InputError(f"uwstereo: split_list={split_list} needs {root / UW_RELEASE_LISTS[split_list]}, "
+                         "which is not there")
+    if split_list != "none" and release:
+        key = "test" if split_list == "auto" else split_list
+        if key not in release:
+            raise InputError(f"uwstereo: {root} has {', '.join(p.name for p in release.values())} but no "
+                             f"{UW_RELEASE_LISTS[key]}; pass split_list=train or split_list=none")
+        entries = _uw_list_entries(root, release[key], None)
+        used = release[key].name
+    elif split_list != "none" and per_split:
+        for lst in per_split:
+            entries += _uw_list_entries(root, lst, _uw_split(lst.stem))
+        used = ", ".join(p.name for p in per_split)
     else:
         for disp_dir in sorted(root.rglob("disparity")):
             base = disp_dir.parent
@@ -86,7 +118,7 @@ def open_uwstereo(root=None, **_: object) -> Dataset:
         raise layout_error("uwstereo", root, UW_EXPECTED)
     order = list(UW_SPLITS.values())
     entries.sort(key=lambda e: (order.index(e.split), e.id))
-    return Dataset("uwstereo", f"uwstereo:{root}", entries, default_protocol="paper")
+    return Dataset("uwstereo", f"uwstereo:{root}", entries, default_protocol="paper", info={"split_list": used})
 
 
 def _uw_loader(left: Path, right: Path, disp: Path):

@@ -48,6 +48,19 @@ def crop(x: torch.Tensor, pad: tuple[int, int, int, int]) -> torch.Tensor:
     return x[..., top: x.shape[-2] - bottom, left: x.shape[-1] - right]
 
 
+#: Images are RGB in 0..1. Anything brighter than this is taken for 0..255 input and refused.
+MAX_INPUT = 1.5
+
+
+def _check_range(left: torch.Tensor, right: torch.Tensor) -> None:
+    peak = float(torch.maximum(left.detach().amax(), right.detach().amax()))
+    if peak > MAX_INPUT:
+        from ...errors import InputError
+
+        raise InputError(f"the matcher takes RGB images in 0..1, got values up to {peak:.1f} "
+                         "(0..255? divide by 255; official IGEV++ code feeds 0..255, this model does not)")
+
+
 class IGEVStereo(nn.Module):
     """IGEV++ with a pluggable extractor (see :mod:`.encoders`).
 
@@ -110,6 +123,7 @@ class IGEVStereo(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None,
                 all_predictions: bool | None = None):
         cfg = self.config
+        _check_range(left, right)
         all_predictions = self.training if all_predictions is None else all_predictions
         iters = iters or (cfg.train_iters if self.training else cfg.test_iters)
         left, pad = pad_to(left)
