@@ -379,3 +379,85 @@ def test_stray_invalid_ground_truth_is_masked_and_counted_not_fatal(tmp_path):
     keep = np.ones_like(d, bool)
     keep[[0, 0, 1], [0, 1, 0]] = False
     np.testing.assert_allclose(sample.disparity[keep], d[keep], atol=1e-6)
+
+
+# --- the releases as downloaded ----------------------------------------------------------------
+
+def test_kitti15_without_the_calibration_download(tmp_path):
+    d = np.round(_disp() * 256) / 256
+    _kitti15(tmp_path, d)
+    import shutil
+
+    shutil.rmtree(tmp_path / "training/calib_cam_to_cam")
+    ds = open_dataset(f"kitti15:{tmp_path}")
+    s = ds[0]
+    np.testing.assert_allclose(s.disparity[1:], d[1:], atol=1 / 512)
+    assert s.meta["calibration"].startswith("nominal") and ds.info["calibration"].startswith("nominal")
+
+
+@pytest.mark.parametrize("folder,ext", [("frames_cleanpass", ".png"), ("frames_finalpass_webp", ".webp")])
+def test_sceneflow_detects_the_pass_that_is_there(tmp_path, folder, ext):
+    rel = "TRAIN/15mm_focallength/scene_forwards/fast"
+    rng = np.random.default_rng(0)
+    for side in ("left", "right"):
+        p = tmp_path / "Driving" / folder / rel / side / f"0001{ext}"
+        p.parent.mkdir(parents=True)
+        Image.fromarray((rng.random((H, W, 3)) * 255).astype(np.uint8)).save(p, lossless=True)
+    (tmp_path / "Driving/disparity" / rel / "left").mkdir(parents=True)
+    d = _disp()
+    write_pfm(tmp_path / "Driving/disparity" / rel / "left/0001.pfm", d)
+    ds = open_dataset(f"sceneflow:{tmp_path}")
+    want = "final" if "final" in folder else "clean"
+    assert ds.info["passes"] == [want] and ds.info["folders"] == [f"Driving/{folder}"]
+    s = ds[0]
+    np.testing.assert_array_equal(s.disparity, d)
+    assert s.calibration.fx == 450.0
+    other = "clean" if want == "final" else "final"
+    with pytest.raises(InputError, match=f"passes={other}.*holds only"):
+        open_dataset(f"sceneflow:{tmp_path}", passes=other)
+
+
+def test_eth3d_root_above_both_downloads(tmp_path):
+    d = _disp()
+    scene = tmp_path / "two_view_training" / "delivery_area_1l"
+    _pair(scene / "im0.png", scene / "im1.png")
+    write_calib(scene / "calib.txt", CAL, width=W, height=H)
+    gt = tmp_path / "two_view_training_gt" / "delivery_area_1l"
+    gt.mkdir(parents=True)
+    write_pfm(gt / "disp0GT.pfm", d)
+    ds = open_dataset(f"eth3d:{tmp_path}")
+    assert [e.id for e in ds.entries] == ["delivery_area_1l"]
+    np.testing.assert_array_equal(ds[0].disparity, d)
+
+
+def test_uwstereo_release_with_its_split_lists(tmp_path):
+    root = tmp_path / "UWStereo"
+    folders = {"Default": "default/default", "Coral": "coral reef/coral", "Industry": "industry/industry",
+               "Ship": "ship split/ship"}
+    lines = {"test": [], "train": []}
+    for k, (split, folder) in enumerate(folders.items()):
+        for n, which in ((1, "test"), (2, "train")):
+            stem = f"{k}{n:05d}"
+            base = root / folder
+            _pair(base / "images/left" / f"{stem}.png", base / "images/right" / f"{stem}.png", seed=k)
+            (base / "disparity").mkdir(exist_ok=True)
+            d = _disp() + k + n
+            d[0, 0] = np.inf
+            d[0, 1] = -1.0  # the release has stray invalid values
+            write_pfm(base / "disparity" / f"{stem}.pfm", d)
+            lines[which].append(f"{folder}/images/left/{stem}.png {folder}/images/right/{stem}.png "
+                                f"{folder}/disparity/{stem}.pfm")
+    for which, text in lines.items():
+        (root / f"all_{which}.txt").write_text("\n".join(text) + "\n")
+    ds = open_dataset(f"uwstereo:{root}")
+    assert ds.info["split_list"] == "all_test.txt" and len(ds) == 4
+    assert ds.splits == ["Coral", "Default", "Industry", "Ship"]
+    s = ds[0]  # Coral, k = 1, n = 1
+    want = _disp() + 2
+    np.testing.assert_allclose(s.disparity[1:], want[1:], atol=1e-3)
+    assert s.meta["gt_masked"] == {"inf": 1, "negative": 1}
+    assert len(open_dataset(f"uwstereo:{root}", split_list="train")) == 4
+    assert len(open_dataset(f"uwstereo:{root}", split_list="none")) == 8
+    (root / "all_test.txt").write_text("just one path.png\n")
+    with pytest.raises(InputError, match="all_test.txt:1: expected 'left right disparity'"):
+        open_dataset(f"uwstereo:{root}")
