@@ -461,3 +461,107 @@ def test_uwstereo_release_with_its_split_lists(tmp_path):
     (root / "all_test.txt").write_text("just one path.png\n")
     with pytest.raises(InputError, match="all_test.txt:1: expected 'left right disparity'"):
         open_dataset(f"uwstereo:{root}")
+
+
+def _h5mat(path, variables):
+    """A MATLAB v7.3 .mat as MATLAB writes it: HDF5 behind a 512-byte header, arrays column-major."""
+    import h5py
+
+    with h5py.File(path, "w", userblock_size=512) as f:
+        for name, value in variables.items():
+            if isinstance(value, str):  # a MATLAB object: only MATLAB can decode it
+                ds = f.create_dataset(name, data=np.arange(6, dtype=np.uint32).reshape(1, 6))
+                ds.attrs["MATLAB_class"] = np.bytes_(value)
+                ds.attrs["MATLAB_object_decode"] = np.int32(3)
+                continue
+            arr = np.atleast_2d(np.asarray(value, dtype=np.float64))
+            ds = f.create_dataset(name, data=arr.T)
+            ds.attrs["MATLAB_class"] = np.bytes_("double")
+    with open(path, "r+b") as f:
+        f.write(b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Sun Dec 13 2026 HDF5 schema 1.00 .".ljust(116))
+
+
+def test_flsea_release_with_v73_calibration_on_a_rotated_distorted_rig(tmp_path):
+    """Disparity from the FLSea release layout against projecting the scene through the rectified rig."""
+    from aquastereo.stereo.datasets.rectify import load_rig, rectification
+
+    h, w = 48, 64
+    K1 = np.array([[90.0, 0, 31.0], [0, 91.0, 24.5], [0, 0, 1]])
+    K2 = np.array([[92.0, 0, 33.0], [0, 92.5, 23.0], [0, 0, 1]])
+    D1, D2 = np.array([0.04, -0.01, 0.001, -0.0005, 0.0]), np.array([-0.03, 0.008, 0.0, 0.001, 0.0])
+    R, _ = cv2.Rodrigues(np.array([0.01, np.deg2rad(3.7), -0.02]))
+    T = np.array([-120.0, 3.0, 1.5])  # mm, as FLSea's
+    root = tmp_path / "FLSea"
+    cal = root / "calibration" / "calibration"
+    cal.mkdir(parents=True)
+    for n, (K, D) in enumerate(((K1, D1), (K2, D2)), 1):
+        km = K.T.copy()
+        km[2, :2] += 1.0  # MATLAB: transposed, 1-based principal point
+        _h5mat(cal / f"CameraParameters{n}.mat", {"IntrinsicMatrix": km, "RadialDistortion": D[[0, 1]],
+                                                  "TangentialDistortion": D[[2, 3]]})
+    _h5mat(cal / "ExtrinsicParameters.mat", {"RotationOfCamera2": R.T, "TranslationOfCamera2": T})
+    seq = root / "canyon1"
+    rng = np.random.default_rng(3)
+    for side in ("LFT", "RGT"):
+        (seq / "imgs" / side).mkdir(parents=True)
+        cv2.imwrite(str(seq / "imgs" / side / "16234.tif"), (rng.random((h, w, 3)) * 65535).astype(np.uint16))
+    (seq / "depth" / "LFT").mkdir(parents=True)
+    z0 = 3.0
+    cv2.imwrite(str(seq / "depth/LFT/16234_abs_depth.tif"), np.full((h, w), z0, np.float32))
+    ds = open_dataset(f"flsea:{root}")
+    assert [e.id for e in ds.entries] == ["Canyon/canyon1/imgs/16234"]
+    s = ds[0]
+    assert s.meta["translation_unit"] == "mm" and s.meta["rectified_from"].endswith("calibration")
+
+    rig = load_rig(cal)
+    np.testing.assert_allclose(rig.K1, K1)
+    np.testing.assert_allclose(rig.R, R)
+    np.testing.assert_allclose(rig.D2, D2)
+    R1, R2, P1, P2, *_ = cv2.stereoRectify(K1, D1, K2, D2, (w, h), R, (T / 1000).reshape(3, 1),
+                                           flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    # scene points on the plane z = z0 of the raw left camera, seen through each rectified camera
+    xs, ys = np.meshgrid(np.linspace(-0.6, 0.6, 9), np.linspace(-0.5, 0.5, 7))
+    X = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z0)], 1)
+    # P1 and P2 both take points in the rectified left frame (P2 holds the baseline)
+    left_px = P1 @ np.vstack([R1 @ X.T, np.ones(len(X))])
+    right_px = P2 @ np.vstack([R1 @ X.T, np.ones(len(X))])
+    # the same point through the right camera's own rotation lands on the same row
+    right_own = P2[:, :3] @ (R2 @ (R @ X.T + (T / 1000).reshape(3, 1)))
+    np.testing.assert_allclose(right_own[0] / right_own[2], right_px[0] / right_px[2], atol=1e-6)
+    ul, vl = left_px[0] / left_px[2], left_px[1] / left_px[2]
+    truth = ul - right_px[0] / right_px[2]
+    inside = (ul > 2) & (ul < w - 3) & (vl > 2) & (vl < h - 3)
+    assert inside.sum() >= 20
+    # a plane's disparity is affine in the image, so bilinear reading of the map is exact
+    got = cv2.remap(s.disparity, ul[inside].astype(np.float32)[None], vl[inside].astype(np.float32)[None],
+                    cv2.INTER_LINEAR)[0]
+    np.testing.assert_allclose(got, truth[inside], atol=1e-3)
+
+
+def test_squid_release_pairs_by_order_and_reads_a_struct_export(tmp_path):
+    site = tmp_path / "SQUID" / "Satil"
+    h, w = H, W
+    rng = np.random.default_rng(2)
+    s1 = site / "image_set_01"
+    s1.mkdir(parents=True)
+    for name in ("LFT_3374resizedUndistort.tif", "RGT_3381resizedUndistort.tif"):
+        cv2.imwrite(str(s1 / name), (rng.random((h, w, 3)) * 65535).astype(np.uint16))  # 16-bit RGB
+    z = np.full((h, w), 5.0)
+    u = (np.arange(w) - 9.5) / 500.0
+    v = (np.arange(h) - 5.5) / 500.0
+    dist = z * np.sqrt(1 + u[None] ** 2 + v[:, None] ** 2)
+    dist[0, 0] = np.nan
+    scipy.io.savemat(s1 / "distanceFromCamera.mat", {"dist_map_l": dist, "dist_map_r": dist * 1.1})
+    (site / "image_set_02").mkdir()
+    scipy.io.savemat(site / "image_set_02" / "xyzPoints.mat", {"xyzPoints": np.zeros((h, w, 3))})
+    _h5mat(site / "stereoParams0.5.mat", {"stereoParams": "stereoParameters"})
+    with pytest.raises(InputError, match=r"stereoParameters object.*toStruct\(stereoParams\)"):
+        open_dataset(f"squid:{tmp_path / 'SQUID'}")
+    _rig_mat(site / "stereoParams0.5_struct.mat", baseline_mm=250.0, matlab=True)
+    ds = open_dataset(f"squid:{tmp_path / 'SQUID'}")
+    assert [e.id for e in ds.entries] == ["Satil/image_set_01"]
+    assert ds.info["skipped"] == ["Satil/image_set_02 (no distanceFromCamera.mat)"]
+    s = ds[0]
+    assert s.meta["distortion"].startswith("none") and "dist_map_l" in s.meta["ground_truth"]
+    assert np.isnan(s.disparity[0, 0])
+    np.testing.assert_allclose(s.disparity[1:, 1:], 500.0 * 0.25 / 5.0, rtol=1e-5)

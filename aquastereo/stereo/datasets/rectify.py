@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -45,6 +46,8 @@ class StereoRig:
 
 
 def _matlab_camera(cam) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(cam, MatlabObject):
+        raise InputError(f"the camera {cam.name} is a MATLAB {cam.cls} object, which only MATLAB can read; {EXPORT_HINT}")
     if hasattr(cam, "K"):
         K = np.asarray(cam.K, dtype=np.float64)
     elif hasattr(cam, "IntrinsicMatrix"):
@@ -53,8 +56,8 @@ def _matlab_camera(cam) -> tuple[np.ndarray, np.ndarray]:
         K[1, 2] -= 1.0
     else:
         raise InputError("calibration struct camera has neither K nor IntrinsicMatrix")
-    radial = np.atleast_1d(np.asarray(getattr(cam, "RadialDistortion", [0, 0]), dtype=np.float64))
-    tangential = np.atleast_1d(np.asarray(getattr(cam, "TangentialDistortion", [0, 0]), dtype=np.float64))
+    radial = np.asarray(getattr(cam, "RadialDistortion", [0, 0]), dtype=np.float64).ravel()
+    tangential = np.asarray(getattr(cam, "TangentialDistortion", [0, 0]), dtype=np.float64).ravel()
     k = np.zeros(3)
     k[: min(3, radial.size)] = radial[:3]
     t = np.zeros(2)
@@ -70,16 +73,95 @@ def _unit(T: np.ndarray, translation_unit: str) -> tuple[np.ndarray, str]:
     return (T / 1000.0 if translation_unit == "mm" else T), translation_unit
 
 
-def load_rig(path: str | Path, translation_unit: str = "auto") -> StereoRig:
-    """Read a :class:`StereoRig` from a calibration .mat (see the module docstring)."""
+class MatlabObject:
+    """A MATLAB object (e.g. ``stereoParameters``) that only MATLAB can decode."""
+
+    def __init__(self, name: str, cls: str) -> None:
+        self.name, self.cls = name, cls
+
+
+EXPORT_HINT = ("export it as a struct in MATLAB: s = toStruct(stereoParams); "
+               "save('stereoParams_struct.mat', '-struct', 's'); and put that file beside it")
+
+
+def _h5_value(name: str, node):
+    import h5py
+
+    if isinstance(node, h5py.Group):
+        out = SimpleNamespace()
+        for key, child in node.items():
+            if not key.startswith("#"):
+                setattr(out, key, _h5_value(key, child))
+        return out
+    cls = node.attrs.get("MATLAB_class", b"")
+    cls = cls.decode() if isinstance(cls, bytes) else str(cls)
+    if "MATLAB_object_decode" in node.attrs or cls not in ("", "double", "single", "int8", "uint8", "int16",
+                                                            "uint16", "int32", "uint32", "int64", "uint64",
+                                                            "logical", "char"):
+        return MatlabObject(name, cls or "object")
+    arr = np.asarray(node[()])
+    return arr.T if arr.ndim >= 2 else arr  # HDF5 holds MATLAB's column-major arrays transposed
+
+
+def read_mat(path: str | Path) -> dict[str, object]:
+    """The variables of a .mat file: v4-v7 through scipy, v7.3 (HDF5) through h5py.
+
+    Arrays come back in MATLAB's orientation, structs as attribute objects;
+    MATLAB objects that only MATLAB decodes as :class:`MatlabObject`.
+    """
     import scipy.io
 
     path = Path(path)
     try:
+        import h5py
+
+        is_h5 = h5py.is_hdf5(str(path))
+    except ImportError:
+        h5py, is_h5 = None, False
+    if is_h5:
+        try:
+            with h5py.File(str(path), "r") as f:
+                return {k: _h5_value(k, v) for k, v in f.items() if not k.startswith("#")}
+        except OSError as exc:
+            raise InputError(f"cannot read calibration {path}: {exc}") from None
+    try:
         mat = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
-    except (ValueError, OSError, NotImplementedError) as exc:
+    except NotImplementedError:  # v7.3 without h5py
+        raise InputError(f"cannot read {path}: a MATLAB v7.3 (HDF5) file needs h5py (pip install h5py)") from None
+    except (ValueError, OSError) as exc:
         raise InputError(f"cannot read calibration {path}: {exc}") from None
-    keys = {k: v for k, v in mat.items() if not k.startswith("__")}
+    out: dict[str, object] = {}
+    for k, v in mat.items():
+        if k.startswith("__"):
+            continue
+        opaque = getattr(scipy.io.matlab, "MatlabOpaque", ())
+        out[k] = MatlabObject(k, "object") if opaque and isinstance(v, opaque) else v
+    return out
+
+
+def _folder_variables(folder: Path) -> dict[str, object]:
+    """A calibration split over several files (FLSea: CameraParameters1.mat, CameraParameters2.mat,
+    ExtrinsicParameters.mat), merged into one set of variables."""
+    merged: dict[str, object] = {}
+    for mat in sorted(folder.glob("*.mat")):
+        found = read_mat(mat)
+        if mat.stem in ("CameraParameters1", "CameraParameters2"):
+            inner = found.get(mat.stem)
+            merged[mat.stem] = inner if isinstance(inner, SimpleNamespace) else SimpleNamespace(**found)
+            continue
+        for k, v in found.items():
+            if isinstance(v, SimpleNamespace) and hasattr(v, "RotationOfCamera2"):
+                merged.update(vars(v))
+            else:
+                merged.setdefault(k, v)
+    return merged
+
+
+def load_rig(path: str | Path, translation_unit: str = "auto") -> StereoRig:
+    """Read a :class:`StereoRig` from a calibration .mat, or a folder of them (see the module docstring)."""
+    path = Path(path)
+    keys = _folder_variables(path) if path.is_dir() else read_mat(path)
+    objects = [v for v in keys.values() if isinstance(v, MatlabObject)]
     for k1, k2, d1, d2 in _KEYSETS:
         if all(k in keys for k in (k1, k2, "R", "T")):
             T, unit = _unit(np.asarray(keys["T"], dtype=np.float64).reshape(3), translation_unit)
@@ -91,15 +173,21 @@ def load_rig(path: str | Path, translation_unit: str = "auto") -> StereoRig:
                 R=np.asarray(keys["R"], dtype=np.float64).reshape(3, 3), T=T, translation_unit=unit)
     structs = [v for v in keys.values() if hasattr(v, "CameraParameters1")]
     if "CameraParameters1" in keys:
-        structs.insert(0, type("S", (), keys))
+        structs.insert(0, SimpleNamespace(**keys))
     if structs:
         s = structs[0]
+        missing = [n for n in ("CameraParameters2", "RotationOfCamera2", "TranslationOfCamera2") if not hasattr(s, n)]
+        if missing:
+            raise InputError(f"{path}: stereo calibration without {', '.join(missing)}")
         K1, D1 = _matlab_camera(s.CameraParameters1)
         K2, D2 = _matlab_camera(s.CameraParameters2)
         # MATLAB uses row vectors, x2 = x1 * R + t, so OpenCV's R is the transpose.
         R = np.asarray(s.RotationOfCamera2, dtype=np.float64).reshape(3, 3).T
         T, unit = _unit(np.asarray(s.TranslationOfCamera2, dtype=np.float64).reshape(3), translation_unit)
         return StereoRig(K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, translation_unit=unit)
+    if objects:
+        o = objects[0]
+        raise InputError(f"{path} holds a MATLAB {o.cls} object ({o.name}), which only MATLAB can read; {EXPORT_HINT}")
     raise InputError(f"{path}: not a stereo calibration: expected {EXPECTED_MAT}; found keys "
                      f"{', '.join(sorted(keys)) or 'none'}")
 

@@ -28,6 +28,7 @@ rectified camera before disparity.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -38,7 +39,7 @@ from ...geometry import depth_to_disparity
 from ...io import read_image, read_pfm
 from ...sample import StereoSample
 from .base import Dataset, Entry, clean_ground_truth, layout_error, nominal_calibration, require_root
-from .rectify import (load_rig, read_tiff, rectification, rectified_depth_from_depth,
+from .rectify import (load_rig, read_mat, read_tiff, rectification, rectified_depth_from_depth,
                       rectified_depth_from_range, remap_image, to_rgb01)
 
 UW_SPLITS = {"coral": "Coral", "default": "Default", "industry": "Industry", "ship": "Ship"}
@@ -140,8 +141,9 @@ def _uw_loader(left: Path, right: Path, disp: Path):
 # --- FLSea -----------------------------------------------------------------------------------
 
 FL_SPLITS = {"canyon": "Canyon", "rock": "Rock"}
-FL_EXPECTED = ("ROOT/<canyon...|rock...>/.../LFT/*.tif, RGT/*.tif, depth/<left stem>*.tif "
-               "and a calibration *.mat in the folder or above")
+FL_EXPECTED = ("ROOT/<canyon...|rock_garden...>/imgs/LFT/*.tif, imgs/RGT/*.tif, depth/LFT/<stem>_abs_depth.tif "
+               "(or depth/ beside LFT/) and ROOT/calibration/calibration/{CameraParameters1,CameraParameters2,"
+               "ExtrinsicParameters}.mat (or a calibration *.mat in the folder or above)")
 _TIF = ("*.tif", "*.tiff")
 
 
@@ -162,6 +164,15 @@ def _right_name(name: str) -> list[str]:
     return [swapped, swapped2, name]
 
 
+def _flsea_calibration(base: Path, root: Path) -> Path | None:
+    """The release's calibration folder (CameraParameters1/2.mat, ExtrinsicParameters.mat), or a *.mat above."""
+    for top in [root, *root.parents][:2]:
+        for folder in (top / "calibration" / "calibration", top / "calibration"):
+            if (folder / "CameraParameters1.mat").is_file():
+                return folder
+    return _find_up(base, root, "*.mat")
+
+
 def open_flsea(root=None, translation_unit: str = "auto", **_: object) -> Dataset:
     """FLSea stereo, rectified on load; splits Canyon and Rock; ids ``<Split>/<path>/<stem>``."""
     root = require_root(root, "flsea", FL_EXPECTED)
@@ -170,12 +181,15 @@ def open_flsea(root=None, translation_unit: str = "auto", **_: object) -> Datase
         base = left_dir.parent
         split = next((v for k, v in FL_SPLITS.items() if k in base.relative_to(root.parent).as_posix().lower()), None)
         right_dir = next((base / n for n in ("RGT", "rgt", "right", "Right") if (base / n).is_dir()), None)
-        depth_dir = next((base / n for n in ("depth", "Depth", "LFT_depth", "depth_left") if (base / n).is_dir()), None)
+        depth_dir = next((d for d in [base / n for n in ("depth", "Depth", "LFT_depth", "depth_left")]
+                          + [base.parent / "depth" / left_dir.name]  # the release: <seq>/imgs/LFT, <seq>/depth/LFT
+                          if d.is_dir()), None)
         if split is None or right_dir is None or depth_dir is None:
             continue
-        calib = _find_up(base, root, "*.mat")
+        calib = _flsea_calibration(base, root)
         if calib is None:
-            raise layout_error("flsea", root, FL_EXPECTED, f"pairs in {base} but no calibration *.mat there or above")
+            raise layout_error("flsea", root, FL_EXPECTED, f"pairs in {base} but no calibration: neither "
+                               "calibration/calibration/CameraParameters1.mat ... nor a *.mat there or above")
         for left in sorted(f for pat in _TIF for f in left_dir.glob(pat)):
             right = next((right_dir / n for n in _right_name(left.name) if (right_dir / n).is_file()), None)
             depth = next(iter(sorted(f for pat in _TIF for f in depth_dir.glob(f"{left.stem}*{pat[1:]}"))), None)
@@ -190,14 +204,17 @@ def open_flsea(root=None, translation_unit: str = "auto", **_: object) -> Datase
     return Dataset("flsea", f"flsea:{root}", entries, default_protocol="paper")
 
 
-def _raw_loader(name: str, left: Path, right: Path, gt: Path, calib_path: Path, kind: str, unit: str):
+def _raw_loader(name: str, left: Path, right: Path, gt: Path, calib_path: Path, kind: str, unit: str,
+                undistorted: bool = False, field_key: str | None = None):
     def load() -> StereoSample:
         rig = load_rig(calib_path, unit)
+        if undistorted:  # the images were undistorted already: rectify without undistorting again
+            rig = dataclasses.replace(rig, D1=np.zeros(5), D2=np.zeros(5))
         l_raw, r_raw = read_tiff(left), read_tiff(right)
         if l_raw.shape[:2] != r_raw.shape[:2]:
             raise InputError(f"{name}: {left.name} and {right.name} differ in size")
         h, w = l_raw.shape[:2]
-        field = _read_field(gt)
+        field = _read_field(gt, field_key)
         if field.shape != (h, w):
             raise InputError(f"{name}: {gt} is {field.shape[1]}x{field.shape[0]}, the images {w}x{h}")
         rect = rectification(rig, w, h)
@@ -208,20 +225,24 @@ def _raw_loader(name: str, left: Path, right: Path, gt: Path, calib_path: Path, 
             left=to_rgb01(remap_image(l_raw, rect.map_left)), right=to_rgb01(remap_image(r_raw, rect.map_right)),
             disparity=disp, calibration=rect.calibration, source=f"{name}:{left}",
             meta={"rectified_from": str(calib_path), "translation_unit": rig.translation_unit,
-                  "ground_truth": f"left {kind} (m) {gt.name}"})
+                  "ground_truth": f"left {kind} (m) {gt.name}" + (f" [{field_key}]" if field_key else ""),
+                  "distortion": "none (images already undistorted)" if undistorted else "from the calibration"})
     return load
 
 
-def _read_field(path: Path) -> np.ndarray:
-    """A depth or range map in metres from .tif, .npy or .mat (the first 2-D numeric array)."""
+def _read_field(path: Path, key: str | None = None) -> np.ndarray:
+    """A depth or range map in metres from .tif, .npy or .mat (``key``, else the first 2-D numeric array)."""
     if path.suffix.lower() == ".npy":
         arr = np.load(path)
     elif path.suffix.lower() == ".mat":
-        import scipy.io
-
-        mat = scipy.io.loadmat(str(path), squeeze_me=True)
-        arrays = [v for k, v in sorted(mat.items()) if not k.startswith("__") and isinstance(v, np.ndarray)
-                  and v.ndim == 2 and np.issubdtype(v.dtype, np.number)]
+        mat = read_mat(path)
+        if key is not None:
+            if key not in mat:
+                raise InputError(f"{path}: no {key} in it (found {', '.join(sorted(mat)) or 'nothing'})")
+            arrays = [mat[key]]
+        else:
+            arrays = [v for k, v in sorted(mat.items()) if isinstance(v, np.ndarray)
+                      and v.ndim == 2 and np.issubdtype(v.dtype, np.number)]
         if not arrays:
             raise InputError(f"{path}: expected a 2-D numeric array (distance map) in the .mat")
         arr = arrays[0]
@@ -234,26 +255,62 @@ def _read_field(path: Path) -> np.ndarray:
 
 # --- SQUID -----------------------------------------------------------------------------------
 
-SQ_EXPECTED = ("ROOT/<Site>/ with LFT_*.tif and RGT_*.tif, left distance maps in distance*/LFT_*.mat|tif "
-               "and a stereo calibration *.mat in the site folder or its calib*/ folder")
+SQ_EXPECTED = ("ROOT/<Site>/image_set_NN/LFT_<n>resizedUndistort.tif, RGT_<m>resizedUndistort.tif, "
+               "distanceFromCamera.mat (dist_map_l) with <Site>/stereoParams*.mat exported as a struct; or "
+               "ROOT/<Site>/ with LFT_*.tif, RGT_*.tif, left distance maps in distance*/LFT_*.mat|tif and a "
+               "calibration *.mat in the site folder or its calib*/ folder")
+
+
+def _frame_number(path: Path) -> int:
+    m = re.search(r"_(\d+)", path.name)
+    return int(m.group(1)) if m else -1
+
+
+def _site_calibration(site: Path, unit: str) -> Path:
+    """The first calibration .mat of a site that reads (a struct export before MATLAB objects)."""
+    mats = sorted(site.glob("*.mat")) + sorted(site.glob("calib*/*.mat"))
+    mats.sort(key=lambda p: (0 if "struct" in p.stem.lower() else 1, str(p)))
+    if not mats:
+        raise InputError(f"squid: site {site.name} has no calibration *.mat ({SQ_EXPECTED})")
+    first_error = None
+    for mat in mats:
+        try:
+            load_rig(mat, unit)
+            return mat
+        except InputError as exc:
+            first_error = first_error or exc
+    raise InputError(f"squid: {first_error}")
 
 
 def open_squid(root=None, translation_unit: str = "auto", **_: object) -> Dataset:
-    """SQUID stereo, rectified on load; splits are the sites; ids ``<Site>/<stem>``."""
+    """SQUID stereo, rectified on load; splits are the sites; ids ``<Site>/<image set or stem>``."""
     root = require_root(root, "squid", SQ_EXPECTED)
     sites = sorted(p for p in root.iterdir() if p.is_dir())
     if any(root.rglob("LFT_*.tif")) and not any(any(s.rglob("LFT_*.tif")) for s in sites):
         sites = [root]
-    entries = []
+    entries, skipped = [], []
     for site in sites:
+        release_sets = sorted(p for p in site.glob("image_set_*") if p.is_dir())
         dist_dirs = sorted(p for p in site.rglob("*") if p.is_dir() and p.name.lower().startswith("distance"))
-        if not dist_dirs:
+        if not release_sets and not dist_dirs:
             continue
-        mats = [p for p in sorted(site.glob("*.mat")) + sorted(site.glob("calib*/*.mat"))]
-        if not mats:
-            raise layout_error("squid", root, SQ_EXPECTED, f"site {site.name} without a calibration *.mat")
-        calib = mats[0]
-        for left in sorted(p for p in site.rglob("LFT_*.tif*") if not p.parent.name.lower().startswith("distance")):
+        calib = _site_calibration(site, translation_unit)
+        for image_set in release_sets:  # one capture per set; the cameras number their frames separately
+            lefts = sorted(image_set.glob("LFT_*.tif*"), key=_frame_number)
+            rights = sorted(image_set.glob("RGT_*.tif*"), key=_frame_number)
+            dist = image_set / "distanceFromCamera.mat"
+            if not dist.is_file():
+                skipped.append(f"{site.name}/{image_set.name} (no distanceFromCamera.mat)")
+                continue
+            if len(lefts) != 1 or len(rights) != 1:
+                raise InputError(f"squid: {image_set}: expected one LFT_* and one RGT_* image beside "
+                                 f"distanceFromCamera.mat, found {len(lefts)} and {len(rights)}")
+            entries.append(Entry(f"{site.name}/{image_set.name}", site.name,
+                                 _raw_loader("squid", lefts[0], rights[0], dist, calib, "range", translation_unit,
+                                             undistorted="undistort" in lefts[0].name.lower(),
+                                             field_key="dist_map_l")))
+        for left in sorted(p for p in site.rglob("LFT_*.tif*") if not p.parent.name.lower().startswith("distance")
+                           and not p.parent.name.startswith("image_set_")):
             right = left.with_name(left.name.replace("LFT_", "RGT_", 1))
             dist = next((d / f"{left.stem}{ext}" for d in dist_dirs for ext in (".mat", ".tif", ".tiff", ".npy")
                          if (d / f"{left.stem}{ext}").is_file()), None)
@@ -263,4 +320,5 @@ def open_squid(root=None, translation_unit: str = "auto", **_: object) -> Datase
                                  _raw_loader("squid", left, right, dist, calib, "range", translation_unit)))
     if not entries:
         raise layout_error("squid", root, SQ_EXPECTED)
-    return Dataset("squid", f"squid:{root}", entries, default_protocol="paper")
+    return Dataset("squid", f"squid:{root}", entries, default_protocol="paper",
+                   info={"skipped": skipped} if skipped else {})
