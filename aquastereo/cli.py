@@ -118,6 +118,9 @@ def _add_generate(sub) -> None:
     p.add_argument("--out", required=True, help="output dataset folder")
     p.add_argument("--source", default="middlebury-motorcycle",
                    help="middlebury-motorcycle (default) | procedural[:HxW] | folder:PATH")
+    p.add_argument("--pseudo-gt", default=None, metavar="METHOD",
+                   help="label folder pairs that have no disparity with a matcher (a checkpoint file, or sgbm); "
+                        "labels that fail a left-right check are masked")
     p.add_argument("--num", type=int, default=None, help="number of samples (default: 4; sweeps: per value)")
     p.add_argument("--seed", type=int, default=0, help="base seed; every choice derives from (seed, index)")
     p.add_argument("--scale", type=float, default=None, help="resize source pairs by this factor")

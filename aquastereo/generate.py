@@ -42,6 +42,7 @@ class GenerateConfig:
 
     out: str
     source: str = "middlebury-motorcycle"
+    pseudo_gt: str | None = None
     num: int = DEFAULT_NUM
     seed: int = 0
     scale: float = 1.0
@@ -75,7 +76,8 @@ class GenerateConfig:
         elif water is None and prompt is None:
             prompt = "random"
         cfg = cls(
-            out=args.out, source=args.source, num=DEFAULT_NUM if args.num is None else args.num,
+            out=args.out, source=args.source, pseudo_gt=getattr(args, "pseudo_gt", None),
+            num=DEFAULT_NUM if args.num is None else args.num,
             seed=args.seed, scale=1.0 if args.scale is None else args.scale, water=water, prompt=prompt,
             depth_m=args.depth_m, turbidity=args.turbidity, lights=args.lights, g=args.g,
             iop_source=args.iop_source, iops=iops, sweeps=list(args.sweep),
@@ -95,6 +97,13 @@ class GenerateConfig:
             raise InputError(f"--spp must be at least 1, got {self.spp}")
         if self.workers < 1:
             raise InputError(f"--workers must be at least 1, got {self.workers}")
+        if self.pseudo_gt is not None:
+            if not self.source.startswith("folder:"):
+                raise InputError("--pseudo-gt labels the pairs of a --source folder:PATH; other sources have disparity")
+            name = self.pseudo_gt.partition(":")[0]
+            if name != "sgbm" and not Path(self.pseudo_gt).expanduser().is_file():
+                raise InputError(f"--pseudo-gt: checkpoint not found: {self.pseudo_gt} (give a matcher checkpoint "
+                                 "file, e.g. one made by 'aquastereo import-weights', or sgbm)")
         if self.executor not in EXECUTORS:
             raise InputError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
         if self.ray_address and self.executor != "ray":
@@ -319,7 +328,7 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     meta = {
         "id": item.id,
         "source": {"spec": config.source, "reference": f"{src.source}#{src.id}", "index": item.source_index,
-                   **({"gt_masked": src.meta["gt_masked"]} if src.meta.get("gt_masked") else {})},
+                   **{k: src.meta[k] for k in ("gt_masked", "pseudo_gt") if src.meta.get(k)}},
         "seed": {"seed": config.seed, "base_index": item.base_index, "condition_rng": [config.seed, item.base_index, 0xC0],
                  "render_rng": [config.seed, item.base_index, 0x5E], "render_seed": render_seed},
         "base_index": item.base_index,
@@ -356,14 +365,41 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
 _worker_source: dict[str, Any] = {}
 
 
+def make_labeler(spec: str):
+    """The pseudo-ground-truth labeler for ``--pseudo-gt METHOD`` (a checkpoint file or sgbm[:options])."""
+    import hashlib
+    from types import SimpleNamespace
+
+    from .sources.pseudo import PseudoLabeler
+    from .stereo.methods import open_method
+
+    method = open_method(spec)
+
+    def predict(left, right, ndisp):
+        pair = SimpleNamespace(left=left, right=right, meta={"ndisp": ndisp} if ndisp else {}, id="pseudo-gt")
+        return method.predict(pair).disparity
+
+    record: dict[str, Any] = {"method": method.name, "settings": method.to_dict()}
+    path = Path(spec).expanduser()
+    if path.is_file():
+        record["checkpoint"] = str(path)
+        record["checkpoint_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return PseudoLabeler(predict, record)
+
+
+def open_config_source(config: GenerateConfig):
+    labeler = make_labeler(config.pseudo_gt) if config.pseudo_gt else None
+    return open_source(config.source, config.seed, labeler=labeler)
+
+
 def _work(config: GenerateConfig, item: PlannedSample):
     """Render one sample in a worker (pool process or Ray task), one thread, source kept open."""
     import torch
 
     torch.set_num_threads(1)
-    key = (config.source, config.seed)
+    key = (config.source, config.seed, config.pseudo_gt)
     if _worker_source.get("key") != key:
-        _worker_source.update(key=key, source=open_source(config.source, config.seed))
+        _worker_source.update(key=key, source=open_config_source(config))
     return render_sample(config, item, _worker_source["source"].get(item.source_index))
 
 
@@ -594,7 +630,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
 
     from .io.contact_sheet import write_contact_sheet
 
-    source = open_source(config.source, config.seed)
+    source = open_config_source(config)
     items = plan(config, source.size)
     _precheck_source(source, items)
     if config.veil == "volumetric" and source.size is not None:

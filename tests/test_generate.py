@@ -218,3 +218,27 @@ def test_mitsuba_scalar_renders_are_byte_identical(tmp_path):
         assert r.returncode == 0, r.stderr
     assert read_manifest(tmp_path / "a")[0]["renderer"]["variant"] == "scalar_rgb"
     assert sample_bytes(tmp_path / "a") == sample_bytes(tmp_path / "b")
+
+
+def test_pseudo_ground_truth_generation_and_its_bad_input(tmp_path):
+    from test_sources import _motorcycle_folder
+
+    pairs = tmp_path / "pairs"
+    _motorcycle_folder(pairs)
+    out = tmp_path / "ds"
+    common = ["--source", f"folder:{pairs}", "--renderer", "analytic", "--scale", "0.25", "--num", "1",
+              "--water", "IB", "--depth-m", "5"]
+    r = run_cli("generate", "--out", str(out), *common)
+    assert r.returncode == 2 and "--pseudo-gt" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not out.exists()
+    for extra, word in ((["--pseudo-gt", str(tmp_path / "none.safetensors")], "checkpoint not found"),):
+        r = run_cli("generate", "--out", str(out), *common, *extra)
+        assert r.returncode == 2 and word in r.stderr, r.stderr
+    r = run_cli("generate", "--out", str(out), "--pseudo-gt", "sgbm", "--source", "procedural:32x32",
+                "--renderer", "analytic")
+    assert r.returncode == 2 and "folder:PATH" in r.stderr and not out.exists()
+    r = run_cli("generate", "--out", str(out), *common, "--pseudo-gt", "sgbm")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "samples/000000/meta.json").read_text())
+    assert meta["source"]["pseudo_gt"]["method"] == "sgbm" and 0 < meta["source"]["pseudo_gt"]["masked_share"] < 1
+    assert check_dataset(out).ok

@@ -88,3 +88,44 @@ def test_resize_scales_disparity_and_calibration():
     assert np.allclose(h.disparity, s.disparity[1::2, 1::2] / 2)  # nearest pixel centre, halved
     # depth is unchanged by resizing
     assert np.allclose(disparity_to_depth(h.disparity, h.calibration), disparity_to_depth(s.disparity[1::2, 1::2], s.calibration), rtol=1e-5)
+
+
+# --- pseudo ground truth -----------------------------------------------------------------------
+
+def test_lr_check_on_a_hand_made_case():
+    from aquastereo.sources.pseudo import lr_check
+
+    d_left = np.array([[0.0, 1.0, 2.0, 2.0, 5.0]])
+    d_right = np.array([[0.0, 1.0, 2.0, 0.5, 9.0]])
+    # x=0: lands on 0 (0 vs 0 ok); x=1: lands on 0 (1 vs 0 ok at 1 px); x=2: on 0 (2 vs 0 no);
+    # x=3: on 1 (2 vs 1 ok); x=4: lands at -1, outside the right image
+    assert lr_check(d_left, d_right, 1.0).tolist() == [[True, True, False, True, False]]
+    assert lr_check(d_left, d_right, 0.5).tolist() == [[True, False, False, False, False]]
+
+
+def _motorcycle_folder(root, with_disparity=False):
+    from aquastereo.sources.motorcycle import load_motorcycle
+
+    s = load_motorcycle()
+    for sub in ("left", "right") + (("disparity",) if with_disparity else ()):
+        (root / sub).mkdir(parents=True)
+    write_png(root / "left" / "moto.png", s.left)
+    write_png(root / "right" / "moto.png", s.right)
+    write_calib(root / "calib.txt", s.calibration, ndisp=int(s.meta["ndisp"]) + 1, width=s.width, height=s.height)
+    return s
+
+
+def test_pseudo_ground_truth_on_the_real_motorcycle_pair(tmp_path):
+    """SGBM labels the real pair; the labels kept by the left-right check agree with Middlebury's truth."""
+    from aquastereo.generate import make_labeler
+
+    truth = _motorcycle_folder(tmp_path / "pairs")
+    with pytest.raises(InputError, match="no disparity.*--pseudo-gt"):
+        open_source(f"folder:{tmp_path / 'pairs'}")
+    src = open_source(f"folder:{tmp_path / 'pairs'}", labeler=make_labeler("sgbm"))
+    s = src.get(0)
+    info = s.meta["pseudo_gt"]
+    assert info["method"] == "sgbm" and 0.05 < info["masked_share"] < 0.6
+    kept = np.isfinite(s.disparity) & np.isfinite(truth.disparity)
+    err = np.abs(s.disparity[kept] - truth.disparity[kept])
+    assert kept.mean() > 0.3 and np.median(err) < 1.0 and (err > 3).mean() < 0.1

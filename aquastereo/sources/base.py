@@ -59,8 +59,9 @@ def resize_sample(sample: StereoSample, scale: float) -> StereoSample:
     )
 
 
-def open_source(spec: str, seed: int = 0) -> Source:
-    """Resolve a source spec (see the package docstring)."""
+def open_source(spec: str, seed: int = 0, labeler=None) -> Source:
+    """Resolve a source spec (see the package docstring); ``labeler`` labels folder pairs without disparity
+    (a :class:`~aquastereo.sources.pseudo.PseudoLabeler`)."""
     from .folder import FolderSource
     from .motorcycle import MotorcycleSource
     from .procedural import ProceduralSource
@@ -70,7 +71,7 @@ def open_source(spec: str, seed: int = 0) -> Source:
     if spec == "procedural" or spec.startswith("procedural:"):
         return ProceduralSource.from_spec(spec, seed)
     if spec.startswith("folder:"):
-        return FolderSource(spec[len("folder:"):])
+        return FolderSource(spec[len("folder:"):], labeler=labeler)
     raise InputError(
         f"unknown source {spec!r}: use middlebury-motorcycle, procedural[:HxW] or folder:PATH"
     )

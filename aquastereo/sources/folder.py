@@ -54,10 +54,17 @@ def _first(folder: Path, stem: str, exts: tuple[str, ...]) -> Path | None:
     return None
 
 
+NO_DISPARITY = ("give --pseudo-gt METHOD (a matcher checkpoint, or sgbm) to label pairs that have no "
+                "disparity")
+
+
 class FolderSource(Source):
-    def __init__(self, path: str) -> None:
+    """Pairs from a folder; pairs without a disparity file are labelled by ``labeler`` (pseudo ground truth)."""
+
+    def __init__(self, path: str, labeler=None) -> None:
         self.root = Path(path)
         self.spec = f"folder:{path}"
+        self.labeler = labeler
         if not self.root.is_dir():
             raise InputError(f"source folder not found: {self.root}")
         self.items: list[tuple[str, Path, Path, Path, Path]] = []
@@ -79,9 +86,12 @@ class FolderSource(Source):
             right = _first(self.root / "right", stem, _IMAGE_EXT)
             disp = _first(self.root / "disparity", stem, (".pfm", ".png"))
             calib = _first(self.root / "calib", stem, (".txt", ".json")) or shared
-            missing = [n for n, p in (("right", right), ("disparity", disp), ("calibration", calib)) if p is None]
+            missing = [n for n, p in (("right", right), ("calibration", calib)) if p is None]
+            if disp is None and self.labeler is None:
+                missing.append("disparity")
             if missing:
-                raise InputError(f"{self.root}: pair {stem!r} has no {', '.join(missing)} file")
+                hint = f"; {NO_DISPARITY}" if missing == ["disparity"] else ""
+                raise InputError(f"{self.root}: pair {stem!r} has no {', '.join(missing)} file{hint}")
             self.items.append((stem, left, right, disp, calib))
 
     def _scan_scenes(self) -> None:
@@ -90,9 +100,13 @@ class FolderSource(Source):
                      _first(scene, "disp0GT", (".pfm",)) or _first(scene, "disp0", (".pfm",)), scene / "calib.txt"]
             if not (scene / "im0.png").exists():
                 continue
-            missing = [str(f.name) for f in files if f is None or not f.is_file()] if files[2] else ["disp0.pfm"]
+            if files[2] is None and self.labeler is not None:
+                missing = [str(f.name) for f in (files[0], files[1], files[3]) if not f.is_file()]
+            else:
+                missing = [str(f.name) for f in files if f is None or not f.is_file()] if files[2] else ["disp0.pfm"]
             if missing:
-                raise InputError(f"{scene}: missing {', '.join(missing)}")
+                hint = f"; {NO_DISPARITY}" if missing == ["disp0.pfm"] else ""
+                raise InputError(f"{scene}: missing {', '.join(missing)}{hint}")
             self.items.append((scene.name, *files))
 
     def check(self, index: int) -> None:
@@ -104,31 +118,40 @@ class FolderSource(Source):
 
         stem, left, right, disp, calib = self.items[index]
         sizes = {}
-        for name, path in (("left", left), ("right", right)) + ((("disparity", disp),) if disp.suffix == ".png" else ()):
+        for name, path in (("left", left), ("right", right)) + ((("disparity", disp),) if disp is not None
+                                                               and disp.suffix == ".png" else ()):
             try:
                 with Image.open(path) as im:
                     sizes[name] = im.size
             except (OSError, UnidentifiedImageError) as exc:
                 raise InputError(f"cannot read {path}: {exc}") from None
-        if disp.suffix == ".pfm":
+        if disp is not None and disp.suffix == ".pfm":
             from ..io.pfm import pfm_size
 
             sizes["disparity"] = pfm_size(disp)
         if sizes["left"] != sizes["right"]:
             raise InputError(f"{stem}: left and right images differ in size: {sizes['left']} vs {sizes['right']}")
-        if sizes["disparity"] != sizes["left"]:
+        if "disparity" in sizes and sizes["disparity"] != sizes["left"]:
             raise InputError(f"{stem}: disparity has shape {sizes['disparity'][::-1]}, expected {sizes['left'][::-1]}")
         _read_calibration(calib)
 
     def get(self, index: int) -> StereoSample:
         stem, left, right, disp, calib = self.items[index]
         ndisp = _read_ndisp(calib)
-        disparity, masked = clean_ground_truth(_read_disparity(disp), str(disp))
-        meta = {"gt_masked": masked} if any(masked.values()) else {}
+        left_img, right_img = read_image(left), read_image(right)
+        meta = {}
+        if disp is None:  # pseudo ground truth from a matcher, left-right checked
+            if left_img.shape != right_img.shape:
+                raise InputError(f"{stem}: left and right images differ in size")
+            disparity, meta["pseudo_gt"] = self.labeler.label(left_img, right_img, ndisp, f"{self.root}: {stem}")
+        else:
+            disparity, masked = clean_ground_truth(_read_disparity(disp), str(disp))
+            if any(masked.values()):
+                meta["gt_masked"] = masked
         if ndisp:
             meta["ndisp"] = ndisp
         return StereoSample(
-            left=read_image(left), right=read_image(right), disparity=disparity,
+            left=left_img, right=right_img, disparity=disparity,
             calibration=_read_calibration(calib), id=stem, source=self.spec,
             meta=meta,
         )
