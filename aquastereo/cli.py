@@ -150,12 +150,31 @@ def _add_generate(sub) -> None:
                    help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "
                         "through the sea surface at --depth-m (the slow witness)")
     p.add_argument("--exposure", default="auto", help="'auto' or a linear gain for the 8-bit images")
+    d = p.add_argument_group("diffusion refiner (SD 1.5 + ControlNet-depth; pip install -e '.[diffusion]')")
+    d.add_argument("--refine", choices=["diffusion"], default=None, help="refine the pairs with latent diffusion")
+    d.add_argument("--sd", default=None, metavar="SD_PATH", help="Stable Diffusion 1.5: a diffusers folder or one file")
+    d.add_argument("--sd-config", default=None, metavar="DIR", help="configs for a single-file --sd")
+    d.add_argument("--controlnet", default=None, metavar="CN_PATH", help="control_v11f1p_sd15_depth folder or file")
+    d.add_argument("--controlnet-config", default=None, metavar="DIR", help="config for a single-file --controlnet")
+    d.add_argument("--mode", choices=["hybrid", "diffusion"], default=None,
+                   help="hybrid (default): refine the physical render; diffusion: the paper's text + depth pipeline")
+    d.add_argument("--strength", type=float, default=None, help="hybrid img2img strength in (0, 1] (default 0.35)")
+    d.add_argument("--steps", type=int, default=None, help="DDIM steps (default 50)")
+    d.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default 7.5)")
+    d.add_argument("--noise", choices=["shared", "independent"], default=None,
+                   help="shared (default): the right view's noise is the left's warped by the disparity")
+    d.add_argument("--lr-module", choices=["on", "off"], default=None, help="the LR-consistency module (default on)")
+    d.add_argument("--cross-view", choices=["on", "off"], default=None, help="cross-view attention (default on)")
+    d.add_argument("--device", default=None, help="cpu (default) or cuda[:N]")
     p.set_defaults(func=_run_generate)
 
 
 def _run_generate(args) -> int:
     from .generate import GenerateConfig, run_generate
 
+    for flag in ("lr_module", "cross_view"):
+        if getattr(args, flag) is not None:
+            setattr(args, flag, getattr(args, flag) == "on")
     config = GenerateConfig.from_args(args, argv=sys.argv)
     run_generate(config)
     return 0

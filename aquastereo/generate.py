@@ -34,6 +34,8 @@ from .sources import open_source, resize_sample
 DEFAULT_NUM = 4
 DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
 EXECUTORS = ("local", "ray")
+REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", "mode", "strength", "steps",
+                "guidance", "noise", "lr_module", "cross_view", "device")
 
 
 @dataclass
@@ -63,6 +65,19 @@ class GenerateConfig:
     workers: int = 1
     executor: str = "local"
     ray_address: str | None = None
+    refine: str | None = None
+    sd: str | None = None
+    sd_config: str | None = None
+    controlnet: str | None = None
+    controlnet_config: str | None = None
+    mode: str = "hybrid"
+    strength: float = 0.35
+    steps: int = 50
+    guidance: float = 7.5
+    noise: str = "shared"
+    lr_module: bool = True
+    cross_view: bool = True
+    device: str = "cpu"
     command: list[str] = field(default_factory=list)
 
     @classmethod
@@ -85,6 +100,7 @@ class GenerateConfig:
             denoise=not args.no_denoise, veil=getattr(args, "veil", "table"), exposure=args.exposure,
             workers=args.workers, executor=getattr(args, "executor", "local"),
             ray_address=getattr(args, "ray_address", None),
+            **{k: getattr(args, k) for k in REFINE_FLAGS if getattr(args, k, None) is not None},
             command=list(argv or []),
         )
         cfg.validate()
@@ -104,6 +120,7 @@ class GenerateConfig:
             if name != "sgbm" and not Path(self.pseudo_gt).expanduser().is_file():
                 raise InputError(f"--pseudo-gt: checkpoint not found: {self.pseudo_gt} (give a matcher checkpoint "
                                  "file, e.g. one made by 'aquastereo import-weights', or sgbm)")
+        self._validate_refine()
         if self.executor not in EXECUTORS:
             raise InputError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
         if self.ray_address and self.executor != "ray":
@@ -125,6 +142,42 @@ class GenerateConfig:
             get_prompt(self.prompt)  # unknown id -> InputError
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
+
+    def refine_settings(self):
+        from .diffusion.refiner import RefineSettings
+
+        return RefineSettings(mode=self.mode, strength=self.strength, steps=self.steps, guidance=self.guidance,
+                              noise=self.noise, lr_module=self.lr_module, cross_view=self.cross_view)
+
+    def _validate_refine(self) -> None:
+        if self.refine is None:
+            given = [f"--{k.replace('_', '-')}" for k in ("sd", "controlnet", "sd_config", "controlnet_config")
+                     if getattr(self, k)]
+            if given:
+                raise InputError(f"{given[0]} is for the diffusion refiner: add --refine diffusion")
+            return
+        if self.refine != "diffusion":
+            raise InputError(f"--refine must be 'diffusion', got {self.refine!r}")
+        if not self.sd or not self.controlnet:
+            raise InputError("--refine diffusion needs --sd SD_PATH (Stable Diffusion 1.5) and --controlnet CN_PATH "
+                             "(control_v11f1p_sd15_depth); 'python -m aquastereo.diffusion.tiny DIR' writes random "
+                             "ones for a dry run")
+        from .diffusion.weights import check_paths
+
+        self.refine_settings().validate()
+        check_paths(self.sd, self.controlnet, self.sd_config, self.controlnet_config)
+        if self.device.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise InputError(f"--device {self.device}: no CUDA device here (use --device cpu)")
+        elif self.device != "cpu":
+            raise InputError(f"--device must be cpu or cuda[:N], got {self.device!r}")
+
+    @property
+    def data_mode(self) -> str:
+        """What kind of data this run makes: cg (the physical render), hybrid or diffusion."""
+        return "cg" if self.refine is None else self.mode
 
     def base_condition(self) -> WaterCondition:
         """The condition the flags state; prompt sampling starts from it."""
@@ -276,7 +329,17 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     render_seed = int(np.random.default_rng([config.seed, item.base_index, 0x5E]).integers(0, 2**31 - 1))
     t1 = time.perf_counter()
     settings: dict[str, Any] = {"name": config.renderer}
-    if config.renderer == "analytic":
+    mode = config.data_mode
+    d_right = None
+    if mode == "diffusion":  # the paper's pipeline: text + depth from the clean pair, no physical render
+        from .geometry import right_view_disparity
+
+        d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
+        left = right = None
+        right_valid = np.isfinite(d_right)
+        timings: dict[str, float] = {}
+        settings = {"name": "none (diffusion mode: generated from text and depth)"}
+    elif config.renderer == "analytic":
         from .render.analytic import render_pair_analytic
 
         r = render_pair_analytic(left_lin_clean, right_lin_clean, src.disparity, src.calibration, optics,
@@ -298,11 +361,29 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
-    repaired = {"left": int(np.count_nonzero(~np.isfinite(left).all(axis=2))),
-                "right": int(np.count_nonzero(~np.isfinite(right).all(axis=2)))}
-    gain = _exposure_gain(config, left)
-    left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
-    left_s, right_s = linear_to_srgb(left_x), linear_to_srgb(right_x)
+    repaired, gain, left_s, right_s = {"left": 0, "right": 0}, None, None, None
+    if left is not None:
+        repaired = {"left": int(np.count_nonzero(~np.isfinite(left).all(axis=2))),
+                    "right": int(np.count_nonzero(~np.isfinite(right).all(axis=2)))}
+        gain = _exposure_gain(config, left)
+        left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
+        left_s, right_s = linear_to_srgb(left_x), linear_to_srgb(right_x)
+    physical, refined = None, None
+    if config.refine is not None:
+        from .geometry import right_view_disparity
+
+        if d_right is None:
+            d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
+        refine_seed = int(np.random.default_rng([config.seed, item.base_index, 0xD1]).integers(0, 2**31 - 1))
+        prompt = cond.prompt_text or f"underwater scene in Jerlov {cond.water_type} water, {cond.depth_m:g} m deep"
+        base = (left_s, right_s) if mode == "hybrid" else (src.left, src.right)
+        refined = _refiner(config).refine(base[0], base[1], src.disparity, d_right, prompt, refine_seed)
+        refined.info["prompt"] = prompt
+        timings["refine_s"] = refined.seconds
+        if mode == "hybrid":
+            physical = (left_s, right_s)
+        left_s, right_s = refined.left, refined.right
+        left_x, right_x = srgb_to_linear(left_s), srgb_to_linear(right_s)
 
     # Left pixels with ground truth that the right camera sees: not occluded, landing on a covered right pixel.
     disp = src.disparity
@@ -313,12 +394,19 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     # Measured on the 8-bit images that are written, so `check` reproduces it exactly.
     lr = lr_consistency(to_uint8(left_s) / np.float32(255), to_uint8(right_s) / np.float32(255), disp, valid)
 
+    physical_lr = None
+    if physical is not None:
+        physical_lr = lr_consistency(to_uint8(physical[0]) / np.float32(255), to_uint8(physical[1]) / np.float32(255),
+                                     disp, valid).to_dict()
     writers = {
         "left.png": lambda p: write_png(p, left_s), "right.png": lambda p: write_png(p, right_s),
         "left.exr": lambda p: write_exr(p, left_x), "right.exr": lambda p: write_exr(p, right_x),
         "clean_left.png": lambda p: write_png(p, src.left), "clean_right.png": lambda p: write_png(p, src.right),
         "disparity.pfm": lambda p: write_pfm(p, disp), "valid.png": lambda p: write_mask(p, valid),
     }
+    if physical is not None:  # the physical pair the hybrid refiner started from
+        writers["physical_left.png"] = lambda p: write_png(p, physical[0])
+        writers["physical_right.png"] = lambda p: write_png(p, physical[1])
     files: dict[str, bytes] = {}
     with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
         for name, write in writers.items():
@@ -346,6 +434,9 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
                       "disparity.pfm": "left disparity px, NaN invalid, x_right = x_left - d",
                       "valid.png": "255 = ground truth seen by both views"},
         "lr_consistency": lr.to_dict(),
+        "data_mode": mode,
+        **({"refiner": refined.info} if refined is not None else {}),
+        **({"physical_lr_consistency": physical_lr} if physical_lr is not None else {}),
         "stats": {"disparity_min": float(np.nanmin(disp)), "disparity_max": float(np.nanmax(disp)),
                   "valid_fraction": float(valid.mean()), "left_mean_srgb": [float(v) for v in left_s.mean(axis=(0, 1))]},
     }
@@ -360,6 +451,23 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
 # worker on another machine needs no access to the dataset's file system. At most `capacity`
 # samples are claimed and in flight at once: nothing is queued that an interrupt would have to
 # wait for, and other writers on the same store find the rest unclaimed.
+
+_refiners: dict[tuple, Any] = {}
+
+
+def _refiner(config: GenerateConfig):
+    """The diffusion refiner of this process (weights loaded once)."""
+    key = (config.sd, config.sd_config, config.controlnet, config.controlnet_config, config.device,
+           config.refine_settings())
+    if key not in _refiners:
+        from .diffusion.refiner import Refiner
+        from .diffusion.weights import load_components
+
+        comps = load_components(config.sd, config.controlnet, config.sd_config, config.controlnet_config, config.device)
+        _refiners.clear()
+        _refiners[key] = Refiner(comps, config.refine_settings(), config.device)
+    return _refiners[key]
+
 
 # Worker processes keep their source open between samples.
 _worker_source: dict[str, Any] = {}
@@ -649,6 +757,12 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     store = DatasetStore.open(config.out, config.identity(), info)
     if progress:
         _announce_provenance(items)
+        if config.refine is not None:
+            from .diffusion.weights import is_random
+
+            if any(is_random(Path(p).expanduser()) for p in (config.sd, config.controlnet)):
+                print("warning: --sd/--controlnet hold RANDOM weights (aquastereo.diffusion.tiny): the refined "
+                      "images show that the pipeline runs, not what it makes with trained weights", file=sys.stderr)
     done = store.completed_ids() & {it.id for it in items}
     todo = len(items) - len(done)
     if done and progress:

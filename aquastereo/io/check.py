@@ -31,14 +31,17 @@ class CheckReport:
     water_types: dict[str, int] = field(default_factory=dict)
     renderers: dict[str, int] = field(default_factory=dict)
     in_progress: list[str] = field(default_factory=list)
+    modes: dict[str, int] = field(default_factory=dict)
+    physical_lr: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
         return not self.problems
 
-    def summary(self) -> dict[str, Any]:
-        we = [x["warp_error"] for x in self.lr if x["n"]]
-        bp = [x["break_px"] for x in self.lr if x["n"]]
+    def summary(self, lr: list[dict[str, float]] | None = None) -> dict[str, Any]:
+        lr = self.lr if lr is None else lr
+        we = [x["warp_error"] for x in lr if x["n"]]
+        bp = [x["break_px"] for x in lr if x["n"]]
         return {
             "warp_error_mean": float(np.mean(we)) if we else float("nan"),
             "break_px_mean": float(np.mean(bp)) if bp else float("nan"),
@@ -49,7 +52,8 @@ class CheckReport:
         return {"root": self.root, "ok": self.ok, "samples": self.samples, "problems": self.problems,
                 "lr_consistency": self.summary(), "disparity_range": list(self.disparity_range),
                 "valid_fraction": self.valid_fraction, "water_types": self.water_types, "renderers": self.renderers,
-                "in_progress": self.in_progress}
+                "in_progress": self.in_progress, "data_modes": self.modes,
+                "physical_lr_consistency": self.summary(self.physical_lr) if self.physical_lr else None}
 
     def to_text(self) -> str:
         s = self.summary()
@@ -63,7 +67,12 @@ class CheckReport:
             f"valid        {100 * self.valid_fraction:.1f} % of pixels",
             f"water types  {', '.join(f'{k}: {v}' for k, v in sorted(self.water_types.items()))}",
             f"renderers    {', '.join(f'{k}: {v}' for k, v in sorted(self.renderers.items()))}",
+            f"data modes   {', '.join(f'{k}: {v}' for k, v in sorted(self.modes.items()))}",
         ]
+        if self.physical_lr:
+            p = self.summary(self.physical_lr)
+            lines.insert(5, f"  physical   {p['warp_error_mean']:.4f} warp error, {p['break_px_mean']:.3f} break px mean "
+                            "(the physical pairs the refiner started from)")
         if self.in_progress:
             lines.append(f"in progress  {len(self.in_progress)}: {', '.join(self.in_progress[:5])}"
                          + (" ..." if len(self.in_progress) > 5 else ""))
@@ -96,7 +105,7 @@ def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
     report.samples = len(lines)
     seen = set()
     lo, hi, valid_px, total_px = np.inf, -np.inf, 0, 0
-    water, renderers = Counter(), Counter()
+    water, renderers, modes = Counter(), Counter(), Counter()
     for line in lines:
         sid = line["id"]
         seen.add(sid)
@@ -115,6 +124,7 @@ def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
                 files_ok = False
         water[(line.get("condition") or {}).get("water_type", "?")] += 1
         renderers[(line.get("renderer") or {}).get("name", "?")] += 1
+        modes[line.get("data_mode") or "cg"] += 1
         if not files_ok:
             continue
         disp = read_pfm(root / line["files"]["disparity.pfm"]["path"])
@@ -133,6 +143,10 @@ def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
                 report.problems.append(f"{sid}: LR consistency differs from the manifest "
                                        f"({lr['break_px']:.4f} vs {recorded['break_px']:.4f} break px)")
             report.lr.append(lr)
+            if "physical_left.png" in line["files"] and "physical_right.png" in line["files"]:
+                report.physical_lr.append(lr_consistency(
+                    read_image(root / line["files"]["physical_left.png"]["path"]),
+                    read_image(root / line["files"]["physical_right.png"]["path"]), disp, valid).to_dict())
         elif "lr_consistency" in line:
             report.lr.append(line["lr_consistency"])
     added = {line["id"] for line in repair.add}
@@ -161,7 +175,7 @@ def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
         report.problems.append(f"{len(lines)} of {planned} planned samples complete ({what})")
     report.disparity_range = (lo, hi) if np.isfinite(lo) else (float("nan"), float("nan"))
     report.valid_fraction = valid_px / total_px if total_px else float("nan")
-    report.water_types, report.renderers = dict(water), dict(renderers)
+    report.water_types, report.renderers, report.modes = dict(water), dict(renderers), dict(modes)
     return report
 
 

@@ -60,7 +60,7 @@ MANIFEST_LOCK = ".manifest.lock"
 META = "meta.json"
 # What a manifest line copies from the sample's meta.json (besides id and files).
 LINE_FIELDS = ("source", "seed", "calibration", "ndisp", "condition", "optics", "renderer", "lr_consistency",
-               "repaired_pixels")
+               "repaired_pixels", "data_mode", "physical_lr_consistency")
 
 
 # --- strict JSON ---------------------------------------------------------------------------

@@ -47,6 +47,16 @@ def import_timm():
     """``import timm``, declaring torchvision's missing operator schemas first if its import fails."""
     if "timm" in sys.modules:
         return sys.modules["timm"]
+    prepare_torchvision()
+    import timm
+
+    return timm
+
+
+def prepare_torchvision() -> None:
+    """Make ``import torchvision`` work (or fail cleanly) before timm, transformers or diffusers import it."""
+    if "torchvision" in sys.modules:
+        return
     try:
         import torchvision  # noqa: F401
     except RuntimeError as exc:
@@ -61,6 +71,3 @@ def import_timm():
             import torchvision  # noqa: F401,F811
     except ImportError:
         pass  # no torchvision at all: let timm say what it needs
-    import timm
-
-    return timm

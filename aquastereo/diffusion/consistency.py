@@ -1,0 +1,108 @@
+"""The LR-consistency module (the paper's Sec. 3, "Coherence-Enhanced Consistency").
+
+The ControlNet sees both views' control images, which agree by construction,
+but it turns them into residuals independently per view, so the guidance each
+view's UNet gets can differ at the same surface. The module ties the right
+view's residuals to the left's (the left is the reference view, as for the
+shared noise and the cross-view attention).
+
+For each right position ``i`` it samples candidate left positions along the
+epipolar line (the same row) around the coarse disparity prior,
+``j = x_i + d_i + o`` for offsets ``o`` in ``-K..K``: the prior's match
+(o = 0) is the positive, the others are negatives. Each candidate is scored
+with the paper's disparity-aware similarity of patch features::
+
+    s_ij = lambda * cos(f_i^R, f_j^L) + (1 - lambda) * exp(-|d_i - d_j| / tau)
+
+(``d_j``: the left view's prior at ``j``). One attention pass over the
+candidates, ``a_ij = softmax_j(s_ij / T)``, gives the share of attention on
+the positive, normalised by its maximum over the image into a soft
+confidence mask ``m_i`` in [0, 1]. The right residual becomes
+``(1 - m_i) r_i^R + m_i r^L(x_i + d_i)`` (the left residual at the prior's
+match, read linearly between columns): where the geometry and the features
+agree, the right view is guided as the left is at the same surface.
+Positions without a prior keep their residual. The module has no learned
+weights (the paper gives none); ``lam``, ``tau``, ``temperature`` and
+``offsets`` are settings, recorded with every sample.
+
+Features are the residuals averaged over 3 x 3 patches. Shapes: residuals
+``B x C x h x w`` with B = [left, right] pairs; disparity maps in image pixels,
+H x W.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .noise import latent_disparity
+
+
+@dataclass(frozen=True)
+class LRSettings:
+    lam: float = 0.5
+    tau: float = 1.0
+    temperature: float = 0.1
+    offsets: int = 3
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _attend(f_ref: torch.Tensor, f_other: torch.Tensor, r_other: torch.Tensor, d_ref: torch.Tensor,
+            d_other: torch.Tensor, s: LRSettings) -> tuple[torch.Tensor, torch.Tensor]:
+    """(confidence h x w, attended residual C x h x w) of the reference (right) view's positions."""
+    c, h, w = f_ref.shape
+    known = torch.isfinite(d_ref)
+    dref = torch.nan_to_num(d_ref, nan=0.0)
+    base = torch.arange(w, dtype=torch.float32)[None, :] + dref
+    fr = F.normalize(f_ref, dim=0)
+    fo = F.normalize(f_other, dim=0)
+    rows = torch.arange(h)[:, None].expand(h, w)
+    scores = []
+    for o in range(-s.offsets, s.offsets + 1):
+        j = torch.round(base + o).long()
+        inside = (j >= 0) & (j < w)
+        jc = j.clamp(0, w - 1)
+        cos = (fr * fo[:, rows, jc]).sum(0)
+        geo = torch.exp(-torch.abs(dref - torch.nan_to_num(d_other[rows, jc], nan=1e6)) / s.tau)
+        score = s.lam * cos + (1 - s.lam) * geo
+        scores.append(torch.where(inside, score, torch.full_like(score, -1e4)))
+    attn = torch.softmax(torch.stack(scores) / s.temperature, 0)  # (2K+1) x h x w
+    # the left residual at the prior's match itself (linear between columns): the neighbours on the
+    # same surface score as high as the match, so an attention-weighted mix would blur it
+    x0 = torch.floor(base).clamp(0, w - 1)
+    t = (base - x0).clamp(0, 1)
+    x0i = x0.long()
+    x1i = (x0i + 1).clamp(max=w - 1)
+    attended = (1 - t) * r_other[:, rows, x0i] + t * r_other[:, rows, x1i]
+    known = known & (base >= 0) & (base <= w - 1)
+    positive = attn[s.offsets]
+    conf = positive / positive[known].max().clamp_min(1e-6) if known.any() else torch.zeros_like(positive)
+    return torch.where(known, conf.clamp(0, 1), torch.zeros_like(conf)), attended
+
+
+def modulate_residuals(residuals: list[torch.Tensor], left_disparity: np.ndarray, right_disparity: np.ndarray,
+                       image_size: tuple[int, int], settings: LRSettings) -> tuple[list[torch.Tensor], float]:
+    """Tie each pair's right residual to the left's (see the module docstring); returns them and the mean mask."""
+    out, means = [], []
+    cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+    for r in residuals:
+        h, w = r.shape[-2:]
+        factor = image_size[0] // h
+        if (h, w) not in cache:
+            cache[(h, w)] = (torch.from_numpy(latent_disparity(left_disparity, factor, (h, w))),
+                             torch.from_numpy(latent_disparity(right_disparity, factor, (h, w))))
+        d_l, d_r = cache[(h, w)]
+        rf = r.float()
+        feats = F.avg_pool2d(rf, 3, stride=1, padding=1, count_include_pad=False)
+        new = rf.clone()
+        for k in range(0, r.shape[0], 2):
+            m, attended = _attend(feats[k + 1], feats[k], rf[k], d_r, d_l, settings)
+            new[k + 1] = (1 - m) * rf[k + 1] + m * attended
+            means.append(float(m.mean()))
+        out.append(new.to(r.dtype))
+    return out, float(np.mean(means)) if means else 0.0
