@@ -144,7 +144,7 @@ class GenerateConfig:
         self.sweep_grid()  # validates sweep params and values
 
     def refine_settings(self):
-        from .diffusion.refiner import RefineSettings
+        from .diffusion.settings import RefineSettings
 
         return RefineSettings(mode=self.mode, strength=self.strength, steps=self.steps, guidance=self.guidance,
                               noise=self.noise, lr_module=self.lr_module, cross_view=self.cross_view)

@@ -32,24 +32,12 @@ H x W.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .noise import latent_disparity
-
-
-@dataclass(frozen=True)
-class LRSettings:
-    lam: float = 0.5
-    tau: float = 1.0
-    temperature: float = 0.1
-    offsets: int = 3
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from .settings import LRSettings
 
 
 def _attend(f_ref: torch.Tensor, f_other: torch.Tensor, r_other: torch.Tensor, d_ref: torch.Tensor,

@@ -22,53 +22,15 @@ Shapes: images H x W x 3 float32 sRGB in [0, 1]; disparity H x W, image pixels.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
-from .consistency import LRSettings, modulate_residuals
+from .consistency import modulate_residuals
 from .control import control_images
 from .noise import latent_disparity, pair_noise
-
-MODES = ("hybrid", "diffusion")
-NOISES = ("shared", "independent")
-
-
-@dataclass(frozen=True)
-class RefineSettings:
-    mode: str = "hybrid"
-    strength: float = 0.35
-    steps: int = 50
-    guidance: float = 7.5
-    noise: str = "shared"
-    lr_module: bool = True
-    cross_view: bool = True
-    control_scale: float = 1.0
-    negative_prompt: str = ""
-    lr: LRSettings = field(default_factory=LRSettings)
-
-    def validate(self) -> None:
-        if self.mode not in MODES:
-            raise InputError(f"--mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.noise not in NOISES:
-            raise InputError(f"--noise must be shared or independent, got {self.noise!r}")
-        if not (0 < self.strength <= 1):
-            raise InputError(f"--strength must be in (0, 1], got {self.strength}")
-        if self.steps < 1:
-            raise InputError(f"--steps must be at least 1, got {self.steps}")
-        if self.mode == "hybrid" and int(self.steps * self.strength) < 1:
-            raise InputError(f"--steps {self.steps} at --strength {self.strength} leaves no denoising step "
-                             f"(steps x strength < 1); raise --steps to at least {int(np.ceil(1 / self.strength))}")
-        if self.guidance < 0:
-            raise InputError(f"--guidance must be >= 0, got {self.guidance}")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["lr"] = self.lr.to_dict()
-        return d
-
+from .settings import RefineSettings  # noqa: F401 - re-exported: the refiner's settings
 
 @dataclass
 class Refined:
