@@ -166,6 +166,9 @@ def _add_generate(sub) -> None:
     d.add_argument("--lr-module", choices=["on", "off"], default=None, help="the LR-consistency module (default on)")
     d.add_argument("--cross-view", choices=["on", "off"], default=None, help="cross-view attention (default on)")
     d.add_argument("--device", default=None, help="cpu (default) or cuda[:N]")
+    d.add_argument("--max-break-px", type=float, default=None, metavar="X",
+                   help="refine again with a new seed while the pair's Break px is above X (the attempts are recorded)")
+    d.add_argument("--max-attempts", type=int, default=None, help="with --max-break-px: tries per sample (default 3)")
     p.set_defaults(func=_run_generate)
 
 

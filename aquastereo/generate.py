@@ -35,7 +35,7 @@ DEFAULT_NUM = 4
 DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
 EXECUTORS = ("local", "ray")
 REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", "mode", "strength", "steps",
-                "guidance", "noise", "lr_module", "cross_view", "device")
+                "guidance", "noise", "lr_module", "cross_view", "device", "max_break_px", "max_attempts")
 
 
 @dataclass
@@ -78,6 +78,8 @@ class GenerateConfig:
     lr_module: bool = True
     cross_view: bool = True
     device: str = "cpu"
+    max_break_px: float | None = None
+    max_attempts: int = 3
     command: list[str] = field(default_factory=list)
 
     @classmethod
@@ -156,6 +158,10 @@ class GenerateConfig:
             if given:
                 raise InputError(f"{given[0]} is for the diffusion refiner: add --refine diffusion")
             return
+        if self.max_break_px is not None and not self.max_break_px >= 0:
+            raise InputError(f"--max-break-px must be >= 0, got {self.max_break_px}")
+        if self.max_attempts < 1:
+            raise InputError(f"--max-attempts must be at least 1, got {self.max_attempts}")
         if self.refine != "diffusion":
             raise InputError(f"--refine must be 'diffusion', got {self.refine!r}")
         if not self.sd or not self.controlnet:
@@ -369,30 +375,44 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
         left_s, right_s = linear_to_srgb(left_x), linear_to_srgb(right_x)
     physical, refined = None, None
-    if config.refine is not None:
-        from .geometry import right_view_disparity
-
-        if d_right is None:
-            d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
-        refine_seed = int(np.random.default_rng([config.seed, item.base_index, 0xD1]).integers(0, 2**31 - 1))
-        prompt = cond.prompt_text or f"underwater scene in Jerlov {cond.water_type} water, {cond.depth_m:g} m deep"
-        base = (left_s, right_s) if mode == "hybrid" else (src.left, src.right)
-        refined = _refiner(config).refine(base[0], base[1], src.disparity, d_right, prompt, refine_seed)
-        refined.info["prompt"] = prompt
-        timings["refine_s"] = refined.seconds
-        if mode == "hybrid":
-            physical = (left_s, right_s)
-        left_s, right_s = refined.left, refined.right
-        left_x, right_x = srgb_to_linear(left_s), srgb_to_linear(right_s)
-
     # Left pixels with ground truth that the right camera sees: not occluded, landing on a covered right pixel.
     disp = src.disparity
     valid = seen_by_both(disp, right_valid)
     if not valid.any():
         raise InputError(f"source pair {item.source_index} ({src.id}): no pixel is seen by both views; "
                          "check its disparity and calibration")
-    # Measured on the 8-bit images that are written, so `check` reproduces it exactly.
-    lr = lr_consistency(to_uint8(left_s) / np.float32(255), to_uint8(right_s) / np.float32(255), disp, valid)
+
+    def measure(a, b):  # on the 8-bit images that are written, so `check` reproduces it exactly
+        return lr_consistency(to_uint8(a) / np.float32(255), to_uint8(b) / np.float32(255), disp, valid)
+
+    if config.refine is not None:
+        from .geometry import right_view_disparity
+
+        if d_right is None:
+            d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
+        prompt = cond.prompt_text or f"underwater scene in Jerlov {cond.water_type} water, {cond.depth_m:g} m deep"
+        base = (left_s, right_s) if mode == "hybrid" else (src.left, src.right)
+        attempts, best = [], None
+        for attempt in range(1 + (config.max_attempts - 1 if config.max_break_px is not None else 0)):
+            refine_seed = int(np.random.default_rng([config.seed, item.base_index, 0xD1, attempt]).integers(0, 2**31 - 1))
+            out = _refiner(config).refine(base[0], base[1], src.disparity, d_right, prompt, refine_seed)
+            lr_try = measure(out.left, out.right)
+            attempts.append({"seed": refine_seed, "break_px": lr_try.break_px, "warp_error": lr_try.warp_error})
+            timings["refine_s"] = timings.get("refine_s", 0.0) + out.seconds
+            if best is None or lr_try.break_px < best[1].break_px:
+                best = (out, lr_try)
+            if config.max_break_px is None or lr_try.break_px <= config.max_break_px:
+                break
+        refined = best[0]
+        refined.info.update(prompt=prompt, attempts=attempts,
+                            max_break_px=config.max_break_px,
+                            max_break_px_met=None if config.max_break_px is None
+                            else bool(best[1].break_px <= config.max_break_px))
+        if mode == "hybrid":
+            physical = (left_s, right_s)
+        left_s, right_s = refined.left, refined.right
+        left_x, right_x = srgb_to_linear(left_s), srgb_to_linear(right_s)
+    lr = measure(left_s, right_s)
 
     physical_lr = None
     if physical is not None:

@@ -196,3 +196,17 @@ def test_refiner_bad_input(tmp_path, tiny):
         r = subprocess.run(CLI + base + extra, capture_output=True, text=True, env=env)
         assert r.returncode == 2 and word in r.stderr and len(r.stderr.strip().splitlines()) == 1, (extra, r.stderr)
     assert not (tmp_path / "never").exists()
+
+
+def test_max_break_px_resamples_and_records_the_attempts(tmp_path, tiny):
+    from aquastereo.cli import main
+
+    out = tmp_path / "ds"
+    assert main(["generate", "--out", str(out), "--num", "1", "--renderer", "analytic", "--source", "procedural:32x48",
+                 "--water", "IB", "--depth-m", "5", "--refine", "diffusion", "--sd", str(tiny[0]), "--controlnet",
+                 str(tiny[1]), "--steps", "4", "--max-break-px", "0", "--max-attempts", "2"]) == 0
+    meta = json.loads((out / "samples/000000/meta.json").read_text())
+    attempts = meta["refiner"]["attempts"]
+    assert len(attempts) == 2 and attempts[0]["seed"] != attempts[1]["seed"]
+    assert meta["refiner"]["max_break_px_met"] is False  # random weights never reach 0
+    assert meta["lr_consistency"]["break_px"] == pytest.approx(min(a["break_px"] for a in attempts))
