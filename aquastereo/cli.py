@@ -190,6 +190,9 @@ def _add_check(sub) -> None:
     p = sub.add_parser("check", help="integrity, checksums, LR consistency, statistics")
     p.add_argument("dir", help="dataset folder")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--stats", action="store_true",
+                   help="colour and contrast statistics (Lab means, RMS contrast, UCIQE, UIQM) of the final, "
+                        "physical and clean left views, to compare CG, hybrid and diffusion sets")
     p.add_argument("--repair", action="store_true",
                    help="rebuild manifest.jsonl from its intact lines and the intact sample folders "
                         "(the old file is kept as manifest.jsonl.bak-TIME; no sample is deleted)")
@@ -202,7 +205,7 @@ def _run_check(args) -> int:
     if args.repair:
         for line in repair_dataset(args.dir):
             print(line)
-    report = check_dataset(args.dir)
+    report = check_dataset(args.dir, stats=args.stats)
     if args.json:
         import json
 

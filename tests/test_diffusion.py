@@ -210,3 +210,15 @@ def test_max_break_px_resamples_and_records_the_attempts(tmp_path, tiny):
     assert len(attempts) == 2 and attempts[0]["seed"] != attempts[1]["seed"]
     assert meta["refiner"]["max_break_px_met"] is False  # random weights never reach 0
     assert meta["lr_consistency"]["break_px"] == pytest.approx(min(a["break_px"] for a in attempts))
+
+
+def test_check_stats_compares_final_physical_and_clean_views(tmp_path):
+    from aquastereo.cli import main
+    from aquastereo.io.check import check_dataset
+
+    out = tmp_path / "cg"
+    assert main(["generate", "--out", str(out), "--num", "1", "--renderer", "analytic", "--source", "procedural:32x48",
+                 "--water", "3C", "--depth-m", "5"]) == 0
+    rep = check_dataset(out, recompute_lr=False, stats=True)
+    assert set(rep.realism) == {"final", "clean"}  # a CG set has no physical pair besides its final one
+    assert rep.realism["final"]["uciqe"] < rep.realism["clean"]["uciqe"]  # coastal water washes colour out

@@ -33,6 +33,7 @@ class CheckReport:
     in_progress: list[str] = field(default_factory=list)
     modes: dict[str, int] = field(default_factory=dict)
     physical_lr: list[dict[str, float]] = field(default_factory=list)
+    realism: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -53,7 +54,8 @@ class CheckReport:
                 "lr_consistency": self.summary(), "disparity_range": list(self.disparity_range),
                 "valid_fraction": self.valid_fraction, "water_types": self.water_types, "renderers": self.renderers,
                 "in_progress": self.in_progress, "data_modes": self.modes,
-                "physical_lr_consistency": self.summary(self.physical_lr) if self.physical_lr else None}
+                "physical_lr_consistency": self.summary(self.physical_lr) if self.physical_lr else None,
+                **({"realism": self.realism} if self.realism else {})}
 
     def to_text(self) -> str:
         s = self.summary()
@@ -76,13 +78,31 @@ class CheckReport:
         if self.in_progress:
             lines.append(f"in progress  {len(self.in_progress)}: {', '.join(self.in_progress[:5])}"
                          + (" ..." if len(self.in_progress) > 5 else ""))
+        if self.realism:
+            keys = list(next(iter(self.realism.values())))
+            lines.append("realism      " + " ".join(f"{k:>12}" for k in keys))
+            for name, st in self.realism.items():
+                lines.append(f"  {name:<10} " + " ".join(f"{v:>12.4g}" for v in st.values()))
         lines += [f"problem      {p}" for p in self.problems[:50]]
         if len(self.problems) > 50:
             lines.append(f"problem      ... and {len(self.problems) - 50} more")
         return "\n".join(lines)
 
 
-def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
+def realism_stats(root: Path, lines: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Mean colour/contrast statistics (:mod:`.image_stats`) of the final, physical and clean left views."""
+    from .image_stats import image_stats
+
+    out = {}
+    for label, name in (("final", "left.png"), ("physical", "physical_left.png"), ("clean", "clean_left.png")):
+        per = [image_stats(read_image(root / line["files"][name]["path"])) for line in lines
+               if name in line["files"] and (root / line["files"][name]["path"]).is_file()]
+        if per:
+            out[label] = {"images": float(len(per)), **{k: float(np.mean([p[k] for p in per])) for k in per[0]}}
+    return out
+
+
+def check_dataset(root: str | Path, recompute_lr: bool = True, stats: bool = False) -> CheckReport:
     """Verify every manifest line's files and checksums, find orphans and damage, recompute LR consistency.
 
     Each problem says what a repair (``check --repair``, or rerunning generate) would do about it.
@@ -176,6 +196,8 @@ def check_dataset(root: str | Path, recompute_lr: bool = True) -> CheckReport:
     report.disparity_range = (lo, hi) if np.isfinite(lo) else (float("nan"), float("nan"))
     report.valid_fraction = valid_px / total_px if total_px else float("nan")
     report.water_types, report.renderers, report.modes = dict(water), dict(renderers), dict(modes)
+    if stats:
+        report.realism = realism_stats(root, lines)
     return report
 
 
