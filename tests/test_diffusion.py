@@ -222,3 +222,18 @@ def test_check_stats_compares_final_physical_and_clean_views(tmp_path):
     rep = check_dataset(out, recompute_lr=False, stats=True)
     assert set(rep.realism) == {"final", "clean"}  # a CG set has no physical pair besides its final one
     assert rep.realism["final"]["uciqe"] < rep.realism["clean"]["uciqe"]  # coastal water washes colour out
+
+
+def test_a_single_file_controlnet_loads_with_its_config(tmp_path, tiny, pair):
+    from safetensors.torch import load_file, save_file
+
+    from aquastereo.diffusion.weights import load_components
+
+    state = load_file(str(tiny[1] / "diffusion_pytorch_model.safetensors"))
+    single = tmp_path / "control_depth.safetensors"
+    save_file(state, str(single))
+    comps = load_components(str(tiny[0]), str(single), controlnet_config=str(tiny[1]))
+    folder = load_components(str(tiny[0]), str(tiny[1]))
+    for k, v in folder.controlnet.state_dict().items():
+        assert torch.equal(comps.controlnet.state_dict()[k], v)
+    assert comps.record["controlnet"] == str(single) and len(comps.record["controlnet_sha256"]) == 64
