@@ -165,6 +165,9 @@ def test_generate_hybrid_keeps_the_physical_pair_and_records_the_refiner(tmp_pat
     assert {"physical_left.png", "physical_right.png"} <= set(meta["files"])
     r = subprocess.run(CLI + ["check", str(out)], capture_output=True, text=True, env=env)
     assert r.returncode == 0 and "physical" in r.stdout and "hybrid: 1" in r.stdout, r.stdout
+    from aquastereo.stereo.datasets import open_dataset
+
+    assert open_dataset(f"aquastereo:{out}", split_by="data_mode").splits == ["hybrid"]  # evaluate groups by it
     again = tmp_path / "again"
     subprocess.run(CLI + [a if a != str(out) else str(again) for a in args], capture_output=True, env=env, check=True)
     for name in ("left.png", "right.png", "meta.json"):
