@@ -86,9 +86,8 @@ class FolderSource(Source):
             right = _first(self.root / "right", stem, _IMAGE_EXT)
             disp = _first(self.root / "disparity", stem, (".pfm", ".png"))
             calib = _first(self.root / "calib", stem, (".txt", ".json")) or shared
-            missing = [n for n, p in (("right", right), ("calibration", calib)) if p is None]
-            if disp is None and self.labeler is None:
-                missing.append("disparity")
+            needed = (("right", right), ("disparity", disp if self.labeler is None else True), ("calibration", calib))
+            missing = [n for n, p in needed if p is None]
             if missing:
                 hint = f"; {NO_DISPARITY}" if missing == ["disparity"] else ""
                 raise InputError(f"{self.root}: pair {stem!r} has no {', '.join(missing)} file{hint}")
