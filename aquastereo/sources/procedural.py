@@ -131,35 +131,44 @@ class ProceduralScene:
             best_t = np.where(better, t, best_t)
             best_id = np.where(better, obj, best_id)
 
-        # Terrain (below the camera, y down): march the downward rays on a geometric
-        # grid of t, then bisect the first sign change of y - height.
-        found = np.full(n, np.inf)
-        down = np.flatnonzero(dirs[:, 1] > 1e-3)
-        d = dirs[down]
-        prev_t, prev_s = None, None
-        for t in np.geomspace(0.3, 60.0, 64):
-            p = origin + d * t
-            s = p[:, 1] - self._terrain_height(p[:, 0], p[:, 2])
-            if prev_s is not None:
-                hit = (prev_s < 0) & (s >= 0) & ~np.isfinite(found[down])
-                if hit.any():
-                    lo, hi = np.full(hit.sum(), prev_t), np.full(hit.sum(), t)
-                    dh = d[hit]
-                    for _ in range(24):
-                        mid = 0.5 * (lo + hi)
-                        pm = origin + dh * mid[:, None]
-                        below = pm[:, 1] - self._terrain_height(pm[:, 0], pm[:, 2]) >= 0
-                        hi = np.where(below, mid, hi)
-                        lo = np.where(below, lo, mid)
-                    idx = down[hit]
-                    found[idx] = hi
-            prev_s, prev_t = s, t
-        take(found, 0)
         take(self._plane_t(self.wall, origin, dirs), 1)
         for i, box in enumerate(self.boxes):
             take(self._box_t(box, origin, dirs), 2 + i)
         for i, plate in enumerate(self.plates):
             take(self._plane_t(plate, origin, dirs), 2 + len(self.boxes) + i)
+        # Terrain (below the camera, y down): march the downward rays on a geometric grid of t, then
+        # bisect the first sign change of y - height. A ray leaves the march once it has its hit, or once
+        # the step starts beyond the nearest other surface (a terrain hit there would lose anyway).
+        found = np.full(n, np.inf)
+        active = np.flatnonzero(dirs[:, 1] > 1e-3)
+        prev_t, prev_s = None, None
+        brackets = []  # (rays, lo, hi) of each step's first sign changes, bisected together below
+        for t in np.geomspace(0.3, 60.0, 64):
+            if prev_t is not None:
+                keep = prev_t < best_t[active]
+                active, prev_s = active[keep], prev_s[keep]
+            if not active.size:
+                break
+            p = origin + dirs[active] * t
+            s = p[:, 1] - self._terrain_height(p[:, 0], p[:, 2])
+            if prev_s is not None:
+                hit = (prev_s < 0) & (s >= 0)
+                if hit.any():
+                    brackets.append((active[hit], np.full(hit.sum(), prev_t), np.full(hit.sum(), t)))
+                    active, s = active[~hit], s[~hit]
+            prev_s, prev_t = s, t
+        if brackets:
+            rays = np.concatenate([b[0] for b in brackets])
+            lo, hi = np.concatenate([b[1] for b in brackets]), np.concatenate([b[2] for b in brackets])
+            dh = dirs[rays]
+            for _ in range(24):
+                mid = 0.5 * (lo + hi)
+                pm = origin + dh * mid[:, None]
+                below = pm[:, 1] - self._terrain_height(pm[:, 0], pm[:, 2]) >= 0
+                hi = np.where(below, mid, hi)
+                lo = np.where(below, lo, mid)
+            found[rays] = hi
+        take(found, 0)
         return best_t, best_id
 
     @staticmethod
