@@ -240,3 +240,19 @@ def test_a_single_file_controlnet_loads_with_its_config(tmp_path, tiny, pair):
     for k, v in folder.controlnet.state_dict().items():
         assert torch.equal(comps.controlnet.state_dict()[k], v)
     assert comps.record["controlnet"] == str(single) and len(comps.record["controlnet_sha256"]) == 64
+
+
+def test_a_single_file_sd_checkpoint_in_the_original_layout_loads_offline(tmp_path, tiny):
+    """The tiny model written as one checkpoint in the original (LDM) layout, as SD 1.5 files are
+    distributed, loads through --sd FILE --sd-config DIR to the same tensors as the folder."""
+    from ldm_layout import write_ldm_checkpoint
+
+    from aquastereo.diffusion.weights import load_components
+
+    single = write_ldm_checkpoint(tiny[0], tmp_path / "v1-5-tiny.safetensors")
+    one = load_components(str(single), str(tiny[1]), sd_config=str(tiny[0]))
+    folder = load_components(str(tiny[0]), str(tiny[1]))
+    for part in ("unet", "vae", "text_encoder"):
+        a, b = getattr(folder, part).state_dict(), getattr(one, part).state_dict()
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), part
+    assert one.record["sd"] == str(single)

@@ -132,7 +132,7 @@ def load_components(sd: str, controlnet: str, sd_config: str | None = None, cont
         else:
             cn = ControlNetModel.from_single_file(str(cn_p), config=str(Path(controlnet_config).expanduser()),
                                                   local_files_only=True)
-    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - diffusers and transformers raise many types for a bad file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"the diffusion weights do not load ({first[:200]}); expected {WHERE} and a ControlNet "
                          "folder given with --controlnet") from None
