@@ -267,26 +267,49 @@ def seen_by_both(disparity: np.ndarray, right_valid: np.ndarray) -> np.ndarray:
     return valid & lands
 
 
-def fill_disparity_holes(disparity: np.ndarray) -> np.ndarray:
-    """Fill NaN disparity along each row with the farther (smaller) of the nearest known values.
+def fill_background(disparity: np.ndarray, holes: np.ndarray | None = None,
+                    empty_rows: str = "nearest") -> tuple[np.ndarray, int]:
+    """Fill holes along each row with the farther (smaller) of the two nearest known values.
 
-    Holes in ground truth are mostly occluded background, so the farther side
-    is the better guess. Used only to give a renderer a closed surface; the
-    ground truth keeps its NaN. Rows with no known value take the image's
-    smallest disparity.
+    The KITTI devkit's rule for predictions, and the right guess for holes in
+    ground truth, which are mostly occluded background: gaps between known
+    pixels take the smaller bounding value, gaps at a row's ends the nearest
+    value. ``holes`` defaults to non-finite or negative values. Rows with no
+    known pixel copy the nearest row that has one (``empty_rows="nearest"``,
+    the devkit's vertical extrapolation) or take the map's smallest known
+    value (``"min"``); a map with no known pixel becomes zeros.
+    Returns the filled H x W float32 map and how many pixels were filled.
     """
     d = np.asarray(disparity, dtype=np.float32)
-    known = np.isfinite(d)
-    if known.all():
-        return d.copy()
+    if holes is None:
+        holes = ~np.isfinite(d) | (d < 0)
+    n = int(holes.sum())
+    if n == 0:
+        return d.copy(), 0
+    if n == d.size:
+        return np.zeros_like(d), n
     h, w = d.shape
-    idx = np.where(known, np.arange(w)[None, :], -1)
-    left_idx = np.maximum.accumulate(idx, axis=1)
-    idx_r = np.where(known, np.arange(w)[None, :], w)
-    right_idx = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
+    idx = np.arange(w)[None, :].repeat(h, 0)
+    prev = np.maximum.accumulate(np.where(holes, -1, idx), axis=1)
+    nxt = np.minimum.accumulate(np.where(holes, w, idx)[:, ::-1], axis=1)[:, ::-1]
     rows = np.arange(h)[:, None]
-    lv = np.where(left_idx >= 0, d[rows, np.clip(left_idx, 0, w - 1)], np.inf)
-    rv = np.where(right_idx < w, d[rows, np.clip(right_idx, 0, w - 1)], np.inf)
-    fill = np.minimum(lv, rv)
-    fill = np.where(np.isfinite(fill), fill, np.nanmin(d))
-    return np.where(known, d, fill).astype(np.float32)
+    left = np.where(prev >= 0, d[rows, np.clip(prev, 0, w - 1)], np.inf)
+    right = np.where(nxt < w, d[rows, np.clip(nxt, 0, w - 1)], np.inf)
+    out = np.where(holes, np.minimum(left, right), d)
+    empty = ~np.isfinite(out).any(axis=1) if empty_rows == "nearest" else ~np.isfinite(out)
+    if empty.any():
+        if empty_rows == "nearest":
+            good = np.flatnonzero(~empty)
+            out = out[good[np.abs(np.arange(h)[:, None] - good[None, :]).argmin(axis=1)]]
+        else:
+            out = np.where(empty, np.min(d[~holes]), out)
+    return out.astype(np.float32), n
+
+
+def fill_disparity_holes(disparity: np.ndarray) -> np.ndarray:
+    """NaN ground truth filled by :func:`fill_background` (rows without a value take the smallest disparity).
+
+    Used only to give a renderer a closed surface; the ground truth keeps its NaN.
+    """
+    d = np.asarray(disparity, dtype=np.float32)
+    return fill_background(d, holes=~np.isfinite(d), empty_rows="min")[0]

@@ -132,12 +132,18 @@ class StereoSample:
         return int(self.left.shape[1])
 
 
-def _as_rgb(image: np.ndarray, name: str) -> np.ndarray:
+def as_float(image: np.ndarray) -> np.ndarray:
+    """8- and 16-bit images scaled to [0, 1], anything else as float32 (the one place that scales bit depths)."""
     image = np.asarray(image)
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise InputError(f"{name} image must be H x W x 3 RGB, got shape {image.shape}")
     if image.dtype == np.uint8:
         return image.astype(np.float32) / 255.0
     if image.dtype == np.uint16:
         return image.astype(np.float32) / 65535.0
     return image.astype(np.float32)
+
+
+def _as_rgb(image: np.ndarray, name: str) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise InputError(f"{name} image must be H x W x 3 RGB, got shape {image.shape}")
+    return as_float(image)

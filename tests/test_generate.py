@@ -91,9 +91,19 @@ def test_sweep_keeps_geometry_and_other_parameters(tmp_path):
     assert others[0] == others[1] == others[2]
     disp = {line["files"]["disparity.pfm"]["sha256"] for line in lines}
     assert len(disp) == 1  # same geometry
-    # more turbidity, more veiling light: the mean brightness of the far wall rises
     meta = [json.loads((out / "samples" / line["id"] / "meta.json").read_text()) for line in lines]
     assert meta[0]["optics"]["b"][1] == 0.0 and meta[2]["optics"]["b"][1] > meta[1]["optics"]["b"][1]
+    # more turbidity, more veil over less direct light: the far wall's texture contrast falls
+    from aquastereo.io import read_exr, read_pfm
+
+    contrast = []
+    for line in lines:
+        folder = out / "samples" / line["id"]
+        radiance = read_exr(folder / "left.exr").mean(axis=2)  # the exposure gain cancels in std / mean
+        d = read_pfm(folder / "disparity.pfm")
+        far = radiance[np.isfinite(d) & (d < np.nanpercentile(d, 20))]
+        contrast.append(far.std() / far.mean())
+    assert contrast[0] > contrast[1] > contrast[2], contrast
 
 
 BAD = [

@@ -17,7 +17,9 @@ def test_vertex_count_is_finite_pixels():
     d[8, 1] = -1.0  # behind the camera: no vertex
     mesh = disparity_to_mesh(d, CAL)
     assert len(mesh.vertices) == np.isfinite(d).sum() - 1
-    assert (mesh.metadata["pixel_yx"][:, 0] != 8).any()
+    yx = {tuple(p) for p in np.asarray(mesh.metadata["pixel_yx"]).tolist()}
+    assert (8, 1) not in yx and (2, 3) not in yx and (5, 8) not in yx  # behind the camera, NaN, inf: no vertex
+    assert (8, 2) in yx and len(yx) == len(mesh.vertices)
 
 
 def test_flat_plane_exact_depth_and_pixel_centres():

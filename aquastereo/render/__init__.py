@@ -10,13 +10,12 @@ Mitsuba is imported only when a scene is built or a variant chosen.
 
 from .denoise import denoise
 from .mesh import disparity_to_mesh
-from .mitsuba_render import PairRender, build_view_scene, build_view_scenes, render_pair
+from .mitsuba_render import PairRender, build_view_scenes, render_pair
 from .variant import VariantInfo, select_variant
 
 __all__ = [
     "PairRender",
     "VariantInfo",
-    "build_view_scene",
     "build_view_scenes",
     "denoise",
     "disparity_to_mesh",

@@ -423,28 +423,6 @@ def build_view_scenes(
     return scenes
 
 
-def build_view_scene(*args: Any, pass_name: str | None = None, **kwargs: Any) -> dict[str, Any]:
-    """One scene dict of :func:`build_view_scenes` (same arguments).
-
-    Without ``pass_name`` it is the scene's only radiance pass ("surface" for
-    the sun with the table veil, "spot" for the spots); with several
-    ("sun+spot", or ``veil="volumetric"``) name one or use
-    :func:`build_view_scenes`. ``pass_name="aov"`` gives the AOV pass.
-    """
-    scenes = build_view_scenes(*args, **kwargs)
-    radiance = [k for k in scenes if k != "aov"]
-    if pass_name is None:
-        if len(radiance) != 1:
-            raise InputError(f"these lights render several passes; name one of {', '.join(radiance)} or use build_view_scenes")
-        pass_name = radiance[0]
-    if pass_name not in scenes:
-        raise InputError(f"no pass {pass_name!r}; this scene has {', '.join(scenes)}")
-    return scenes[pass_name]
-
-
-# ----------------------------------------------------------------------------- rendering
-
-
 def _render(scene_dict: dict[str, Any], spp: int, timings: dict[str, float] | None = None) -> np.ndarray:
     """Load and render one scene dict; adds the bare ``mi.render`` seconds to ``timings["mi_render"]``."""
     import mitsuba as mi

@@ -163,8 +163,3 @@ def select_variant(prefer: str | None = None) -> VariantInfo:
     mi.set_variant(SCALAR_VARIANT)
     _selected = VariantInfo(SCALAR_VARIANT, None, f"fallback to {SCALAR_VARIANT}: {how}")
     return _selected
-
-
-def use_variant(variant: str) -> VariantInfo:
-    """Switch to ``variant`` now (tests and benchmarks compare variants in one process)."""
-    return select_variant(prefer=variant)

@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import check_sign
 from ..io import read_kitti_disparity, read_pfm
+from ..io.images import to_uint8
 from ..sample import StereoSample
 from .metrics import fill_background
 
@@ -118,7 +119,7 @@ class SGBMMethod(Method):
             P1=8 * ch * self.block ** 2, P2=32 * ch * self.block ** 2,
             disp12MaxDiff=self.disp12_max_diff, uniquenessRatio=self.uniqueness,
             speckleWindowSize=self.speckle_window, speckleRange=self.speckle_range, mode=mode)
-        to8 = lambda im: np.ascontiguousarray(np.round(np.clip(im, 0, 1) * 255).astype(np.uint8)[..., ::-1])
+        to8 = lambda im: np.ascontiguousarray(to_uint8(im)[..., ::-1])  # noqa: E731 - OpenCV wants BGR
         raw = matcher.compute(to8(sample.left), to8(sample.right)).astype(np.float32) / 16.0
         disp = np.where(raw >= 0, raw, np.nan).astype(np.float32)
         holes = int(np.count_nonzero(~np.isfinite(disp)))

@@ -21,11 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..geometry import fill_background  # noqa: F401 - the one owner; scored predictions use it
+
 from .protocols import Protocol
 
 __all__ = [
     "ImageStats", "image_stats", "end_point_error", "d1_error", "bad_error",
-    "outlier_mask", "counted_mask", "fill_background", "reduce_stats",
+    "counted_mask", "fill_background", "reduce_stats",
 ]
 
 
@@ -42,23 +44,6 @@ def _abs_error(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     pred = pred.to(torch.float64)
     err = (pred - gt.to(torch.float64)).abs()
     return torch.where(torch.isfinite(pred), err, torch.full_like(err, float("inf")))
-
-
-def _base_mask(gt: torch.Tensor, mask) -> torch.Tensor:
-    m = torch.isfinite(gt)
-    if mask is not None:
-        m = m & _as_batch(mask).to(torch.bool)
-    return m
-
-
-def outlier_mask(pred, gt, abs_thresh: float = 3.0, rel_thresh: float | None = 0.05) -> torch.Tensor:
-    """True where ``err > abs_thresh`` and (when given) ``err > rel_thresh * |gt|``. B x H x W."""
-    pred, gt = _as_batch(pred), _as_batch(gt)
-    err = _abs_error(pred, gt)
-    out = err > abs_thresh
-    if rel_thresh is not None:
-        out &= err > rel_thresh * gt.to(torch.float64).abs()
-    return out
 
 
 @dataclass(frozen=True)
@@ -183,33 +168,3 @@ def counted_mask(gt: np.ndarray, protocol: Protocol, valid: np.ndarray | None = 
     return m
 
 
-def fill_background(pred: np.ndarray) -> tuple[np.ndarray, int]:
-    """Fill non-finite (and negative) predictions the way the KITTI devkit does.
-
-    Each row's gaps between valid pixels take the smaller of the two bounding
-    values (the background); gaps at a row's ends take the nearest valid
-    value; rows with no valid pixel copy the nearest row that has one.
-    Returns the filled H x W float32 map and how many pixels were filled.
-    """
-    d = np.asarray(pred, dtype=np.float32)
-    holes = ~np.isfinite(d) | (d < 0)
-    n = int(holes.sum())
-    if n == 0:
-        return d, 0
-    h, w = d.shape
-    if n == d.size:
-        return np.zeros_like(d), n
-    idx = np.arange(w)[None, :].repeat(h, 0)
-    prev = np.maximum.accumulate(np.where(holes, -1, idx), axis=1)
-    nxt = np.minimum.accumulate(np.where(holes, w, idx)[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(h)[:, None]
-    left = np.where(prev >= 0, d[rows, np.clip(prev, 0, w - 1)], np.inf)
-    right = np.where(nxt < w, d[rows, np.clip(nxt, 0, w - 1)], np.inf)
-    fill = np.minimum(left, right)
-    out = np.where(holes, fill, d)
-    empty = ~np.isfinite(out).any(axis=1)
-    if empty.any():
-        good = np.flatnonzero(~empty)
-        nearest = good[np.abs(np.arange(h)[:, None] - good[None, :]).argmin(axis=1)]
-        out = out[nearest]  # the devkit's vertical extrapolation, after the rows are full
-    return out.astype(np.float32), n

@@ -105,9 +105,3 @@ def nominal_calibration(width: int, height: int, baseline: float = 1.0) -> Calib
     """
     return Calibration(fx=width / 2.0, fy=width / 2.0, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0,
                        baseline=baseline)
-
-
-def parse_bool(value: Any) -> bool:
-    if isinstance(value, bool):
-        return value
-    return str(value).lower() in ("1", "true", "yes", "on")

@@ -245,9 +245,11 @@ def rectified_depth_from_depth(depth_raw: np.ndarray, rect: Rectification) -> np
 
 def rectified_depth_from_range(range_raw: np.ndarray, rect: Rectification) -> np.ndarray:
     """Planar depth in the rectified left camera from the raw left camera's range (distance along rays)."""
+    from ...geometry import ray_norm
+
     h, w = range_raw.shape
     r = remap_nearest(range_raw, rect.map_left)
-    return (r / np.linalg.norm(_rays(rect.calibration, w, h), axis=-1)).astype(np.float32)
+    return (r / ray_norm(h, w, rect.calibration)).astype(np.float32)
 
 
 def read_tiff(path: Path) -> np.ndarray:
@@ -261,10 +263,9 @@ def read_tiff(path: Path) -> np.ndarray:
 
 
 def to_rgb01(img: np.ndarray) -> np.ndarray:
+    """A raw capture as float RGB in [0, 1] (grey repeated into three channels)."""
+    from ...sample import as_float
+
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=2)
-    if img.dtype == np.uint8:
-        return img.astype(np.float32) / 255.0
-    if img.dtype == np.uint16:
-        return img.astype(np.float32) / 65535.0
-    return np.clip(img.astype(np.float32), 0.0, 1.0)
+    return np.clip(as_float(img), 0.0, 1.0)
