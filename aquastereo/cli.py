@@ -200,7 +200,7 @@ def _add_check(sub) -> None:
 
 
 def _run_check(args) -> int:
-    from .io.check import check_dataset, repair_dataset
+    from .check import check_dataset, repair_dataset
 
     if args.repair:
         for line in repair_dataset(args.dir):

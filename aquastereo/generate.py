@@ -318,40 +318,40 @@ def _announce_provenance(items: list["PlannedSample"]) -> None:
                 print(f"warning: {msg.splitlines()[0]}", file=sys.stderr)
 
 
-def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
-    """Render one planned sample: its files' bytes, its meta record and its timings (no store is touched)."""
-    import tempfile
+@dataclass
+class _Physical:
+    """The physical render of one sample, linear and as written (sRGB), with its record."""
 
-    from .geometry import lr_consistency, seen_by_both
-    from .io import linear_to_srgb, srgb_to_linear, write_exr, write_mask, write_pfm, write_png
-    from .io.images import to_uint8
+    left_s: np.ndarray | None
+    right_s: np.ndarray | None
+    left_x: np.ndarray | None
+    right_x: np.ndarray | None
+    right_valid: np.ndarray
+    settings: dict[str, Any]
+    timings: dict[str, float]
+    gain: float | None = None
+    repaired: dict[str, int] = field(default_factory=lambda: {"left": 0, "right": 0})
+    d_right: np.ndarray | None = None
 
-    t0 = time.perf_counter()
-    src = resize_sample(source, config.scale)
-    cond = item.condition
-    optics = _resolve_quietly(cond)
-    left_lin_clean = srgb_to_linear(src.left)
-    right_lin_clean = srgb_to_linear(src.right)
-    render_seed = int(np.random.default_rng([config.seed, item.base_index, 0x5E]).integers(0, 2**31 - 1))
+
+def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondition, optics, render_seed: int) -> _Physical:
+    """The Mitsuba or analytic render, exposed; in the diffusion mode, only the right view's coverage."""
+    from .io import linear_to_srgb, srgb_to_linear
+
     t1 = time.perf_counter()
-    settings: dict[str, Any] = {"name": config.renderer}
-    mode = config.data_mode
-    d_right = None
-    if mode == "diffusion":  # the paper's pipeline: text + depth from the clean pair, no physical render
+    if config.data_mode == "diffusion":  # the paper's pipeline: text + depth from the clean pair, no physical render
         from .geometry import right_view_disparity
 
         d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
-        left = right = None
-        right_valid = np.isfinite(d_right)
-        timings: dict[str, float] = {}
-        settings = {"name": "none (diffusion mode: generated from text and depth)"}
-    elif config.renderer == "analytic":
+        return _Physical(None, None, None, None, np.isfinite(d_right),
+                         {"name": "none (diffusion mode: generated from text and depth)"}, {}, d_right=d_right)
+    left_lin, right_lin = srgb_to_linear(src.left), srgb_to_linear(src.right)
+    settings: dict[str, Any] = {"name": config.renderer}
+    if config.renderer == "analytic":
         from .render.analytic import render_pair_analytic
 
-        r = render_pair_analytic(left_lin_clean, right_lin_clean, src.disparity, src.calibration, optics,
-                                 cond.lights, cond.spot_power, depth_m=cond.depth_m,
-                                 sun_zenith_deg=cond.sun_zenith_deg)
-        left, right, right_valid = r.left_linear, r.right_linear, r.right_valid
+        r = render_pair_analytic(left_lin, right_lin, src.disparity, src.calibration, optics, cond.lights,
+                                 cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg)
         timings = {"render_s": time.perf_counter() - t1}
         settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
         settings.update(r.settings)
@@ -359,25 +359,77 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         from .geometry import fill_disparity_holes
         from .render.mitsuba_render import render_pair
 
-        r = render_pair(left_lin_clean, fill_disparity_holes(src.disparity), src.calibration, optics,
+        r = render_pair(left_lin, fill_disparity_holes(src.disparity), src.calibration, optics,
                         lights=cond.lights, sun_zenith_deg=cond.sun_zenith_deg, spot_power=cond.spot_power,
                         spp=config.spp, seed=render_seed, denoise=config.denoise, depth_m=cond.depth_m,
                         veil=config.veil)
-        left, right, right_valid = r.left_linear, r.right_linear, r.right_valid
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
-    repaired, gain, left_s, right_s = {"left": 0, "right": 0}, None, None, None
-    if left is not None:
-        repaired = {"left": int(np.count_nonzero(~np.isfinite(left).all(axis=2))),
-                    "right": int(np.count_nonzero(~np.isfinite(right).all(axis=2)))}
-        gain = _exposure_gain(config, left)
-        left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
-        left_s, right_s = linear_to_srgb(left_x), linear_to_srgb(right_x)
-    physical, refined = None, None
+    left, right = r.left_linear, r.right_linear
+    repaired = {"left": int(np.count_nonzero(~np.isfinite(left).all(axis=2))),
+                "right": int(np.count_nonzero(~np.isfinite(right).all(axis=2)))}
+    gain = _exposure_gain(config, left)
+    left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
+    return _Physical(linear_to_srgb(left_x), linear_to_srgb(right_x), left_x, right_x, r.right_valid, settings,
+                     timings, gain, repaired)
+
+
+def _refine(config: GenerateConfig, item: PlannedSample, src: StereoSample, cond: WaterCondition, phys: _Physical,
+            measure) -> tuple[Any, Any]:
+    """The diffusion refinement (with --max-break-px retries); returns (the kept result, its LR measure)."""
+    from .geometry import right_view_disparity
+
+    d_right = phys.d_right
+    if d_right is None:
+        d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
+    prompt = cond.prompt_text or f"underwater scene in Jerlov {cond.water_type} water, {cond.depth_m:g} m deep"
+    base = (phys.left_s, phys.right_s) if config.data_mode == "hybrid" else (src.left, src.right)
+    attempts, best = [], None
+    for attempt in range(config.max_attempts if config.max_break_px is not None else 1):
+        seed = int(np.random.default_rng([config.seed, item.base_index, 0xD1, attempt]).integers(0, 2**31 - 1))
+        out = _refiner(config).refine(base[0], base[1], src.disparity, d_right, prompt, seed)
+        lr = measure(out.left, out.right)
+        attempts.append({"seed": seed, "break_px": lr.break_px, "warp_error": lr.warp_error})
+        phys.timings["refine_s"] = phys.timings.get("refine_s", 0.0) + out.seconds
+        if best is None or lr.break_px < best[1].break_px:
+            best = (out, lr)
+        if config.max_break_px is None or lr.break_px <= config.max_break_px:
+            break
+    best[0].info.update(prompt=prompt, attempts=attempts, max_break_px=config.max_break_px,
+                        max_break_px_met=None if config.max_break_px is None
+                        else bool(best[1].break_px <= config.max_break_px))
+    return best
+
+
+def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
+    """Each file's bytes: ``{name: (writer, array)}`` written through a private temporary folder."""
+    import tempfile
+
+    files: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
+        for name, (write, array) in images.items():
+            path = Path(tmp) / name
+            write(path, array)
+            files[name] = path.read_bytes()
+    return files
+
+
+def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
+    """Render one planned sample: its files' bytes, its meta record and its timings (no store is touched)."""
+    from .geometry import lr_consistency, seen_by_both
+    from .io import srgb_to_linear, write_exr, write_mask, write_pfm, write_png
+    from .io.images import to_uint8
+
+    t0 = time.perf_counter()
+    src = resize_sample(source, config.scale)
+    cond = item.condition
+    optics = _resolve_quietly(cond)
+    render_seed = int(np.random.default_rng([config.seed, item.base_index, 0x5E]).integers(0, 2**31 - 1))
+    phys = _render_physical(config, src, cond, optics, render_seed)
     # Left pixels with ground truth that the right camera sees: not occluded, landing on a covered right pixel.
     disp = src.disparity
-    valid = seen_by_both(disp, right_valid)
+    valid = seen_by_both(disp, phys.right_valid)
     if not valid.any():
         raise InputError(f"source pair {item.source_index} ({src.id}): no pixel is seen by both views; "
                          "check its disparity and calibration")
@@ -385,54 +437,23 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
     def measure(a, b):  # on the 8-bit images that are written, so `check` reproduces it exactly
         return lr_consistency(to_uint8(a) / np.float32(255), to_uint8(b) / np.float32(255), disp, valid)
 
+    left_s, right_s, left_x, right_x = phys.left_s, phys.right_s, phys.left_x, phys.right_x
+    refined = physical_lr = None
     if config.refine is not None:
-        from .geometry import right_view_disparity
-
-        if d_right is None:
-            d_right, _ = right_view_disparity(src.disparity, doffs=src.calibration.doffs)
-        prompt = cond.prompt_text or f"underwater scene in Jerlov {cond.water_type} water, {cond.depth_m:g} m deep"
-        base = (left_s, right_s) if mode == "hybrid" else (src.left, src.right)
-        attempts, best = [], None
-        for attempt in range(1 + (config.max_attempts - 1 if config.max_break_px is not None else 0)):
-            refine_seed = int(np.random.default_rng([config.seed, item.base_index, 0xD1, attempt]).integers(0, 2**31 - 1))
-            out = _refiner(config).refine(base[0], base[1], src.disparity, d_right, prompt, refine_seed)
-            lr_try = measure(out.left, out.right)
-            attempts.append({"seed": refine_seed, "break_px": lr_try.break_px, "warp_error": lr_try.warp_error})
-            timings["refine_s"] = timings.get("refine_s", 0.0) + out.seconds
-            if best is None or lr_try.break_px < best[1].break_px:
-                best = (out, lr_try)
-            if config.max_break_px is None or lr_try.break_px <= config.max_break_px:
-                break
-        refined = best[0]
-        refined.info.update(prompt=prompt, attempts=attempts,
-                            max_break_px=config.max_break_px,
-                            max_break_px_met=None if config.max_break_px is None
-                            else bool(best[1].break_px <= config.max_break_px))
-        if mode == "hybrid":
-            physical = (left_s, right_s)
+        refined, lr = _refine(config, item, src, cond, phys, measure)
         left_s, right_s = refined.left, refined.right
         left_x, right_x = srgb_to_linear(left_s), srgb_to_linear(right_s)
-    lr = measure(left_s, right_s)
-
-    physical_lr = None
-    if physical is not None:
-        physical_lr = lr_consistency(to_uint8(physical[0]) / np.float32(255), to_uint8(physical[1]) / np.float32(255),
-                                     disp, valid).to_dict()
-    writers = {
-        "left.png": lambda p: write_png(p, left_s), "right.png": lambda p: write_png(p, right_s),
-        "left.exr": lambda p: write_exr(p, left_x), "right.exr": lambda p: write_exr(p, right_x),
-        "clean_left.png": lambda p: write_png(p, src.left), "clean_right.png": lambda p: write_png(p, src.right),
-        "disparity.pfm": lambda p: write_pfm(p, disp), "valid.png": lambda p: write_mask(p, valid),
-    }
-    if physical is not None:  # the physical pair the hybrid refiner started from
-        writers["physical_left.png"] = lambda p: write_png(p, physical[0])
-        writers["physical_right.png"] = lambda p: write_png(p, physical[1])
-    files: dict[str, bytes] = {}
-    with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
-        for name, write in writers.items():
-            path = Path(tmp) / name
-            write(path)
-            files[name] = path.read_bytes()
+        if config.data_mode == "hybrid":
+            physical_lr = measure(phys.left_s, phys.right_s).to_dict()
+    else:
+        lr = measure(left_s, right_s)
+    images = {"left.png": (write_png, left_s), "right.png": (write_png, right_s),
+              "left.exr": (write_exr, left_x), "right.exr": (write_exr, right_x),
+              "clean_left.png": (write_png, src.left), "clean_right.png": (write_png, src.right),
+              "disparity.pfm": (write_pfm, disp), "valid.png": (write_mask, valid)}
+    if physical_lr is not None:  # the physical pair the hybrid refiner started from
+        images.update({"physical_left.png": (write_png, phys.left_s), "physical_right.png": (write_png, phys.right_s)})
+    files = _encode(images)
     meta = {
         "id": item.id,
         "source": {"spec": config.source, "reference": f"{src.source}#{src.id}", "index": item.source_index,
@@ -447,20 +468,20 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         "ndisp": src.meta.get("ndisp"),
         "condition": cond.to_dict(),
         "optics": optics.to_dict(),
-        "renderer": settings,
-        "exposure_gain": gain,
-        "repaired_pixels": {"non_finite_set_to_0": repaired},
+        "renderer": phys.settings,
+        "exposure_gain": phys.gain,
+        "repaired_pixels": {"non_finite_set_to_0": phys.repaired},
         "encodings": {"left.png": "sRGB 8-bit", "left.exr": "linear float32, exposure applied",
                       "disparity.pfm": "left disparity px, NaN invalid, x_right = x_left - d",
                       "valid.png": "255 = ground truth seen by both views"},
         "lr_consistency": lr.to_dict(),
-        "data_mode": mode,
+        "data_mode": config.data_mode,
         **({"refiner": refined.info} if refined is not None else {}),
         **({"physical_lr_consistency": physical_lr} if physical_lr is not None else {}),
         "stats": {"disparity_min": float(np.nanmin(disp)), "disparity_max": float(np.nanmax(disp)),
                   "valid_fraction": float(valid.mean()), "left_mean_srgb": [float(v) for v in left_s.mean(axis=(0, 1))]},
     }
-    timings["total_s"] = time.perf_counter() - t0
+    timings = dict(phys.timings, total_s=time.perf_counter() - t0)
     return files, meta, {k: round(float(v), 4) for k, v in timings.items()}
 
 

@@ -217,7 +217,7 @@ def test_max_break_px_resamples_and_records_the_attempts(tmp_path, tiny):
 
 def test_check_stats_compares_final_physical_and_clean_views(tmp_path):
     from aquastereo.cli import main
-    from aquastereo.io.check import check_dataset
+    from aquastereo.check import check_dataset
 
     out = tmp_path / "cg"
     assert main(["generate", "--out", str(out), "--num", "1", "--renderer", "analytic", "--source", "procedural:32x48",

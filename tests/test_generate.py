@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from aquastereo.cli import main
-from aquastereo.io.check import check_dataset
+from aquastereo.check import check_dataset
 from aquastereo.io.store import read_manifest
 
 CLI = [sys.executable, "-m", "aquastereo.cli"]

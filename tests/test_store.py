@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from aquastereo.errors import InputError
-from aquastereo.io.check import check_dataset, repair_dataset
+from aquastereo.check import check_dataset, repair_dataset
 from aquastereo.io.store import (
     ClaimState,
     DatasetStore,

@@ -1,4 +1,7 @@
-"""`aquastereo check DIR`: integrity, checksums, LR consistency and value ranges of a store."""
+"""`aquastereo check DIR`: integrity, checksums, LR consistency and value ranges of a store.
+
+It lives above ``io`` because it measures LR consistency with ``geometry`` (``io`` imports only ``sample``).
+"""
 
 from __future__ import annotations
 
@@ -10,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
-from ..geometry import lr_consistency
-from .images import read_image, read_mask
-from .pfm import read_pfm
-from .store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, plan_repair, read_dataset_json,
+from .errors import InputError
+from .geometry import lr_consistency
+from .io.images import read_image, read_mask
+from .io.pfm import read_pfm
+from .io.store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, plan_repair, read_dataset_json,
                     repair_manifest, scan_manifest, sha256_file)
 
 REQUIRED = ("left.png", "right.png", "disparity.pfm", "valid.png")
@@ -91,7 +94,7 @@ class CheckReport:
 
 def realism_stats(root: Path, lines: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     """Mean colour/contrast statistics (:mod:`.image_stats`) of the final, physical and clean left views."""
-    from .image_stats import image_stats
+    from .io.image_stats import image_stats
 
     out = {}
     for label, name in (("final", "left.png"), ("physical", "physical_left.png"), ("clean", "clean_left.png")):
