@@ -38,7 +38,8 @@ def torch_batched(pred: torch.Tensor, gt: torch.Tensor, batch: int):
         g = gt[i:i + batch]
         mask = (g > 0) & (g < 192)
         s = image_stats(pred[i:i + batch], g, mask, 3.0, 0.05, (1.0, 2.0, 3.0))
-        res.append((s.epe(), s.outlier_rate()))
+        bad = torch.stack([s.bad[t] / s.n for t in (1.0, 2.0, 3.0)], 1)
+        res.append((s.epe(), s.outlier_rate(), bad))
     return res
 
 
@@ -63,8 +64,10 @@ def main() -> None:
     res_n = numpy_loop(pred, gt)
     t_numpy = time.perf_counter() - t0
 
-    epe_t = torch.cat([r[0] for r in res_t]).numpy()
-    assert np.allclose(epe_t, [r[0] for r in res_n], rtol=1e-5), "the two paths disagree"
+    for k, what in enumerate(("EPE", "D1", "bad-1/2/3")):  # the same numbers, every one of them
+        got = torch.cat([r[k] for r in res_t]).numpy()
+        want = np.array([r[k] for r in res_n])
+        assert np.allclose(got, want, rtol=1e-5, atol=1e-9), f"the two paths disagree on {what}"
     rate_t, rate_n = args.pairs / t_torch, args.pairs / t_numpy
     print(f"inputs: {args.pairs} pairs of {H} x {W}, torch threads {args.threads}, batch {args.batch}")
     print(f"aquastereo.stereo.metrics (torch, batched): {rate_t:8.1f} pairs/s")
