@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .diffusion.settings import RefineSettings
 from .errors import InputError, RunError
 from .io.store import ClaimState, DatasetStore
 from .media import WaterCondition, apply_sweep, get_prompt, parse_sweep, random_prompt, resolve_optics, sample_condition
@@ -34,8 +35,9 @@ from .sources import open_source, resize_sample
 DEFAULT_NUM = 4
 DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
 EXECUTORS = ("local", "ray")
-REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", "mode", "strength", "steps",
-                "guidance", "noise", "lr_module", "cross_view", "device", "max_break_px", "max_attempts")
+REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", "device", "max_break_px",
+                "max_attempts")
+DIFFUSION_FLAGS = ("mode", "strength", "steps", "guidance", "noise", "lr_module", "cross_view")  # RefineSettings
 
 
 @dataclass
@@ -70,13 +72,7 @@ class GenerateConfig:
     sd_config: str | None = None
     controlnet: str | None = None
     controlnet_config: str | None = None
-    mode: str = "hybrid"
-    strength: float = 0.35
-    steps: int = 50
-    guidance: float = 7.5
-    noise: str = "shared"
-    lr_module: bool = True
-    cross_view: bool = True
+    diffusion: RefineSettings = field(default_factory=RefineSettings)  # mode, strength, steps, noise, ...
     device: str = "cpu"
     max_break_px: float | None = None
     max_attempts: int = 3
@@ -103,6 +99,8 @@ class GenerateConfig:
             workers=args.workers, executor=getattr(args, "executor", "local"),
             ray_address=getattr(args, "ray_address", None),
             **{k: getattr(args, k) for k in REFINE_FLAGS if getattr(args, k, None) is not None},
+            diffusion=RefineSettings(**{k: getattr(args, k) for k in DIFFUSION_FLAGS
+                                        if getattr(args, k, None) is not None}),
             command=list(argv or []),
         )
         cfg.validate()
@@ -145,11 +143,8 @@ class GenerateConfig:
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
 
-    def refine_settings(self):
-        from .diffusion.settings import RefineSettings
-
-        return RefineSettings(mode=self.mode, strength=self.strength, steps=self.steps, guidance=self.guidance,
-                              noise=self.noise, lr_module=self.lr_module, cross_view=self.cross_view)
+    def refine_settings(self) -> RefineSettings:
+        return self.diffusion
 
     def _validate_refine(self) -> None:
         if self.refine is None:
@@ -183,7 +178,7 @@ class GenerateConfig:
     @property
     def data_mode(self) -> str:
         """What kind of data this run makes: cg (the physical render), hybrid or diffusion."""
-        return "cg" if self.refine is None else self.mode
+        return "cg" if self.refine is None else self.diffusion.mode
 
     def base_condition(self) -> WaterCondition:
         """The condition the flags state; prompt sampling starts from it."""
@@ -224,6 +219,9 @@ class GenerateConfig:
         d = dataclasses.asdict(self)
         for key in ("out", "num", "workers", "executor", "ray_address", "command"):
             d.pop(key)
+        if self.refine is None:  # the refiner's settings do not make a CG dataset
+            for key in ("diffusion", *REFINE_FLAGS):
+                d.pop(key, None)
         return d
 
 
