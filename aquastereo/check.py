@@ -17,8 +17,8 @@ from .errors import InputError
 from .geometry import lr_consistency
 from .io.images import read_image, read_mask
 from .io.pfm import read_pfm
-from .io.store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, plan_repair, read_dataset_json,
-                    repair_manifest, scan_manifest, sha256_file)
+from .io.store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, read_dataset_json,
+                    repair_manifest, scan_manifest, sha256_file, unlisted_folders)
 
 REQUIRED = ("left.png", "right.png", "disparity.pfm", "valid.png")
 
@@ -116,7 +116,6 @@ def check_dataset(root: str | Path, recompute_lr: bool = True, stats: bool = Fal
     info = read_dataset_json(root)
     report = CheckReport(str(root))
     scan = scan_manifest(root)
-    repair = plan_repair(root, scan)
     hint = "; 'aquastereo check --repair' re-derives the manifest from the sample folders"
     for number, what in scan.bad:
         report.problems.append(f"manifest line {number}: {what}{hint}")
@@ -172,7 +171,8 @@ def check_dataset(root: str | Path, recompute_lr: bool = True, stats: bool = Fal
                     read_image(root / line["files"]["physical_right.png"]["path"]), disp, valid).to_dict())
         elif "lr_consistency" in line:
             report.lr.append(line["lr_consistency"])
-    added = {line["id"] for line in repair.add}
+    # the listed lines were verified above; only folders without a line still need their files read
+    added = {line["id"] for line in unlisted_folders(root, seen)[0]}
     samples_dir = root / SAMPLES
     if samples_dir.is_dir():
         for folder in sorted(samples_dir.iterdir()):

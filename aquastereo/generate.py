@@ -614,9 +614,7 @@ def _check_ray_address(address: str) -> None:
 
     if address == "auto":
         return
-    host, _, port = address.rpartition(":")
-    if address.startswith("ray://"):
-        host, _, port = address[len("ray://"):].rpartition(":")
+    host, _, port = address.removeprefix("ray://").rpartition(":")
     if not host or not port.isdigit():
         raise InputError(f"--ray-address must be HOST:PORT (or ray://HOST:PORT, or auto), got {address!r}")
     try:

@@ -134,14 +134,6 @@ class ManifestScan:
     torn: bool = False  # the last line has no newline: a writer killed mid-append
     end: int = 0  # byte offset just past the last complete line
 
-    @property
-    def ids(self) -> set[str]:
-        return {line["id"] for line in self.lines}
-
-    @property
-    def clean(self) -> bool:
-        return not self.bad and not self.duplicates
-
 
 def _line_problem(obj: Any) -> str | None:
     if not isinstance(obj, dict):
@@ -241,11 +233,11 @@ def line_from_folder(folder: Path) -> tuple[dict[str, Any] | None, str]:
     return make_line(folder.name, meta, sha256_file(meta_path), meta_path.stat().st_size, {"rederived": True}), ""
 
 
-def sample_files_bytes(meta: dict[str, Any], files: dict[str, bytes]) -> bytes:
-    """meta.json's bytes, with the checksums of ``files`` recorded in it."""
-    meta = dict(meta, files={n: {"sha256": hashlib.sha256(b).hexdigest(), "bytes": len(b)}
-                             for n, b in sorted(files.items())})
-    return (dumps_strict(meta, indent=2) + "\n").encode()
+def sample_meta(meta: dict[str, Any], files: dict[str, bytes]) -> tuple[dict[str, Any], bytes]:
+    """meta.json's record and bytes, with the checksums of ``files`` recorded in it."""
+    meta = _finite(dict(meta, files={n: {"sha256": hashlib.sha256(b).hexdigest(), "bytes": len(b)}
+                                     for n, b in sorted(files.items())}))
+    return meta, (dumps_strict(meta, indent=2) + "\n").encode()
 
 
 # --- the store ------------------------------------------------------------------------------
@@ -486,7 +478,7 @@ class DatasetStore:
         partial.mkdir(parents=True)
         for name, data in sorted(files.items()):
             write_durable(partial / name, data)
-        meta_bytes = sample_files_bytes(dict(meta, id=sid), files)
+        record, meta_bytes = sample_meta(dict(meta, id=sid), files)
         write_durable(partial / META, meta_bytes)
         fsync_dir(partial)
         final = self.root / SAMPLES / sid
@@ -495,7 +487,7 @@ class DatasetStore:
         os.replace(partial, final)
         fsync_dir(final.parent)
         fsync_dir(partial.parent)
-        line = make_line(sid, json.loads(meta_bytes), hashlib.sha256(meta_bytes).hexdigest(), len(meta_bytes), extra)
+        line = make_line(sid, record, hashlib.sha256(meta_bytes).hexdigest(), len(meta_bytes), extra)
         self.append(line)
         self.release(claim, remove=True)
         return line
@@ -564,6 +556,15 @@ def plan_repair(root: Path, scan: ManifestScan | None = None) -> RepairPlan:
             plan.drop.append(f"sample {line['id']}: its line does not match its files; re-derived from the folder")
         else:
             plan.drop.append(f"sample {line['id']}: {why} (generate renders it again)")
+    added, unowned = unlisted_folders(root, listed)
+    plan.add += added
+    plan.unowned += unowned
+    return plan
+
+
+def unlisted_folders(root: Path, listed: set[str]) -> tuple[list[dict[str, Any]], list[str]]:
+    """Folders in ``samples/`` without a manifest line: (lines re-derived from the complete ones, the others)."""
+    added, unowned = [], []
     samples = root / SAMPLES
     if samples.is_dir():
         for folder in sorted(samples.iterdir()):
@@ -571,10 +572,10 @@ def plan_repair(root: Path, scan: ManifestScan | None = None) -> RepairPlan:
                 continue
             derived, why = line_from_folder(folder) if folder.is_dir() else (None, "not a folder")
             if derived is not None:
-                plan.add.append(derived)
+                added.append(derived)
             else:
-                plan.unowned.append(f"{SAMPLES}/{folder.name} ({why}; left alone)")
-    return plan
+                unowned.append(f"{SAMPLES}/{folder.name} ({why}; left alone)")
+    return added, unowned
 
 
 def repair_manifest(root: Path) -> tuple[RepairPlan, Path | None]:
