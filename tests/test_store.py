@@ -194,6 +194,41 @@ def test_identity_guard_and_foreign_folders(tmp_path):
     assert (tmp_path / "afile").read_text() == "x"
 
 
+def test_a_store_being_made_by_another_writer_is_joined_not_refused(tmp_path):
+    # The window CI once hit: writer A has made the skeleton (and holds the
+    # manifest lock) but not yet dataset.json when writer B looks.
+    root = tmp_path / "ds"
+    for sub in ("samples", ".claims", ".manifest.lock"):
+        (root / sub).mkdir(parents=True) if sub != ".manifest.lock" else (root / sub).touch()
+    store = DatasetStore.open(root, {"k": 1}, {"num_samples": 2})
+    assert json.loads((root / "dataset.json").read_text())["identity"] == {"k": 1}
+    assert store.root == root
+    # ... while a skeleton with anything of the user's in it is still refused, untouched.
+    other = tmp_path / "other"
+    (other / "samples").mkdir(parents=True)
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="not empty"):
+        DatasetStore.open(other, {"k": 1}, {})
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt", "samples"]
+
+
+def _open_in_process(root):
+    try:
+        DatasetStore.open(Path(root), {"k": 1}, {"num_samples": 3})
+        return "ok"
+    except InputError as exc:
+        return str(exc)
+
+
+def test_writers_started_together_all_join_one_store(tmp_path):
+    import multiprocessing
+
+    roots = [str(tmp_path / f"ds{i // 4}") for i in range(4 * 12)]
+    with multiprocessing.get_context("fork").Pool(4) as pool:
+        results = pool.map(_open_in_process, roots, chunksize=1)
+    assert results == ["ok"] * len(roots)
+
+
 def test_invalid_dataset_json_is_one_clear_error(tmp_path):
     root = tmp_path / "ds"
     DatasetStore.open(root, {"k": 1}, {})

@@ -58,6 +58,9 @@ CLAIMS = ".claims"
 DAMAGED = ".damaged"
 MANIFEST_LOCK = ".manifest.lock"
 META = "meta.json"
+# What a store holds before its dataset.json exists (it is being made by another writer),
+# besides dataset.json's own temporary file.
+_SKELETON = {SAMPLES, PARTIAL, CLAIMS, MANIFEST_LOCK}
 # What a manifest line copies from the sample's meta.json (besides id and files).
 LINE_FIELDS = ("source", "seed", "calibration", "ndisp", "condition", "optics", "renderer", "lr_consistency",
                "repaired_pixels", "data_mode", "physical_lr_consistency")
@@ -307,34 +310,53 @@ class DatasetStore:
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise InputError(f"output {root} exists and is not a folder")
-        meta_path = root / DATASET_JSON
-        if meta_path.exists():
-            existing = read_dataset_json(root)
-            if existing.get("format_version") != FORMAT_VERSION:
-                raise InputError(f"{root} holds a dataset of format {existing.get('format_version')!r}, not {FORMAT_VERSION}")
-            if existing.get("identity") != identity:
-                old = existing.get("identity") or {}
-                keys = sorted(k for k in set(old) | set(identity) if old.get(k) != identity.get(k))
-                raise InputError(
-                    f"{root} holds a different dataset (differs in: {', '.join(keys) or 'config'}); choose another --out"
-                )
-            scan = scan_manifest(root)
-            if scan.bad or scan.duplicates:
-                number, what = scan.bad[0] if scan.bad else (scan.duplicates[0][0], f"sample {scan.duplicates[0][1]} listed twice")
-                raise InputError(f"{scan.path}:{number}: {what}; nothing was changed; {repair_hint(root)}")
-        elif root.exists() and any(root.iterdir()):
-            raise InputError(f"{root} is not empty and holds no AquaStereo dataset; choose another --out")
+        cls._refuse_foreign(root)  # before anything is created in someone else's folder
         store = cls(root, info)
         try:
             root.mkdir(parents=True, exist_ok=True)
-            for sub in (SAMPLES, CLAIMS, PARTIAL):
-                (root / sub).mkdir(exist_ok=True)
+            # Everything from here on runs under the manifest lock, so writers
+            # started together see one another's dataset.json, never a half-made store.
             with store.manifest_lock():
+                if (root / DATASET_JSON).exists():
+                    cls._check_existing(root, identity)
+                else:
+                    cls._refuse_foreign(root)
+                for sub in (SAMPLES, CLAIMS, PARTIAL):
+                    (root / sub).mkdir(exist_ok=True)
                 store._write_plan(identity, info)
         except OSError as exc:
             raise InputError(f"cannot write to {root}: {exc.strerror or exc}") from None
         store.refresh()
         return store
+
+    @staticmethod
+    def _refuse_foreign(root: Path) -> None:
+        """A folder without dataset.json may hold only a store's own skeleton (a store being made)."""
+        if not root.is_dir() or (root / DATASET_JSON).exists():
+            return
+        foreign = [
+            p.name
+            for p in root.iterdir()
+            if p.name not in _SKELETON and not (p.name.startswith(f".{DATASET_JSON}.") and p.name.endswith(".tmp"))
+        ]
+        if foreign:
+            raise InputError(f"{root} is not empty and holds no AquaStereo dataset; choose another --out")
+
+    @staticmethod
+    def _check_existing(root: Path, identity: dict[str, Any]) -> None:
+        existing = read_dataset_json(root)
+        if existing.get("format_version") != FORMAT_VERSION:
+            raise InputError(f"{root} holds a dataset of format {existing.get('format_version')!r}, not {FORMAT_VERSION}")
+        if existing.get("identity") != identity:
+            old = existing.get("identity") or {}
+            keys = sorted(k for k in set(old) | set(identity) if old.get(k) != identity.get(k))
+            raise InputError(
+                f"{root} holds a different dataset (differs in: {', '.join(keys) or 'config'}); choose another --out"
+            )
+        scan = scan_manifest(root)
+        if scan.bad or scan.duplicates:
+            number, what = scan.bad[0] if scan.bad else (scan.duplicates[0][0], f"sample {scan.duplicates[0][1]} listed twice")
+            raise InputError(f"{scan.path}:{number}: {what}; nothing was changed; {repair_hint(root)}")
 
     def _write_plan(self, identity: dict[str, Any], info: dict[str, Any]) -> None:
         """Create dataset.json, or grow its planned count (called under the manifest lock)."""
