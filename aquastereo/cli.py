@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     # --- end evaluate verb ---
     _add_predict(sub)
     _add_train(sub)
+    _add_distill(sub)
     _add_import_weights(sub)
     return parser
 
@@ -300,11 +301,32 @@ def _run_train(args) -> int:
     from .stereo.train import TrainConfig, train
 
     summary = train(TrainConfig.from_yaml(args.config), resume=args.resume, progress=not args.no_progress)
+    return _report_training(summary, "trained")
+
+
+def _report_training(summary: dict, verb: str) -> int:
     if summary["rank"] != 0:
         return 0  # under torchrun only rank 0 reports
-    metrics = ", ".join(f"{k} {v:.4g}" for k, v in summary["metrics"].items())
-    print(f"trained {summary['steps']} steps in {summary['seconds']:.0f} s ({metrics}); wrote {summary['final']}")
+    metrics = ", ".join(f"{k} {v:.4g}" for k, v in summary["metrics"].items() if not k.startswith("perturb/"))
+    print(f"{verb} {summary['steps']} steps in {summary['seconds']:.0f} s ({metrics}); wrote {summary['final']}")
     return 0
+
+
+def _add_distill(sub) -> None:
+    p = sub.add_parser("distill", help="cross-domain self-distillation: a frozen clean teacher, a perturbed "
+                                       "underwater student (single process, or under torchrun)")
+    p.add_argument("config", help="distillation config YAML (see aquastereo.distill.trainer.DistillConfig; "
+                                  "example: configs/distill-small.yaml)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors and last.state.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_distill)
+
+
+def _run_distill(args) -> int:
+    from .distill.trainer import distill, load_config
+
+    summary = distill(load_config(args.config), resume=args.resume, progress=not args.no_progress)
+    return _report_training(summary, "distilled")
 
 def _add_import_weights(sub) -> None:
     p = sub.add_parser("import-weights", help="convert released weights (official IGEV++) to an AquaStereo checkpoint")

@@ -240,6 +240,41 @@ def sequence_loss(initial: list[torch.Tensor], predictions: list[torch.Tensor], 
     return loss, metrics
 
 
+# --- what a step minimises ---------------------------------------------------------------
+
+
+class SupervisedObjective:
+    """Plain supervised training: the IGEV++ sequence loss on augmented pairs.
+
+    The trainer (:func:`train`) owns the optimiser, schedule, DDP, logging and
+    checkpoints; an objective says what data it reads, which module the
+    trainer wraps (for DDP) and calls, and what one batch's loss is. Other
+    objectives (e.g. :class:`aquastereo.distill.objective.DistillObjective`)
+    reuse the same loop.
+    """
+
+    find_unused_parameters = False
+
+    def __init__(self, config: TrainConfig) -> None:
+        self.config = config
+
+    def prepare(self, model: torch.nn.Module) -> None:
+        """Called on the freshly built model, before any weights are loaded into it."""
+
+    def dataset(self) -> torch.utils.data.Dataset:
+        return PairDataset(self.config)
+
+    def network(self, model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+        return model
+
+    def loss(self, net: torch.nn.Module, batch: dict[str, torch.Tensor], step: int):
+        config = self.config
+        with torch.autocast(batch["left"].device.type, dtype=torch.bfloat16, enabled=config.bf16):
+            initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
+        return sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
+                             config.loss_gamma, config.loss_gamma_adjusted)
+
+
 # --- the loop -----------------------------------------------------------------------------
 
 
@@ -289,8 +324,13 @@ class _Logger:
             self.writer.close()
 
 
-def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run the training ``config`` describes; returns a summary (steps, final metrics, paths)."""
+def train(config: TrainConfig, resume: bool = False, progress: bool = True,
+          objective: Any = None) -> dict[str, Any]:
+    """Run the training ``config`` describes; returns a summary (steps, final metrics, paths).
+
+    ``objective`` (default :class:`SupervisedObjective`) supplies the data and
+    the loss; it is built with the resolved config.
+    """
     from tqdm import tqdm
 
     from .checkpoint import load_weights_into, save_checkpoint
@@ -317,12 +357,15 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> d
 
     model = build_model(config.model, pretrained=not resume)
     config = dataclasses.replace(config, model=model.config)  # resolved (dino registers, backbone names)
+    objective = (objective or SupervisedObjective)(config)
+    objective.prepare(model)
     if config.init_checkpoint and not resume:
         load_weights_into(model, config.init_checkpoint)
     if resume:
         load_weights_into(model, out / "last.safetensors")
     model.to(device)
-    data = PairDataset(config)  # a missing or empty dataset is refused before anything is written
+    data = objective.dataset()  # a missing or empty dataset is refused before anything is written
+    step_net = objective.network(model, device)
     if main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
@@ -345,10 +388,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> d
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step, epoch = int(state["step"]), int(state["epoch"])
-    net = model
+    net = step_net
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+            step_net, device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=objective.find_unused_parameters)
     logger = _Logger(out, main)
     meter: dict[str, list[float]] = {}
     last_metrics: dict[str, float] = {}
@@ -380,10 +424,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> d
                 if config.freeze_bn:
                     model.freeze_bn()
                 batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16):
-                    initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
-                loss, metrics = sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
-                                              config.loss_gamma, config.loss_gamma_adjusted)
+                loss, metrics = objective.loss(net, batch, step)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(params, config.clip)

@@ -70,6 +70,8 @@ register_dataset("flsea", _lazy("underwater", "open_flsea"), help="FLSea stereo:
 register_dataset("squid", _lazy("underwater", "open_squid"), help="SQUID: four sites, distance maps")
 register_dataset("tartanair", _lazy("tartanair", "open_tartanair"), help="TartanAir (e.g. ocean), depth .npy")
 register_dataset("aquastereo", _lazy("store", "open_store"), help="this project's dataset store")
+register_dataset("aquastereo-clean", _lazy("store", "open_store", pair="clean"),
+                 help="the clean source pairs of this project's dataset store")
 _ALIASES = {"kitti2015": "kitti15", "kitti2012": "kitti12", "middeval3": "middlebury", "store": "aquastereo",
             "flsea-stereo": "flsea"}
 

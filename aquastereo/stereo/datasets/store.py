@@ -5,6 +5,11 @@
 ``samples/<id>/left.png right.png disparity.pfm valid.png``. The split is the
 line's ``split`` when present, or the value at ``split_by`` (a dotted key such
 as ``condition.water_type``), else ``all``.
+
+``pair="clean"`` (the ``aquastereo-clean:DIR`` spec) reads each sample's clean
+source pair (``clean_left.png``, ``clean_right.png``: the terrestrial pair the
+underwater one was rendered from, with the same disparity) instead of the
+underwater pair: a teacher for self-distillation trains on it.
 """
 
 from __future__ import annotations
@@ -39,8 +44,18 @@ def _file(root: Path, line: dict, sid: str, name: str) -> Path:
     return root / "samples" / sid / name
 
 
-def open_store(root=None, split_by: str | None = None, **_: object) -> Dataset:
+PAIRS = {"underwater": ("left.png", "right.png"), "clean": ("clean_left.png", "clean_right.png")}
+
+
+def sample_file(root: Path, line: dict, name: str) -> Path:
+    """Where a store's sample keeps file ``name`` (as its manifest line lists it)."""
+    return _file(root, line, str(line["id"]), name)
+
+
+def open_store(root=None, split_by: str | None = None, pair: str = "underwater", **_: object) -> Dataset:
     """Samples of an aquastereo dataset folder, in id order (the manifest is in completion order)."""
+    if pair not in PAIRS:
+        raise InputError(f"aquastereo: pair must be one of {', '.join(PAIRS)}, got {pair!r}")
     root = require_root(root, "aquastereo", EXPECTED)
     manifest = root / "manifest.jsonl"
     if not manifest.is_file():
@@ -51,17 +66,18 @@ def open_store(root=None, split_by: str | None = None, **_: object) -> Dataset:
             raise InputError(f"aquastereo: {manifest}: sample {line['id']} has no 'calibration'")
         sid = str(line["id"])
         split = line.get("split") or (_dotted(line, split_by) if split_by else None) or "all"
-        entries.append(Entry(sid, str(split), _loader(root, line, sid)))
+        entries.append(Entry(sid, str(split), _loader(root, line, sid, PAIRS[pair])))
     if not entries:
         raise layout_error("aquastereo", root, EXPECTED, "an empty manifest.jsonl")
-    return Dataset("aquastereo", f"aquastereo:{root}", entries, default_protocol="paper",
-                   info={"split_by": split_by})
+    name = "aquastereo" if pair == "underwater" else "aquastereo-clean"
+    return Dataset(name, f"{name}:{root}", entries, default_protocol="paper",
+                   info={"split_by": split_by, "pair": pair})
 
 
-def _loader(root: Path, line: dict, sid: str):
+def _loader(root: Path, line: dict, sid: str, views: tuple[str, str] = PAIRS["underwater"]):
     def load() -> StereoSample:
-        paths = {n: _file(root, line, sid, n) for n in ("left.png", "right.png", "disparity.pfm", "valid.png")}
-        for n in ("left.png", "right.png", "disparity.pfm"):
+        paths = {n: _file(root, line, sid, n) for n in (*views, "disparity.pfm", "valid.png")}
+        for n in (*views, "disparity.pfm"):
             if not paths[n].is_file():
                 raise InputError(f"aquastereo: sample {sid}: missing {paths[n]}")
         disp = read_pfm(paths["disparity.pfm"])
@@ -71,7 +87,7 @@ def _loader(root: Path, line: dict, sid: str):
         if listed and not paths["valid.png"].is_file():
             raise InputError(f"aquastereo: sample {sid}: missing {paths['valid.png']} (listed in the manifest)")
         valid = read_mask(paths["valid.png"]) if paths["valid.png"].is_file() else None
-        return StereoSample(left=read_image(paths["left.png"]), right=read_image(paths["right.png"]),
+        return StereoSample(left=read_image(paths[views[0]]), right=read_image(paths[views[1]]),
                             disparity=disp, calibration=Calibration.from_dict(line["calibration"]),
                             source=f"aquastereo:{root}#{sid}", valid=valid,
                             meta={"gt_masked": gt_masked, **({"ndisp": line["ndisp"]} if line.get("ndisp") else {})})

@@ -70,6 +70,8 @@ class IGEVStereo(nn.Module):
     in training mode) a pair ``(initial, per_iteration)``: the three initial
     disparities and one per GRU update, each ``B x 1 x H x W``. ``iters``
     defaults to ``train_iters`` in training mode, ``test_iters`` otherwise.
+    ``return_features`` adds a last element: the extractor's features of both
+    views, as :meth:`features` gives them.
     """
 
     def __init__(self, config: ModelConfig, encoder: nn.Module) -> None:
@@ -120,8 +122,30 @@ class IGEVStereo(nn.Module):
         weights = torch.softmax(head(up(feat, stem2)).float(), 1)
         return convex_upsample(disp.float() * 4.0, weights)
 
+    def _extract(self, left: torch.Tensor, right: torch.Tensor):
+        """The extractor stage on padded inputs: per view the 1/4..1/32 features (1/4 joined with the stem's), and the left 1/2 stem."""
+        b = left.shape[0]
+        fl, fr = self.encoder(left, right)
+        stem2 = self.stem_2(torch.cat([left, right], 0) * 2 - 1)
+        stem4 = self.stem_4(stem2)
+        fl = [torch.cat([fl[0], stem4[:b]], 1)] + list(fl[1:])
+        fr = [torch.cat([fr[0], stem4[b:]], 1)] + list(fr[1:])
+        return fl, fr, stem2[:b]
+
+    def features(self, left: torch.Tensor, right: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The multi-scale features the matcher builds its volumes from, for both views.
+
+        Inputs as :meth:`forward` takes them; H and W are padded to multiples of
+        32 as there (:func:`pad_to`), so the four maps per view are
+        ``B x C_s x H'/s x W'/s`` for s = 4, 8, 16, 32 of the padded size.
+        This is what cross-domain self-distillation aligns (:mod:`aquastereo.distill`).
+        """
+        _check_range(left, right)
+        fl, fr, _ = self._extract(pad_to(left)[0], pad_to(right)[0])
+        return fl, fr
+
     def forward(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None,
-                all_predictions: bool | None = None):
+                all_predictions: bool | None = None, return_features: bool = False):
         cfg = self.config
         _check_range(left, right)
         all_predictions = self.training if all_predictions is None else all_predictions
@@ -130,13 +154,8 @@ class IGEVStereo(nn.Module):
         right, _ = pad_to(right)
         b = left.shape[0]
 
-        fl, fr = self.encoder(left, right)
-        stem2 = self.stem_2(torch.cat([left, right], 0) * 2 - 1)
-        stem4 = self.stem_4(stem2)
-        fl = [torch.cat([fl[0], stem4[:b]], 1)] + list(fl[1:])
-        fr0 = torch.cat([fr[0], stem4[b:]], 1)
-        stem2 = stem2[:b]
-        match = self.desc(self.conv(torch.cat([fl[0], fr0], 0)))
+        fl, fr, stem2 = self._extract(left, right)
+        match = self.desc(self.conv(torch.cat([fl[0], fr[0]], 0)))
         ml, mr = match[:b], match[b:]
 
         volume = groupwise_correlation_volume(ml, mr, cfg.max_disp // 4, cfg.groups)
@@ -165,7 +184,7 @@ class IGEVStereo(nn.Module):
             if all_predictions or i == iters - 1:
                 predictions.append(crop(self._upsample(disp, mask_feat, stem2, self.spx_2_gru, self.spx_gru), pad))
         if not all_predictions:
-            return predictions[-1]
+            return (predictions[-1], (fl, fr)) if return_features else predictions[-1]
         spx = torch.softmax(self.spx(self.spx_2(self.spx_4(fl[0]), stem2)).float(), 1)
         initial = [crop(convex_upsample(d * 4.0, spx), pad) for d in initial]
-        return initial, predictions
+        return (initial, predictions, (fl, fr)) if return_features else (initial, predictions)
