@@ -12,7 +12,7 @@ import yaml
 from aquastereo.cli import main
 from aquastereo.distill.data import GeometryPairs, ranges
 from aquastereo.distill.losses import feature_loss, l2_to_teacher
-from aquastereo.distill.perturb import OPS, PerturbConfig, perturb, veil_colour
+from aquastereo.distill.perturb import OPS, PerturbConfig, hue_matrix, perturb, veil_colour
 from aquastereo.distill.trainer import STAGES, DistillConfig, DistillObjective
 from aquastereo.errors import InputError
 from aquastereo.sample import Calibration
@@ -110,6 +110,19 @@ def test_turbidity_is_the_revised_model_with_more_water():
     assert torch.allclose(got[..., :w // 2], (J * t + A * (1 - t)).expand(1, 3, h, w // 2), atol=2e-3)
     t_far = torch.exp(-0.2 * torch.tensor([1.5, 1.0, 0.5]) * 50.0).view(1, 3, 1, 1)
     assert torch.allclose(got[..., w // 2:], (A * t_far + A * (1 - t_far)).expand(1, 3, h, w // 2), atol=2e-3)
+
+
+def test_hue_turn_keeps_grey_and_luma_and_undoes_itself():
+    a = torch.tensor([0.0, 0.3, -0.3])
+    m = hue_matrix(a)
+    assert torch.allclose(m[0], torch.eye(3, dtype=m.dtype), atol=1e-12)
+    grey = torch.tensor([0.4, 0.4, 0.4], dtype=m.dtype)
+    assert torch.allclose(m[1] @ grey, grey, atol=1e-12)
+    luma = torch.tensor([0.299, 0.587, 0.114], dtype=m.dtype)
+    colour = torch.tensor([0.7, 0.2, 0.1], dtype=m.dtype)
+    assert float(luma @ (m[1] @ colour)) == pytest.approx(float(luma @ colour), abs=1e-12)
+    assert torch.allclose(m[2] @ m[1], torch.eye(3, dtype=m.dtype), atol=1e-12)
+    assert not torch.allclose(m[1] @ colour, colour, atol=1e-3)
 
 
 def test_patches_mask_what_they_replace_and_the_left_pixels_that_see_it():
@@ -323,3 +336,12 @@ def test_bad_distill_configs_exit_2_with_one_line(tmp_path, store, teacher, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+def test_the_shipped_example_config_is_valid_and_spells_out_the_defaults(teacher):
+    from pathlib import Path
+
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "distill-small.yaml").read_text())
+    data["teacher"] = str(teacher)
+    cfg = DistillConfig.from_dict(data)
+    assert cfg.perturb == PerturbConfig() and cfg.variant == "supervised" and cfg.effective_lambda_sup == 0.2

@@ -16,9 +16,10 @@ that a sample gets it):
   and the veiling light B_inf taken as the image's own (the mean colour of
   the farthest tenth of the left view), brightened by ``veil_gain`` for the
   added water. Needs the range; the same for both views.
-- ``colour``: white balance (per-channel gains), channel-wise attenuation
-  ``e^{-k_c r}`` (``k = attenuation * spectral``, red first), then a hue turn
-  (kornia ``adjust_hue``). The same for both views.
+- ``colour``: white balance (per-channel gains), a hue turn (a rotation of
+  the chroma plane in YIQ) and channel-wise attenuation ``e^{-k_c r}``
+  (``k = attenuation * spectral``, red first), in linear RGB. The same for
+  both views.
 - ``blur``: Gaussian blur (kornia), one sigma for both views.
 - ``patch``: mixed or mismatched patches. ``mismatch`` replaces a box of the
   right view with another sample's (or, alone in a batch, a shifted box of its
@@ -29,7 +30,8 @@ that a sample gets it):
 - ``jpeg``: JPEG encode and decode at a random quality (kornia's codec), the
   same quality for both views.
 
-Every random number comes from ``generator`` (CPU), so the same seed gives
+The two physical ops run in linear RGB (kornia's sRGB conversions, once each
+way); the rest on display values. Every random number comes from ``generator`` (CPU), so the same seed gives
 the same output on every device; outputs are clamped to [0, 1]. Geometry-
 preserving ops (all but ``patch``) leave disparity and masks untouched.
 """
@@ -222,26 +224,38 @@ def veil_colour(linear: torch.Tensor, depth: torch.Tensor, share: float = 0.1) -
 # --- the ops --------------------------------------------------------------------------------------
 
 
-def _turbidity(op: Turbidity, views, depths, g, record):
-    b, device = views[0].shape[0], views[0].device
+def _turbidity(op: Turbidity, lin, depths, g, record):
+    """On linear RGB views."""
+    b, device = lin[0].shape[0], lin[0].device
     applied = _coin(g, b, op.p)
     beta = torch.where(applied, _uniform(g, b, *op.beta), 0.0)
     gain = torch.where(applied, _uniform(g, b, *op.veil_gain), 1.0)
     record["turbidity"] = {"applied": applied.tolist(), "beta": beta.tolist(), "veil_gain": gain.tolist()}
     db = _col(beta, device) * _spectral(op.spectral, device)
-    lin = [_linear(v) for v in views]
     veil = veil_colour(lin[0], depths[0]) * _col(gain, device)
     out = []
     for x, r in zip(lin, depths):
         t = torch.exp(-db * torch.nan_to_num(r, nan=0.0).clamp_min(0))
-        out.append(_display(x * t + veil * (1 - t)))
+        out.append(x * t + veil * (1 - t))
     return out
 
 
-def _colour(op: Colour, views, depths, g, record):
-    from kornia.enhance import adjust_hue
+# RGB -> YIQ; a hue turn rotates the chroma plane (I, Q) and keeps luma Y.
+_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], dtype=torch.float64)
 
-    b, device = views[0].shape[0], views[0].device
+
+def hue_matrix(angle: torch.Tensor) -> torch.Tensor:
+    """Per sample, the 3 x 3 RGB matrix that turns hue by ``angle`` radians (in YIQ): ``B x 3 x 3``."""
+    c, s = torch.cos(angle.double()), torch.sin(angle.double())
+    rot = torch.zeros(angle.shape[0], 3, 3, dtype=torch.float64)
+    rot[:, 0, 0] = 1.0
+    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = c, -s, s, c
+    return torch.linalg.inv(_YIQ) @ rot @ _YIQ
+
+
+def _colour(op: Colour, lin, depths, g, record):
+    """On linear RGB views: ``hue(gains * x) * e^{-k r}``, as one 3 x 3 matrix and one exponential per pixel."""
+    b, device = lin[0].shape[0], lin[0].device
     applied = _coin(g, b, op.p)
     gains = torch.where(applied[:, None], _uniform(g, b, *op.gains, 3), 1.0)
     att = torch.where(applied, _uniform(g, b, *op.attenuation), 0.0)
@@ -249,11 +263,11 @@ def _colour(op: Colour, views, depths, g, record):
     record["colour"] = {"applied": applied.tolist(), "gains": gains.tolist(), "attenuation": att.tolist(),
                         "hue": hue.tolist()}
     k = _col(att, device) * _spectral(op.spectral, device)
-    gmul = gains.to(device=device, dtype=torch.float32).view(b, 3, 1, 1)
+    matrix = (hue_matrix(hue) @ torch.diag_embed(gains)).to(device=device, dtype=torch.float32)
     out = []
-    for x, r in zip(views, depths):
-        lin = _linear(x) * gmul * torch.exp(-k * torch.nan_to_num(r, nan=0.0).clamp_min(0))
-        out.append(adjust_hue(_display(lin), hue.to(device=device, dtype=torch.float32)).clamp(0, 1))
+    for x, r in zip(lin, depths):
+        y = torch.einsum("bij,bjhw->bihw", matrix, x)
+        out.append((y * torch.exp(-k * torch.nan_to_num(r, nan=0.0).clamp_min(0))).clamp(0, 1))
     return out
 
 
@@ -341,14 +355,18 @@ def _jpeg(op: Jpeg, views, g, record):
     applied = _coin(g, b, op.p)
     quality = torch.where(applied, torch.round(_uniform(g, b, *op.quality)), 100.0)
     record["jpeg"] = {"applied": applied.tolist(), "quality": quality.tolist()}
-    idx = torch.nonzero(applied).flatten().to(device)
-    if idx.numel() == 0:
+    idx = torch.nonzero(applied).flatten().tolist()
+    if not idx:
         return views
-    q = quality[applied].to(device=device, dtype=torch.float32)
+    # kornia's codec is batched; on CPU one image per call measured 2x faster than a batch of 4.
+    chunk = len(idx) if device.type != "cpu" else 1
     out = []
     for x in views:
         x = x.clone()
-        x[idx] = jpeg_codec_differentiable(x[idx].float(), q).to(x.dtype).clamp(0, 1)
+        for start in range(0, len(idx), chunk):
+            sel = idx[start:start + chunk]
+            q = quality[sel].to(device=device, dtype=torch.float32)
+            x[sel] = jpeg_codec_differentiable(x[sel].float(), q).to(x.dtype).clamp(0, 1)
         out.append(x)
     return out
 
@@ -366,11 +384,16 @@ def perturb(config: PerturbConfig, left: torch.Tensor, right: torch.Tensor, disp
     keeps = [torch.ones(shape, dtype=torch.bool, device=left.device) for _ in range(2)]
     valid = torch.isfinite(disparity) if valid is None else valid.bool()
     record: dict[str, dict[str, list]] = {}
+    if config.turbidity is not None or config.colour is not None:  # the physical ops work on linear RGB
+        lin = [_linear(v) for v in views]
+        if config.turbidity is not None:
+            lin = _turbidity(config.turbidity, lin, depths, generator, record)
+        if config.colour is not None:
+            lin = _colour(config.colour, lin, depths, generator, record)
+        views = [_display(v) for v in lin]
     for name, op in config.enabled_items():
-        if name == "turbidity":
-            views = _turbidity(op, views, depths, generator, record)
-        elif name == "colour":
-            views = _colour(op, views, depths, generator, record)
+        if name in ("turbidity", "colour"):
+            continue
         elif name == "blur":
             views = _blur(op, views, generator, record)
         elif name == "patch":
