@@ -142,7 +142,7 @@ def examples_sheet(train_root: Path, path: Path, k: int = 4) -> None:
 
     data = GeometryPairs([f"aquastereo:{train_root}"], (96, 128))
     rows = []
-    for i in range(min(3, len(data))):
+    for i in sorted({0, len(data) // 3, 2 * len(data) // 3}):  # spread over the store: other geometry, other water
         item = data[i]
         rep = lambda t: t[None].repeat(k, *([1] * t.dim()))
         disp = torch.where(item["valid"], item["disp"], torch.tensor(float("nan")))

@@ -266,8 +266,6 @@ class DistillObjective(SupervisedObjective):
         if full is not None:
             loss = loss + self.lambda_sup * l_sup
             metrics.update(sup=float(l_sup.detach()), epe=sup["epe"], **{"1px": sup["1px"], "3px": sup["3px"]})
-        else:
-            metrics["epe"] = float("nan")
         if self.variant.l2:
             l2 = l2_to_teacher(self.student, self.teacher).to(loss.device)
             loss = loss + config.lambda_l2 * l2

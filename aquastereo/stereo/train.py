@@ -434,7 +434,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True,
                 for k, v in metrics.items():
                     meter.setdefault(k, []).append(v)
                 bar.update(1)
-                bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics['epe']:.3f}")
+                bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics.get('epe', float('nan')):.3f}")
                 if step % config.log_every == 0 or step == config.steps:
                     last_metrics = {k: float(np.nanmean(v)) for k, v in meter.items()}
                     logger.log(step, {**{f"train/{k}": v for k, v in last_metrics.items()},
