@@ -195,13 +195,15 @@ def main() -> int:
         timings["teacher_s"] = time.perf_counter() - t
     runs = {}
     for name, variant in (("student", "supervised"), ("supervised_only", "none")):
+        runs[name] = work / name / "final.safetensors"
+        if runs[name].is_file():  # a --work folder keeps finished runs: rerun only what is missing
+            continue
         t = time.perf_counter()
         cfg = DistillConfig.from_dict({"out": str(work / name), "teacher": str(teacher), "variant": variant,
                                        "train": [f"aquastereo:{work / 'train'}"], "steps": args.steps, "k": args.k,
                                        "lr": args.lr, **common})
         distill(cfg, progress=False)
         timings[f"{name}_s"] = time.perf_counter() - t
-        runs[name] = work / name / "final.safetensors"
     evals = {}
     for name, path in (("teacher", teacher), *runs.items()):
         evals[name] = {"underwater": evaluate_checkpoint(path, f"aquastereo:{work / 'test'}"),

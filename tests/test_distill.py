@@ -112,6 +112,18 @@ def test_turbidity_is_the_revised_model_with_more_water():
     assert torch.allclose(got[..., w // 2:], (A * t_far + A * (1 - t_far)).expand(1, 3, h, w // 2), atol=2e-3)
 
 
+def test_colour_attenuation_never_brings_back_what_the_water_hid():
+    from kornia.color import rgb_to_linear_rgb
+
+    cfg = only("colour", gains=[1.0, 1.0], hue=0.0, attenuation=[0.3, 0.3])
+    left, right, disp, dl, dr = batch(b=2)
+    out = perturb(cfg, left, right, disp, dl, dr, torch.Generator().manual_seed(0))
+    lin, got = rgb_to_linear_rgb(left), rgb_to_linear_rgb(out.left)
+    veil = veil_colour(lin, dl)
+    assert ((got - veil).abs() <= (lin - veil).abs() + 1e-4).all()  # every pixel moves towards the veil
+    assert ((got - veil).abs() < (lin - veil).abs() - 1e-4).float().mean() > 0.5
+
+
 def test_hue_turn_keeps_grey_and_luma_and_undoes_itself():
     a = torch.tensor([0.0, 0.3, -0.3])
     m = hue_matrix(a)

@@ -16,10 +16,11 @@ that a sample gets it):
   and the veiling light B_inf taken as the image's own (the mean colour of
   the farthest tenth of the left view), brightened by ``veil_gain`` for the
   added water. Needs the range; the same for both views.
-- ``colour``: white balance (per-channel gains), a hue turn (a rotation of
-  the chroma plane in YIQ) and channel-wise attenuation ``e^{-k_c r}``
-  (``k = attenuation * spectral``, red first), in linear RGB. The same for
-  both views.
+- ``colour``: channel-wise attenuation of the direct signal,
+  ``A + (I - A) e^{-k_c r}`` (``k = attenuation * spectral``, red first; the
+  veil A stays, so no detail the water hid comes back), then white balance
+  (per-channel gains) and a hue turn (a rotation of the chroma plane in YIQ),
+  in linear RGB. The same for both views.
 - ``blur``: Gaussian blur (kornia), one sigma for both views.
 - ``patch``: mixed or mismatched patches. ``mismatch`` replaces a box of the
   right view with another sample's (or, alone in a batch, a shifted box of its
@@ -254,7 +255,7 @@ def hue_matrix(angle: torch.Tensor) -> torch.Tensor:
 
 
 def _colour(op: Colour, lin, depths, g, record):
-    """On linear RGB views: ``hue(gains * x) * e^{-k r}``, as one 3 x 3 matrix and one exponential per pixel."""
+    """On linear RGB views: ``M (A + (x - A) e^{-k r})`` with ``M = hue @ diag(gains)`` and A the veil colour."""
     b, device = lin[0].shape[0], lin[0].device
     applied = _coin(g, b, op.p)
     gains = torch.where(applied[:, None], _uniform(g, b, *op.gains, 3), 1.0)
@@ -264,10 +265,12 @@ def _colour(op: Colour, lin, depths, g, record):
                         "hue": hue.tolist()}
     k = _col(att, device) * _spectral(op.spectral, device)
     matrix = (hue_matrix(hue) @ torch.diag_embed(gains)).to(device=device, dtype=torch.float32)
+    veil = veil_colour(lin[0], depths[0])
     out = []
     for x, r in zip(lin, depths):
-        y = torch.einsum("bij,bjhw->bihw", matrix, x)
-        out.append((y * torch.exp(-k * torch.nan_to_num(r, nan=0.0).clamp_min(0))).clamp(0, 1))
+        # more absorption along the direct path: the scene's signal above the veil fades, the veil stays
+        x = veil + (x - veil) * torch.exp(-k * torch.nan_to_num(r, nan=0.0).clamp_min(0))
+        out.append(torch.einsum("bij,bjhw->bihw", matrix, x).clamp(0, 1))
     return out
 
 
