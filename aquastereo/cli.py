@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_predict(sub)
     _add_train(sub)
     _add_distill(sub)
+    _add_experiment(sub)
     _add_import_weights(sub)
     return parser
 
@@ -327,6 +328,107 @@ def _run_distill(args) -> int:
 
     summary = distill(load_config(args.config), resume=args.resume, progress=not args.no_progress)
     return _report_training(summary, "distilled")
+
+def _add_experiment(sub) -> None:
+    p = sub.add_parser("experiment", help="experiments as data: the paper's tables and the CG / diffusion / hybrid "
+                                          "comparison, cached and resumable")
+    verbs = p.add_subparsers(dest="experiment_verb", metavar="list|run|report")
+    verbs.required = True
+    q = verbs.add_parser("list", help="the specs shipped in experiments/ (and their scales)")
+    q.set_defaults(func=_run_experiment_list)
+    q = verbs.add_parser("run", help="run a spec: build datasets, train, evaluate, report")
+    q.add_argument("spec", help="an experiment spec YAML (e.g. experiments/table5-distillation.yaml) or a shipped name")
+    q.add_argument("--scale", default=None, help="one of the spec's scales (default: its first)")
+    q.add_argument("--out", default=None, help="run directory (default: runs/experiments/NAME-SCALE)")
+    q.add_argument("--input", action="append", default=[], metavar="NAME=PATH",
+                   help="a path the spec needs (dataset roots, weights); repeatable")
+    q.add_argument("--inputs", default=None, metavar="FILE.yaml", help="the same as a YAML mapping NAME: PATH")
+    q.add_argument("--resume", action="store_true", help="continue the run in --out (finished steps are reused)")
+    q.add_argument("--strict", action="store_true", help="exit 2 when a row cannot run (default: report it as not run)")
+    q.add_argument("--no-progress", action="store_true", help="no progress bars")
+    q.set_defaults(func=_run_experiment_run)
+    q = verbs.add_parser("report", help="write RUN_DIR/report.{md,tex,csv} again and print the Markdown")
+    q.add_argument("run_dir")
+    q.set_defaults(func=_run_experiment_report)
+
+
+def _spec_dirs():
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parents[1] / "experiments"
+    return [d for d in (Path.cwd() / "experiments", here) if d.is_dir()]
+
+
+def _find_spec(name: str):
+    from pathlib import Path
+
+    p = Path(name)
+    if p.is_file():
+        return p
+    for d in _spec_dirs():
+        for cand in (d / name, d / f"{name}.yaml"):
+            if cand.is_file():
+                return cand
+    raise InputError(f"experiment spec not found: {name} (see aquastereo experiment list)")
+
+
+def _run_experiment_list(args) -> int:
+    from .experiments.spec import load_spec
+
+    seen = set()
+    for d in _spec_dirs():
+        for path in sorted(d.glob("*.yaml")):
+            if path.name in seen:
+                continue
+            seen.add(path.name)
+            spec = load_spec(path)
+            print(f"{path.stem:28s} scales: {', '.join(spec.scales):20s} {spec.title}")
+    if not seen:
+        print("no experiment specs found (looked in ./experiments and the package's experiments/)")
+    return 0
+
+
+def _run_experiment_run(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .experiments.report import markdown, write_report
+    from .experiments.runner import Runner, versions
+    from .experiments.spec import load_spec, parse_inputs
+
+    path = _find_spec(args.spec)
+    spec = load_spec(path, args.scale)
+    inputs = parse_inputs(args.input, args.inputs)
+    out = Path(args.out or f"runs/experiments/{spec.name}-{spec.scale}")
+    meta = out / "experiment.json"
+    if meta.is_file():
+        old = json.loads(meta.read_text())
+        if (old.get("name"), old.get("scale")) != (spec.name, spec.scale):
+            raise InputError(f"{out} holds experiment {old.get('name')} at scale {old.get('scale')}; choose another --out")
+        if not args.resume:
+            raise InputError(f"{out} holds an earlier run of this experiment: add --resume to continue it "
+                             "(finished steps are reused), or choose another --out")
+    elif out.exists() and any(out.iterdir()):
+        raise InputError(f"{out} is not empty and holds no experiment run; choose another --out")
+    runner = Runner(spec, out, inputs, strict=args.strict, progress=not args.no_progress)  # validates before writing
+    out.mkdir(parents=True, exist_ok=True)
+    meta.write_text(json.dumps({"name": spec.name, "scale": spec.scale, "spec_path": str(path), "spec": spec.raw,
+                                "inputs": inputs, "versions": versions()}, indent=1, sort_keys=True) + "\n")
+    results = runner.run()
+    write_report(spec, results, out)
+    print(markdown(spec, results), end="")
+    print(f"wrote {out}/report.md, report.tex, report.csv")
+    return 0
+
+
+def _run_experiment_report(args) -> int:
+    from .experiments.report import load_run, markdown, write_report
+
+    spec, results = load_run(args.run_dir)
+    write_report(spec, results, args.run_dir)
+    print(markdown(spec, results), end="")
+    return 0
+
 
 def _add_import_weights(sub) -> None:
     p = sub.add_parser("import-weights", help="convert released weights (official IGEV++) to an AquaStereo checkpoint")

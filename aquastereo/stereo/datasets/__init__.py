@@ -99,8 +99,14 @@ def _config_entry(name: str, config: str | Path | None) -> tuple[str | None, dic
 
 
 def open_dataset(spec: str, config: str | Path | None = None, **options: Any) -> Dataset:
-    """Open ``NAME[:ROOT]`` (see the module docstring); ``options`` go to the loader."""
+    """Open ``NAME[:ROOT][?key=value&...]`` (see the module docstring); options go to the loader."""
     name, _, root = spec.partition(":")
+    root, query = (root.rsplit("?", 1) + [""])[:2] if "?" in root else (root, "")
+    for item in filter(None, query.split("&")):  # NAME:ROOT?key=value&key=value: loader options
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"dataset spec {spec!r}: options after '?' are key=value pairs joined by '&'")
+        options.setdefault(key, value)
     name = _ALIASES.get(name, name)
     if name not in DATASETS:
         raise InputError(f"unknown dataset {name!r}: use one of {', '.join(sorted(DATASETS))} (as NAME:ROOT)")

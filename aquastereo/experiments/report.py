@@ -1,0 +1,123 @@
+"""Reports of an experiment run: Markdown, LaTeX and CSV, ours beside the paper's numbers.
+
+Every row of the spec's table appears twice, ``LABEL (ours)`` with what this
+run measured and ``LABEL (paper)`` with the numbers transcribed from the
+paper (where the spec gives them); a cell this run could not fill says why
+below the table ("not run: missing X"), never a number. The text depends
+only on ``results.json`` and the spec, so the same results give the same
+bytes (timings live in ``timings.json``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ..stereo.tables import latex_table, markdown_table
+from .spec import Spec
+
+
+def _rows(spec: Spec, results: dict[str, Any]):
+    rows, notes = [], []
+    columns = [c.name for c in spec.columns]
+    for row in spec.rows:
+        ours, paper = {}, {}
+        for col in columns:
+            cell = results["cells"].get(row.label, {}).get(col, {})
+            if "not_run" in cell:
+                notes.append(f"{row.label}, {col}: not run: {cell['not_run']}")
+            else:
+                ours[col] = {"epe": cell.get("epe"), "d1": cell.get("d1")}
+            if col in row.paper:
+                epe, d1 = row.paper[col]
+                paper[col] = {"epe": epe, "d1": d1}
+        rows.append((f"{row.label} (ours)", ours))
+        if row.paper:
+            rows.append((f"{row.label} (paper)", paper))
+    return rows, columns, notes
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    return f"{v:.{digits}f}" if isinstance(v, (int, float)) and math.isfinite(v) else "-"
+
+
+def markdown(spec: Spec, results: dict[str, Any]) -> str:
+    rows, columns, notes = _rows(spec, results)
+    out = [f"# {spec.title}", "", f"Scale: {results['scale']}. Protocol: {spec.protocol}."]
+    if spec.paper.get("table"):
+        out[-1] += f" Paper numbers: {spec.paper['table']} of the paper (`../shared/paper/`)."
+    out += ["", markdown_table(rows, columns, digits=spec.digits, bold_best=False).rstrip()]
+    if spec.extra:
+        head = ["Row"] + [f"{e} (ours)" for e in spec.extra] + [f"{e} (paper)" for e in spec.extra]
+        out += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for row in spec.rows:
+            mine = results.get("extras", {}).get(row.label, {})
+            out.append("| " + " | ".join([row.label] + [_fmt(mine.get(e), 2) for e in spec.extra]
+                                         + [_fmt(row.paper.get(e), 2) for e in spec.extra]) + " |")
+    if notes:
+        out += ["", "Not run:", ""] + [f"- {n}" for n in notes]
+    if results.get("conclusions"):
+        out += ["", "Claims:", ""]
+        for c in results["conclusions"]:
+            if c["verdict"] == "not run":
+                out.append(f"- {c['says']}: not run")
+            else:
+                out.append(f"- {c['says']}: **{c['verdict']}** ({c['rows'][0]} {c['metric'].upper()} "
+                           f"{_fmt(c['better'])} vs {c['rows'][1]} {_fmt(c['than'])}, {c['column']})")
+    stats = results.get("dataset_stats")
+    if stats:
+        keys = sorted({k for s in stats.values() for k in s})
+        out += ["", "Appearance of the datasets (aquastereo check --stats, means over samples):", "",
+                "| dataset | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
+        for name in sorted(stats):
+            out.append(f"| {name} | " + " | ".join(_fmt(stats[name].get(k)) for k in keys) + " |")
+    return "\n".join(out) + "\n"
+
+
+def latex(spec: Spec, results: dict[str, Any]) -> str:
+    rows, columns, _ = _rows(spec, results)
+    return latex_table(rows, columns, digits=spec.digits, bold_best=False)
+
+
+def csv_text(spec: Spec, results: dict[str, Any]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["row", "source", "column", "epe", "d1", "note"])
+    for row in spec.rows:
+        for col in spec.columns:
+            cell = results["cells"].get(row.label, {}).get(col.name, {})
+            w.writerow([row.label, "ours", col.name, cell.get("epe", ""), cell.get("d1", ""),
+                        f"not run: {cell['not_run']}" if "not_run" in cell else ""])
+            if col.name in row.paper:
+                w.writerow([row.label, "paper", col.name, *row.paper[col.name], ""])
+    return buf.getvalue()
+
+
+def write_report(spec: Spec, results: dict[str, Any], run_dir: str | Path) -> list[Path]:
+    run_dir = Path(run_dir)
+    paths = []
+    for name, text in (("report.md", markdown(spec, results)), ("report.tex", latex(spec, results)),
+                       ("report.csv", csv_text(spec, results))):
+        p = run_dir / name
+        p.write_text(text)
+        paths.append(p)
+    return paths
+
+
+def load_run(run_dir: str | Path):
+    """The spec (as the run resolved it) and the results of a run directory."""
+    from ..errors import InputError
+    from .spec import parse_spec
+
+    run_dir = Path(run_dir)
+    meta, res = run_dir / "experiment.json", run_dir / "results.json"
+    if not meta.is_file() or not res.is_file():
+        raise InputError(f"{run_dir} holds no finished experiment run (expected experiment.json and results.json)")
+    doc = json.loads(meta.read_text())
+    spec = parse_spec(doc["spec"], doc.get("spec_path", str(meta)), None)
+    spec.scale = doc["scale"]
+    return spec, json.loads(res.read_text())

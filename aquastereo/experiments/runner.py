@@ -1,0 +1,398 @@
+"""Run an experiment spec: every step cached by the hash of its resolved config.
+
+Layout of a run directory::
+
+    RUN_DIR/experiment.json        the spec as resolved for the scale, inputs, package versions
+    RUN_DIR/steps/data-NAME-HASH/  a generated dataset store (generate resumes it when interrupted)
+    RUN_DIR/steps/model-NAME-HASH/ a training or distillation run (resumed from last.state.pt)
+    RUN_DIR/steps/eval-HASH.json   one evaluation (a model or method on a dataset, all its splits)
+    RUN_DIR/results.json           the table's cells (deterministic: no timings)
+    RUN_DIR/timings.json           seconds per step of the last run
+    RUN_DIR/report.{md,tex,csv}    see :mod:`.report`
+
+A step's hash covers its own resolved config and the hashes of the steps it
+uses, so changing one model retrains that model and what depends on it,
+and re-evaluates only their rows. A finished step writes ``done.json``
+(or its evaluation file) last; anything without it is redone or resumed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, refs
+
+CODE_VERSION = 1  # bump when a step's meaning changes, so old caches are not reused
+
+
+def stable_hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
+
+
+@dataclass
+class Step:
+    kind: str  # data | model
+    name: str
+    config: dict[str, Any]
+    deps: set[str] = field(default_factory=set)
+    hash: str = ""
+    not_run: str | None = None
+    path: Path | None = None  # the store folder or the checkpoint file
+    spec: str | None = None  # for datasets: the loader spec
+    seconds: float = 0.0
+    cached: bool = False
+
+
+def _substitute(value: Any, fn) -> Any:
+    if isinstance(value, str):
+        return fn(value)
+    if isinstance(value, dict):
+        return {k: _substitute(v, fn) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_substitute(v, fn) for v in value]
+    return value
+
+
+def versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0]}
+    for pkg in ("aquastereo", "torch", "numpy", "kornia", "timm", "mitsuba", "jerlov", "diffusers"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+class Runner:
+    def __init__(self, spec: Spec, run_dir: str | Path, inputs: dict[str, str], strict: bool = False,
+                 progress: bool = True, log=None) -> None:
+        self.spec, self.run_dir, self.strict, self.progress = spec, Path(run_dir), strict, progress
+        self.inputs = inputs
+        unknown = sorted(set(inputs) - set(spec.inputs))
+        if unknown:
+            raise InputError(f"--input {unknown[0]}: the spec declares no such input "
+                             f"(it has: {', '.join(spec.inputs) or 'none'})")
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.steps: dict[str, Step] = {}
+        self.timings: dict[str, float] = {}
+        self._plan()
+
+    # -- planning --------------------------------------------------------------------------------
+
+    def _missing_inputs(self, value: Any) -> list[str]:
+        from .spec import input_names
+
+        return sorted(n for n in input_names(value) if n not in self.inputs)
+
+    def _fill_inputs(self, value: Any) -> Any:
+        return _substitute(value, lambda s: INPUT.sub(lambda m: self.inputs.get(m.group(1), m.group(0)), s))
+
+    def _plan(self) -> None:
+        spec = self.spec
+        for name, d in spec.datasets.items():
+            self.steps[name] = Step("data", name, d, refs(d) | ({d["clean_of"]} if "clean_of" in d else set()))
+        for name, m in spec.models.items():
+            self.steps[name] = Step("model", name, m, refs(m))
+        for name in self._order():
+            step = self.steps[name]
+            missing = self._missing_inputs(step.config)
+            blocked = [d for d in sorted(step.deps) if self.steps[d].not_run]
+            if missing:
+                step.not_run = f"missing input {missing[0]} (--input {missing[0]}=PATH: {spec.inputs[missing[0]]})"
+            elif blocked:
+                step.not_run = f"needs {blocked[0]}, not run: {self.steps[blocked[0]].not_run}"
+            config = self._fill_inputs(step.config)
+            deps_hash = {d: self.steps[d].hash for d in sorted(step.deps)}
+            step.hash = stable_hash({"v": CODE_VERSION, "kind": step.kind, "config": config, "deps": deps_hash})
+            self._locate(step, config)
+        self._validate_configs()
+
+    def _order(self) -> list[str]:
+        done, order = set(), []
+
+        def visit(n):
+            if n in done:
+                return
+            done.add(n)
+            for d in sorted(self.steps[n].deps):
+                visit(d)
+            order.append(n)
+
+        for n in self.steps:  # the spec refuses cycles, so this terminates
+            visit(n)
+        return order
+
+    def _locate(self, step: Step, config: dict[str, Any]) -> None:
+        steps = self.run_dir / "steps"
+        if step.kind == "data":
+            if "generate" in config:
+                step.path = steps / f"data-{step.name}-{step.hash}"
+                step.spec = f"aquastereo:{step.path}"
+            elif "clean_of" in config:
+                parent = self.steps[config["clean_of"]]
+                step.path = parent.path
+                step.spec = f"aquastereo-clean:{parent.path}"
+            else:
+                step.spec = config["spec"]
+        else:
+            if "network" in config:
+                step.not_run = step.not_run or (f"network {ABSENT_NETWORKS[config['network']]} is not part of "
+                                                "this version of AquaStereo")
+            elif "checkpoint" in config:
+                step.path = Path(config["checkpoint"])
+                if not step.not_run and not step.path.is_file():
+                    step.not_run = f"missing checkpoint {step.path}"
+            else:
+                step.path = steps / f"model-{step.name}-{step.hash}" / "final.safetensors"
+
+    def _resolve_refs(self, value: Any) -> Any:
+        def one(s: str) -> str:
+            def sub(m):
+                dep = self.steps[m.group(1)]
+                return dep.spec if dep.kind == "data" else str(dep.path)
+            return REF.sub(sub, s)
+        return _substitute(value, one)
+
+    def _validate_configs(self) -> None:
+        """Bad training configs are bad specs: refused before anything runs."""
+        import dataclasses
+
+        from ..stereo.train import TrainConfig
+
+        for step in self.steps.values():
+            if step.kind != "model" or step.not_run:
+                continue
+            where = f"{self.spec.path}: models.{step.name}"
+            if "train" in step.config:
+                cfg = self._resolve_refs(self._fill_inputs(step.config["train"]))
+                TrainConfig.from_dict({**cfg, "out": "unused"}, where=f"{where}.train")
+            elif "distill" in step.config:
+                from ..distill.perturb import PerturbConfig
+                from ..distill.trainer import DistillConfig
+
+                cfg = step.config["distill"]
+                known = {f.name for f in dataclasses.fields(DistillConfig)} - {"init_checkpoint"}
+                unknown = sorted(set(cfg) - known)
+                if unknown:
+                    raise InputError(f"{where}.distill: unknown fields: {', '.join(unknown)}")
+                if "teacher" not in cfg:
+                    raise InputError(f"{where}.distill: missing 'teacher'")
+                PerturbConfig.from_dict(cfg.get("perturb"), f"{where}.distill.perturb")
+
+    # -- running ---------------------------------------------------------------------------------
+
+    def _build(self, step: Step) -> None:
+        from ..cli import main as cli
+
+        config = self._resolve_refs(self._fill_inputs(step.config))
+        if step.kind == "data":
+            if "generate" not in config:
+                return
+            done = step.path / "done.json"
+            if done.is_file():
+                step.cached = True
+                return
+            args = ["generate", "--out", str(step.path)]
+            for key, value in config["generate"].items():
+                flag = "--" + key.replace("_", "-")
+                if value is True:
+                    args.append(flag)
+                elif isinstance(value, list):
+                    for v in value:
+                        args += [flag, str(v)]
+                elif value is not False and value is not None:
+                    args += [flag, str(value)]
+            self.log(f"experiment: dataset {step.name}: aquastereo {' '.join(args)}")
+            rc = cli(args)
+            if rc != 0:
+                raise InputError(f"dataset {step.name}: generate exited {rc}")
+            done.write_text(json.dumps({"hash": step.hash, "config": config}, sort_keys=True, indent=1) + "\n")
+            return
+        if "train" not in config and "distill" not in config:
+            return
+        out = step.path.parent
+        done = out / "done.json"
+        if done.is_file() and step.path.is_file():
+            step.cached = True
+            return
+        resume = (out / "last.state.pt").is_file()
+        if "train" in config:
+            from ..stereo.train import TrainConfig, train
+
+            cfg = TrainConfig.from_dict({**config["train"], "out": str(out)}, where=f"models.{step.name}.train")
+            self.log(f"experiment: model {step.name}: training {cfg.steps} steps{' (resumed)' if resume else ''}")
+            train(cfg, resume=resume, progress=self.progress)
+        else:
+            from ..distill.trainer import DistillConfig, distill
+
+            cfg = DistillConfig.from_dict({**config["distill"], "out": str(out)}, where=f"models.{step.name}.distill")
+            self.log(f"experiment: model {step.name}: distilling {cfg.steps} steps (variant {cfg.variant})"
+                     f"{' (resumed)' if resume else ''}")
+            distill(cfg, resume=resume, progress=self.progress)
+        done.write_text(json.dumps({"hash": step.hash, "config": config}, sort_keys=True, indent=1) + "\n")
+
+    def _evaluate(self, subject: str, dataset: str) -> dict[str, Any]:
+        """One evaluation (cached): ``subject`` a model name or ``method:SPEC``."""
+        from ..stereo.datasets import open_dataset
+        from ..stereo.evaluate import evaluate
+        from ..stereo.methods import open_method
+        from ..stereo.protocols import get_protocol
+
+        data = self.steps[dataset]
+        if data.not_run:
+            return {"not_run": f"dataset {dataset}: {data.not_run}"}
+        if subject.startswith("method:"):
+            method_spec = subject[len("method:"):]
+            missing = self._missing_inputs(method_spec)
+            if missing:
+                return {"not_run": f"missing input {missing[0]} (--input {missing[0]}=PATH)"}
+            method_spec = self._fill_inputs(method_spec)
+            ident = {"method": method_spec}
+        else:
+            model = self.steps[subject]
+            if model.not_run:
+                return {"not_run": f"model {subject}: {model.not_run}"}
+            method_spec, ident = str(model.path), {"model": model.hash}
+        key = stable_hash({"v": CODE_VERSION, **ident, "dataset": data.hash, "protocol": self.spec.protocol,
+                           "limit": self.spec.limit})
+        path = self.run_dir / "steps" / f"eval-{key}.json"
+        if path.is_file():
+            return json.loads(path.read_text())
+        t0 = time.perf_counter()
+        try:
+            ds = open_dataset(data.spec)
+            method = open_method(method_spec)
+        except InputError as exc:  # e.g. a dataset root that is not there: the row is not run
+            if self.strict:
+                raise
+            return {"not_run": str(exc)}
+        self.log(f"experiment: evaluating {subject} on {dataset} ({len(ds)} pairs, protocol {self.spec.protocol})")
+        result, _ = evaluate(method, ds, get_protocol(self.spec.protocol), limit=self.spec.limit, progress=self.progress)
+        record = {"splits": {k: {"epe": v["epe"], "d1": v["d1"], "n": v["n"]} for k, v in result["splits"].items()},
+                  "total": {"epe": result["total"]["epe"], "d1": result["total"]["d1"], "n": result["total"]["n"]}}
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(record, sort_keys=True, indent=1) + "\n")
+        os.replace(tmp, path)
+        self.timings[f"eval {subject} on {dataset}"] = time.perf_counter() - t0
+        return record
+
+    def _extras(self, dataset: str) -> dict[str, Any]:
+        step = self.steps[dataset]
+        if step.not_run or step.path is None:
+            return {e: None for e in self.spec.extra}
+        from ..check import check_dataset
+        from ..io.store import read_manifest
+
+        out: dict[str, Any] = {}
+        if "break_px" in self.spec.extra:
+            out["break_px"] = check_dataset(step.path).summary()["break_px_mean"]
+        if "gen_s" in self.spec.extra:
+            times = [line.get("timings", {}).get("total_s") for line in read_manifest(step.path)]
+            times = [t for t in times if isinstance(t, (int, float))]
+            out["gen_s"] = sum(times) / len(times) if times else None
+        return out
+
+    def run(self) -> dict[str, Any]:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "steps").mkdir(exist_ok=True)
+        order = self._order()
+        needed = self._needed()
+        for i, name in enumerate(order, 1):
+            step = self.steps[name]
+            if name not in needed:
+                continue
+            if step.not_run:
+                self.log(f"experiment: [{i}/{len(order)}] {step.kind} {name}: not run ({step.not_run})")
+                continue
+            t0 = time.perf_counter()
+            self._build(step)
+            step.seconds = time.perf_counter() - t0
+            self.timings[f"{step.kind} {name}"] = step.seconds
+            self.log(f"experiment: [{i}/{len(order)}] {step.kind} {name}: "
+                     f"{'cached' if step.cached else f'done in {step.seconds:.0f} s'}")
+        cells: dict[str, dict[str, Any]] = {}
+        extras: dict[str, dict[str, Any]] = {}
+        for row in self.spec.rows:
+            subject = row.model if row.model is not None else f"method:{row.method}"
+            cells[row.label] = {}
+            cache: dict[str, dict[str, Any]] = {}
+            for col in self.spec.columns:
+                dataset = col.dataset or row.dataset
+                if dataset not in cache:
+                    cache[dataset] = self._evaluate(subject, dataset)
+                res = cache[dataset]
+                if "not_run" in res:
+                    cells[row.label][col.name] = {"not_run": res["not_run"]}
+                    continue
+                split = col.split or col.name
+                value = res["total"] if split == "Total" else res["splits"].get(split)
+                cells[row.label][col.name] = (value if value is not None else
+                                              {"not_run": f"dataset {dataset} has no split {split!r} "
+                                                          f"(it has: {', '.join(sorted(res['splits']))})"})
+            if self.spec.extra:
+                extras[row.label] = self._extras(row.built_from)
+        stats = {}
+        for name in (self.spec.raw.get("report") or {}).get("stats") or []:
+            stats[name] = self._appearance(name)
+        results = {"name": self.spec.name, "scale": self.spec.scale, "cells": cells, "extras": extras,
+                   **({"dataset_stats": stats} if stats else {}),
+                   "steps": {n: {"kind": s.kind, "hash": s.hash, "not_run": s.not_run} for n, s in self.steps.items()},
+                   "conclusions": evaluate_conclusions(self.spec, cells)}
+        (self.run_dir / "results.json").write_text(json.dumps(results, sort_keys=True, indent=1) + "\n")
+        (self.run_dir / "timings.json").write_text(json.dumps(self.timings, sort_keys=True, indent=1) + "\n")
+        return results
+
+    def _appearance(self, name: str) -> dict[str, float]:
+        """Mean Lab, RMS contrast, UCIQE and UIQM of a dataset's pairs (``check --stats``)."""
+        from ..check import check_dataset
+
+        step = self.steps[name]
+        if step.not_run or step.path is None:
+            return {}
+        which = "clean" if "clean_of" in step.config else "final"
+        realism = check_dataset(step.path, recompute_lr=False, stats=True).realism.get(which, {})
+        keys = ("L_mean", "a_mean", "b_mean", "rms_contrast", "uciqe", "uiqm")
+        return {k: float(realism[k]) for k in keys if k in realism}
+
+    def _needed(self) -> set[str]:
+        """The steps some row (directly or through its dependencies) uses."""
+        wanted: set[str] = set()
+        for row in self.spec.rows:
+            for n in (row.model, row.dataset, row.built_from, *(c.dataset for c in self.spec.columns)):
+                if n:
+                    wanted.add(n)
+        stack, out = list(wanted), set()
+        while stack:
+            n = stack.pop()
+            if n in out:
+                continue
+            out.add(n)
+            stack.extend(self.steps[n].deps)
+        return out
+
+
+def evaluate_conclusions(spec: Spec, cells: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each of the spec's claims, checked against the measured cells: holds, does not hold, or not run."""
+    out = []
+    for c in spec.conclusions:
+        col = c.get("column", "Total")
+        metric = c.get("metric", "epe")
+        a, b = cells.get(c["better"], {}).get(col, {}), cells.get(c["than"], {}).get(col, {})
+        if metric not in a or metric not in b:
+            out.append({"says": c["says"], "verdict": "not run", "better": a.get(metric), "than": b.get(metric)})
+            continue
+        holds = a[metric] < b[metric]
+        out.append({"says": c["says"], "verdict": "holds" if holds else "does not hold", "metric": metric,
+                    "column": col, "better": a[metric], "than": b[metric],
+                    "rows": [c["better"], c["than"]]})
+    return out

@@ -1,0 +1,215 @@
+"""Experiments as data: spec validation, the cached runner, deterministic reports, the paper's numbers."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from aquastereo.cli import main
+from aquastereo.errors import InputError
+from aquastereo.experiments.spec import load_spec, parse_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT.parent / "shared" / "paper" / "aquastereo-paper.tex"
+TINY_MODEL = {"preset": "small", "hidden_dim": 32, "train_iters": 2, "test_iters": 2, "context_channels": [16, 24, 32]}
+
+
+def tiny_spec(steps_a=1, steps_b=1):
+    train = {"model": TINY_MODEL, "train": ["@uw"], "steps": steps_a, "batch_size": 1, "crop": [64, 96],
+             "workers": 0, "log_every": 1, "save_every": 1000}
+    return {
+        "name": "tiny", "title": "tiny", "inputs": {"elsewhere": "a dataset root that may be absent"},
+        "scales": {"smoke": {}},
+        "datasets": {
+            "uw": {"generate": {"source": "procedural:64x96", "num": 1, "seed": 3, "renderer": "analytic",
+                                "water": "II", "depth-m": 5}},
+            "clean": {"clean_of": "uw"},
+            "far": {"spec": "uwstereo:${elsewhere}"},
+        },
+        "models": {"a": {"train": train}, "b": {"train": {**train, "train": ["@clean"], "steps": steps_b}}},
+        "table": {"columns": [{"name": "UW", "dataset": "uw"}, {"name": "Far", "dataset": "far"}],
+                  "rows": [{"label": "A", "model": "a", "paper": {"UW": [1.0, 2.0]}}, {"label": "B", "model": "b"},
+                           {"label": "SGBM", "method": "sgbm"}]},
+        "conclusions": [{"says": "A beats B", "better": "A", "than": "B", "column": "UW"}],
+    }
+
+
+def write(tmp_path, spec, name="spec.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+# --- validation -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.update(colour="x"), "unknown keys colour"),
+    (lambda s: s.pop("table"), "missing 'table'"),
+    (lambda s: s["models"]["a"].update(checkpoint="x.safetensors"), "give exactly one of"),
+    (lambda s: s["models"].update(uw={"checkpoint": "x"}), "names both a dataset and a model"),
+    (lambda s: s["models"]["a"]["train"].update(train=["@nothing"]), "@nothing names no dataset or model"),
+    (lambda s: s["table"]["rows"].append({"label": "A", "model": "a"}), "a label is given twice"),
+    (lambda s: s["table"]["rows"][0].update(model="zzz"), "model 'zzz' is not defined"),
+    (lambda s: s["table"]["rows"][0]["paper"].update(Nope=[1, 2]), "no column 'Nope'"),
+    (lambda s: s["datasets"]["far"].update(spec="uwstereo:${undeclared}"), "is not declared under inputs"),
+    (lambda s: s["conclusions"][0].update(better="Q"), "better names no row label"),
+])
+def test_bad_specs_are_refused_in_one_line(edit, message):
+    spec = tiny_spec()
+    edit(spec)
+    with pytest.raises(InputError, match=re.escape(message)):
+        parse_spec(spec, "spec")
+
+
+def test_cycles_and_keys_given_twice_are_refused(tmp_path):
+    spec = tiny_spec()
+    spec["models"]["a"] = {"distill": {"teacher": "@b", "train": ["@uw"]}}
+    spec["models"]["b"] = {"distill": {"teacher": "@a", "train": ["@uw"]}}
+    with pytest.raises(InputError, match="a cycle: a -> b -> a"):
+        parse_spec(spec, "spec")
+    text = "name: x\ndatasets:\n  uw: {spec: middlebury-motorcycle}\n  uw: {spec: middlebury-motorcycle}\nmodels: {}\ntable: {rows: []}\n"
+    (tmp_path / "dup.yaml").write_text(text)
+    with pytest.raises(InputError, match="line 4: 'uw' is given twice"):
+        load_spec(tmp_path / "dup.yaml")
+
+
+def test_bad_spec_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys):
+    spec = tiny_spec()
+    spec["models"]["a"]["train"]["learning_rate"] = 1.0  # a bad training config is a bad spec
+    path = write(tmp_path, spec)
+    out = tmp_path / "run"
+    assert main(["experiment", "run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown fields: learning_rate" in err[0]
+    assert not out.exists()
+    assert main(["experiment", "run", str(write(tmp_path, tiny_spec())), "--out", str(out), "--input", "nope=1"]) == 2
+    assert "declares no such input" in capsys.readouterr().err
+    assert not out.exists()
+
+
+# --- running, caching, reports ---------------------------------------------------------------------
+
+
+def test_run_caches_steps_reruns_only_what_changed_and_reports_deterministically(tmp_path, capsys):
+    out = tmp_path / "run"
+    path = write(tmp_path, tiny_spec())
+    assert main(["experiment", "run", str(path), "--out", str(out), "--no-progress"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["cells"]["A"]["UW"]) == {"epe", "d1", "n"}
+    assert "missing input elsewhere" in results["cells"]["A"]["Far"]["not_run"]
+    assert results["cells"]["SGBM"]["UW"]["epe"] > 0
+    assert results["conclusions"][0]["verdict"] in ("holds", "does not hold")
+    report = (out / "report.md").read_text()
+    assert "| A (ours) |" in report and "| A (paper) | 1.000 | 2.000 |" in report and "Far: not run: dataset far: missing input elsewhere" in report
+    assert "time" not in json.dumps(results)
+    steps = sorted(p.name for p in (out / "steps").iterdir())
+    model_a = next(out.glob("steps/model-a-*"))
+    stamp = (model_a / "final.safetensors").stat().st_mtime_ns
+    evals = sorted(out.glob("steps/eval-*.json"))
+
+    # a rerun without --resume is refused; with it, nothing is redone
+    assert main(["experiment", "run", str(path), "--out", str(out)]) == 2
+    capsys.readouterr()
+    assert main(["experiment", "run", str(path), "--out", str(out), "--resume", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "model a: cached" in err and "model b: cached" in err and "data uw: cached" in err
+    assert sorted(p.name for p in (out / "steps").iterdir()) == steps
+
+    # change model b: only b trains again and only its row is evaluated again
+    path = write(tmp_path, tiny_spec(steps_b=2))
+    assert main(["experiment", "run", str(path), "--out", str(out), "--resume", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "model a: cached" in err and "model b: training 2 steps" in err
+    assert "evaluating b on uw" in err and "evaluating a on" not in err
+    assert (model_a / "final.safetensors").stat().st_mtime_ns == stamp
+    assert len(sorted(out.glob("steps/eval-*.json"))) == len(evals) + 1
+    assert len(list(out.glob("steps/model-b-*"))) == 2  # the old run is kept, not deleted
+
+    # the report is a pure function of the results
+    first = (out / "report.md").read_bytes()
+    assert main(["experiment", "report", str(out)]) == 0
+    assert (out / "report.md").read_bytes() == first
+    csv = (out / "report.csv").read_text().splitlines()
+    assert csv[0] == "row,source,column,epe,d1,note" and any(l.startswith("A,paper,UW,1.0,2.0") for l in csv)
+    assert "\\begin{tabular}" in (out / "report.tex").read_text()
+
+
+def test_strict_turns_an_absent_dataset_root_into_exit_2(tmp_path, capsys):
+    spec = tiny_spec()
+    spec["table"]["rows"] = [{"label": "SGBM", "method": "sgbm"}]
+    spec["table"]["columns"] = [{"name": "Far", "dataset": "far"}]
+    spec["conclusions"] = []
+    path = write(tmp_path, spec)
+    out = tmp_path / "run"
+    args = ["experiment", "run", str(path), "--out", str(out), "--input", f"elsewhere={tmp_path / 'absent'}"]
+    assert main(args + ["--no-progress"]) == 0
+    cell = json.loads((out / "results.json").read_text())["cells"]["SGBM"]["Far"]
+    assert "not_run" in cell and "absent" in cell["not_run"]
+    assert main(args + ["--resume", "--strict", "--no-progress"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()[-1:]) == 1
+
+
+def test_shipped_specs_parse_at_every_scale_and_list(capsys):
+    specs = sorted((ROOT / "experiments").glob("*.yaml"))
+    assert {p.stem for p in specs} >= {"table1-methods", "table2-training-sets", "table3-underwater-benchmarks",
+                                      "table4-lr-consistency", "table5-distillation", "table6-feature-extractors",
+                                      "cpu-training-sets"}
+    for p in specs:
+        for scale in load_spec(p).scales:
+            load_spec(p, scale)
+    assert main(["experiment", "list"]) == 0
+    assert "table5-distillation" in capsys.readouterr().out
+
+
+def _paper_row(tex: str, start: str) -> list[float]:
+    """The decimals of the LaTeX table row that starts with ``start`` (up to its ``\\\\``), label excluded."""
+    m = re.search(r"^[ \t]*" + re.escape(start), tex, re.MULTILINE)  # a row starts a line
+    row = tex[m.end():tex.index("\\\\", m.end())]
+    return [float(x) for x in re.findall(r"\d+\.\d+", row)]
+
+
+@pytest.mark.skipif(not PAPER.is_file(), reason="the paper's LaTeX is not beside the repository")
+@pytest.mark.parametrize("spec_name, label, tex_start, columns", [
+    ("table1-methods", "MonSter", r"MonSter~\cite{monster}", ["Coral", "Default", "Industry", "Ship", "Total"]),
+    ("table1-methods", "AquaStereo", r"\textbf{AquaStereo (Ours)}", ["Coral", "Default", "Industry", "Ship", "Total"]),
+    ("table3-underwater-benchmarks", "StereoAdapter", r"StereoAdapter~\cite{wu2025stereoadapter}",
+     ["FL-Canyon", "FL-Rock", "Squid", "TartanAir"]),
+    ("table5-distillation", "Self-distill + Share aggregation", "Self-distill + Share aggregation", ["Total"]),
+    ("table5-distillation", "Self-distill + supervised", r"\textbf{Self-distill + supervised}", ["Total"]),
+    ("table6-feature-extractors", "ResNet + DINOv2", "ResNet + DINOv2", ["Total"]),
+])
+def test_the_paper_numbers_in_the_specs_match_the_latex(spec_name, label, tex_start, columns):
+    tex = PAPER.read_text()
+    spec = load_spec(ROOT / "experiments" / f"{spec_name}.yaml")
+    row = next(r for r in spec.rows if r.label == label)
+    ours = [v for c in columns for v in row.paper[c]]
+    assert _paper_row(tex, tex_start) == pytest.approx(ours)
+
+
+@pytest.mark.skipif(not PAPER.is_file(), reason="the paper's LaTeX is not beside the repository")
+def test_table2_and_table4_numbers_match_the_latex():
+    tex = PAPER.read_text()
+    t2 = load_spec(ROOT / "experiments" / "table2-training-sets.yaml")
+    block = tex[tex.index(r"\label{tab:uwstereo-3datasets-total}"):]
+    block = block[:block.index(r"\end{tabular}")]
+    values = [float(x) for x in re.findall(r"\d+\.\d+", block)]  # the table's only decimals: EPE, D1 per row
+    assert values == pytest.approx([v for r in t2.rows for v in r.paper["Total"]])
+    t4 = load_spec(ROOT / "experiments" / "table4-lr-consistency.yaml")
+    on = next(r for r in t4.rows if r.label == "LR module on")
+    assert "& On  & \\textbf{2.953} & \\textbf{12.14} & \\textbf{8.1} & \\textbf{5}" in tex
+    assert on.paper == {"Total": [2.953, 12.14], "gen_s": 8.1, "break_px": 5}
+
+
+def test_cpu_comparison_smoke_scale_runs_end_to_end(tmp_path, capsys):
+    out = tmp_path / "smoke"
+    assert main(["experiment", "run", "cpu-training-sets", "--scale", "smoke", "--out", str(out), "--no-progress"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    for label in ("Clean", "Analytic underwater", "Mitsuba underwater"):
+        for col in ("Test (analytic)", "Test (Mitsuba)"):
+            assert results["cells"][label][col]["n"] == 1
+    assert "missing input" in results["cells"]["Hybrid (refined analytic render)"]["Test (analytic)"]["not_run"]
+    assert set(results["dataset_stats"]["clean"]) >= {"uciqe", "uiqm", "L_mean"}
+    assert results["dataset_stats"]["clean"]["uciqe"] > results["dataset_stats"]["analytic"]["uciqe"]
