@@ -417,7 +417,7 @@ def _run_experiment_run(args) -> int:
     results = runner.run()
     write_report(spec, results, out)
     print(markdown(spec, results), end="")
-    print(f"wrote {out}/report.md, report.tex, report.csv")
+    print(f"wrote {out}/report.md, report.tex, report.csv (and report.png with matplotlib)")
     return 0
 
 

@@ -137,6 +137,25 @@ def test_run_caches_steps_reruns_only_what_changed_and_reports_deterministically
     assert "\\begin{tabular}" in (out / "report.tex").read_text()
 
 
+def test_a_checkpoint_that_is_not_the_named_network_exits_2(tmp_path, capsys):
+    from aquastereo.stereo.checkpoint import save_checkpoint
+    from aquastereo.stereo.models.build import build_model
+
+    ckpt, _ = save_checkpoint(tmp_path / "small", build_model(TINY_MODEL, pretrained=False))
+    spec = tiny_spec()
+    spec["models"]["given"] = {"checkpoint": str(ckpt), "model": {"preset": "igev"}}
+    spec["table"]["rows"] = [{"label": "Given", "model": "given"}]
+    spec["table"]["columns"] = [{"name": "UW", "dataset": "uw"}]
+    spec["conclusions"] = []
+    out = tmp_path / "run"
+    assert main(["experiment", "run", str(write(tmp_path, spec)), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not the named network" in err[0] and "backbone" in err[0]
+    assert not out.exists()
+    spec["models"]["given"]["model"] = TINY_MODEL
+    parse_spec(spec, "spec")  # the right network passes
+
+
 def test_strict_turns_an_absent_dataset_root_into_exit_2(tmp_path, capsys):
     spec = tiny_spec()
     spec["table"]["rows"] = [{"label": "SGBM", "method": "sgbm"}]

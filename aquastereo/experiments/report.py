@@ -97,6 +97,39 @@ def csv_text(spec: Spec, results: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
+def plot(spec: Spec, results: dict[str, Any], path: Path) -> bool:
+    """EPE per row and column (ours as bars, the paper's as dots); False when matplotlib is absent."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    import numpy as np
+
+    labels = [r.label for r in spec.rows]
+    cols = [c.name for c in spec.columns]
+    width = 0.8 / max(1, len(cols))
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(labels) * max(1, len(cols)) ** 0.5 + 2), 3.6))
+    x = np.arange(len(labels))
+    for j, col in enumerate(cols):
+        ours = [results["cells"].get(lab, {}).get(col, {}).get("epe", np.nan) for lab in labels]
+        paper = [r.paper.get(col, [np.nan])[0] for r in spec.rows]
+        pos = x + (j - (len(cols) - 1) / 2) * width
+        ax.bar(pos, [np.nan if v is None else v for v in ours], width, label=f"{col} (ours)")
+        if any(np.isfinite(v) for v in paper):
+            ax.plot(pos, paper, "k.", ms=6, label="paper" if j == 0 else None)
+    ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("EPE (px)")
+    ax.set_title(f"{spec.title} [{results['scale']}]", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return True
+
+
 def write_report(spec: Spec, results: dict[str, Any], run_dir: str | Path) -> list[Path]:
     run_dir = Path(run_dir)
     paths = []
@@ -105,6 +138,8 @@ def write_report(spec: Spec, results: dict[str, Any], run_dir: str | Path) -> li
         p = run_dir / name
         p.write_text(text)
         paths.append(p)
+    if plot(spec, results, run_dir / "report.png"):
+        paths.append(run_dir / "report.png")
     return paths
 
 

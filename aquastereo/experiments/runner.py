@@ -152,8 +152,32 @@ class Runner:
                 step.path = Path(config["checkpoint"])
                 if not step.not_run and not step.path.is_file():
                     step.not_run = f"missing checkpoint {step.path}"
+                elif not step.not_run and "model" in config:
+                    self._check_network(step, config["model"])
             else:
                 step.path = steps / f"model-{step.name}-{step.hash}" / "final.safetensors"
+
+    def _check_network(self, step: Step, expected: dict[str, Any]) -> None:
+        """A checkpoint named as a given network must be one: a mismatch is a bad spec (exit 2)."""
+        from ..stereo.checkpoint import config_path, read_checkpoint_config
+        from ..stereo.models.build import resolve
+        from ..stereo.models.config import ModelConfig
+
+        where = f"{self.spec.path}: models.{step.name}"
+        want = resolve(ModelConfig.from_dict(expected, f"{where}.model"))
+        if step.path.suffix != ".safetensors" and not config_path(step.path).is_file():
+            from ..stereo.checkpoint import _official_doc
+
+            doc = _official_doc(step.path)
+        else:
+            doc = read_checkpoint_config(step.path)
+        have = resolve(ModelConfig.from_dict(doc["model"], f"{step.path}: model"))
+        weights = {"weights", "backbone_weights", "dino_weights", "x3d_weights", "dino_registers"}
+        a, b = want.to_dict(), have.to_dict()
+        diff = sorted(k for k in set(a) | set(b) if k not in weights and a.get(k) != b.get(k))
+        if diff:
+            raise InputError(f"{where}: checkpoint {step.path} is not the named network (differs in "
+                             f"{', '.join(f'{k}: {b.get(k)!r} vs {a.get(k)!r}' for k in diff[:3])})")
 
     def _resolve_refs(self, value: Any) -> Any:
         def one(s: str) -> str:

@@ -16,7 +16,7 @@ A spec is YAML (see ``experiments/*.yaml``)::
     models:                        # each one of:
       teacher: {train: {model: {preset: small}, train: ["@clean"], steps: 300}}    # aquastereo train
       student: {distill: {teacher: "@teacher", train: ["@uw"], variant: none}}    # aquastereo distill
-      released: {checkpoint: "${igev_sceneflow}"}                                  # a file
+      released: {checkpoint: "${igev_sceneflow}", model: {preset: igev}}          # a file (of that network)
       psmnet-sf: {network: psmnet}                                                 # one this version lacks
     table:
       protocol: paper
@@ -212,7 +212,10 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
         if "clean_of" in d and (d["clean_of"] not in datasets or "generate" not in datasets[d["clean_of"]]):
             raise InputError(f"{_where(where, 'datasets', name)}: clean_of names no generated dataset: {d['clean_of']!r}")
     for name, m in models.items():
-        m = _check_keys(m, set(MODEL_KINDS) | {"note"}, _where(where, "models", name))
+        m = _check_keys(m, set(MODEL_KINDS) | {"note", "model"}, _where(where, "models", name))
+        if "model" in m and "checkpoint" not in m:
+            raise InputError(f"{_where(where, 'models', name)}: 'model' (the network a checkpoint must be) "
+                             "goes with checkpoint")
         kinds = [k for k in MODEL_KINDS if k in m]
         if len(kinds) != 1:
             raise InputError(f"{_where(where, 'models', name)}: give exactly one of {', '.join(MODEL_KINDS)}")
