@@ -44,7 +44,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -86,6 +86,8 @@ VARIANTS: dict[str, Variant] = {
 @dataclass
 class DistillConfig(TrainConfig):
     """A distillation run: the training fields (optimiser, schedule, crops, logging) plus these."""
+
+    kind: ClassVar[str] = "distill config"
 
     teacher: str = ""
     variant: str = "supervised"
@@ -282,16 +284,7 @@ def distill(config: DistillConfig, resume: bool = False, progress: bool = True) 
 
 
 def load_config(path: str | Path) -> DistillConfig:
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"distill config not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    return DistillConfig.from_dict(data, where=str(path))
+    return DistillConfig.from_yaml(path)
 
 
 __all__ = ["DistillConfig", "DistillObjective", "STAGES", "VARIANTS", "distill", "load_config"]

@@ -142,25 +142,22 @@ def _check_keys(obj: Any, allowed: set[str], where: str) -> dict:
     return obj
 
 
-def refs(value: Any) -> set[str]:
-    """Every ``@NAME`` inside a value (strings, lists, mappings)."""
+def _matches(value: Any, pattern: re.Pattern) -> set[str]:
+    """The first groups of ``pattern`` in every string inside a value (strings, lists, mappings)."""
     if isinstance(value, str):
-        return set(REF.findall(value))
-    if isinstance(value, dict):
-        return set().union(*(refs(v) for v in value.values())) if value else set()
-    if isinstance(value, (list, tuple)):
-        return set().union(*(refs(v) for v in value)) if value else set()
-    return set()
+        return set(pattern.findall(value))
+    items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else ()
+    return set().union(*(_matches(v, pattern) for v in items))
+
+
+def refs(value: Any) -> set[str]:
+    """Every ``@NAME`` inside a value."""
+    return _matches(value, REF)
 
 
 def input_names(value: Any) -> set[str]:
-    if isinstance(value, str):
-        return set(INPUT.findall(value))
-    if isinstance(value, dict):
-        return set().union(*(input_names(v) for v in value.values())) if value else set()
-    if isinstance(value, (list, tuple)):
-        return set().union(*(input_names(v) for v in value)) if value else set()
-    return set()
+    """Every ``${INPUT}`` inside a value."""
+    return _matches(value, INPUT)
 
 
 def load_spec(path: str | Path, scale: str | None = None) -> Spec:

@@ -30,7 +30,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -48,6 +48,8 @@ _SHORT_RANGE_DATASETS = ("kitti12", "kitti15", "kitti", "eth3d")
 @dataclass
 class TrainConfig:
     """A training run. ``model`` is a :class:`ModelConfig` mapping (``preset: NAME`` allowed)."""
+
+    kind: ClassVar[str] = "train config"  # how messages name a file of this config
 
     out: str = "runs/train"
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -130,7 +132,7 @@ class TrainConfig:
     def from_yaml(cls, path: str | Path) -> "TrainConfig":
         path = Path(path)
         if not path.is_file():
-            raise InputError(f"train config not found: {path}")
+            raise InputError(f"{cls.kind} not found: {path}")
         try:
             data = yaml.safe_load(path.read_text()) or {}
         except yaml.YAMLError as exc:
