@@ -19,15 +19,42 @@ from .sample import Calibration
 BREAK_THRESHOLD = 0.1
 
 
+def _depth64(disparity: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray]:
+    """``z = fx b / (d + doffs)`` in float64, NaN where ``d + doffs`` is not positive; and that validity."""
+    d = np.asarray(disparity, dtype=np.float64) + calib.doffs
+    valid = np.isfinite(d) & (d > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(valid, calib.fx * calib.baseline / np.where(valid, d, 1.0), np.nan), valid
+
+
 def disparity_to_depth(disparity: np.ndarray, calib: Calibration) -> np.ndarray:
     """Planar depth z (metres) from left disparity: ``z = fx * b / (d + doffs)``.
 
     Non-positive ``d + doffs`` and NaN give NaN.
     """
-    d = np.asarray(disparity, dtype=np.float64) + calib.doffs
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(d > 0, calib.fx * calib.baseline / d, np.nan)
-    return z.astype(np.float32)
+    return _depth64(disparity, calib)[0].astype(np.float32)
+
+
+def disparity_to_points(disparity: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray]:
+    """Points of the left camera frame for every pixel, and which are valid.
+
+    Args:
+        disparity: H x W left disparity (pixels), NaN unknown.
+        calib: the pair's calibration (``doffs`` honoured).
+
+    Returns:
+        (points H x W x 3 float64, valid H x W bool); invalid points are NaN.
+    """
+    disp = np.asarray(disparity, dtype=np.float64)
+    if disp.ndim != 2:
+        raise InputError(f"disparity must be H x W, got shape {disp.shape}")
+    h, w = disp.shape
+    z, valid = _depth64(disp, calib)
+    u = np.arange(w, dtype=np.float64)[None, :]
+    v = np.arange(h, dtype=np.float64)[:, None]
+    x = (u - calib.cx) / calib.fx * z
+    y = (v - calib.cy) / calib.fy * z
+    return np.stack([x, y, z], axis=-1), valid
 
 
 def depth_to_disparity(depth: np.ndarray, calib: Calibration) -> np.ndarray:

@@ -28,32 +28,8 @@ import numpy as np
 import trimesh
 
 from ..errors import InputError
+from ..geometry import disparity_to_points
 from ..sample import Calibration
-
-
-def lift_disparity(disparity: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray]:
-    """Points of the left camera frame for every pixel, and which are valid.
-
-    Args:
-        disparity: H x W left disparity (pixels), NaN unknown.
-        calib: the pair's calibration (``doffs`` honoured).
-
-    Returns:
-        (points H x W x 3 float64, valid H x W bool); invalid points are NaN.
-    """
-    disp = np.asarray(disparity, dtype=np.float64)
-    if disp.ndim != 2:
-        raise InputError(f"disparity must be H x W, got shape {disp.shape}")
-    h, w = disp.shape
-    dd = disp + calib.doffs
-    valid = np.isfinite(dd) & (dd > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(valid, calib.fx * calib.baseline / np.where(valid, dd, 1.0), np.nan)
-    u = np.arange(w, dtype=np.float64)[None, :]
-    v = np.arange(h, dtype=np.float64)[:, None]
-    x = (u - calib.cx) / calib.fx * z
-    y = (v - calib.cy) / calib.fy * z
-    return np.stack([x, y, z], axis=-1), valid
 
 
 def disparity_to_mesh(
@@ -82,7 +58,7 @@ def disparity_to_mesh(
         raise InputError(f"mesh cut ratio must be > 1, got {ratio}")
     if not 0.0 < grazing_deg <= 90.0:
         raise InputError(f"grazing angle must be in (0, 90] degrees, got {grazing_deg}")
-    points, valid = lift_disparity(disparity, calib)
+    points, valid = disparity_to_points(disparity, calib)
     h, w = valid.shape
     index = np.full((h, w), -1, dtype=np.int64)
     n = int(valid.sum())

@@ -105,7 +105,8 @@ from ..media.light import SPOT_BEAM_DEG, SPOT_CUTOFF_DEG, InWaterLight, blocker_
 from ..media.optics import WaterOptics
 from ..sample import Calibration
 from .denoise import denoise_pass
-from .mesh import disparity_to_mesh, lift_disparity
+from ..geometry import disparity_to_points
+from .mesh import disparity_to_mesh
 from .variant import select_variant
 
 LIGHTS = ("sun", "sun+spot", "spot")
@@ -584,7 +585,7 @@ def render_pair(
     if veil == "volumetric" and "sun" in lights:
         surface_y(mesh, depth_m)  # refuses a scene that rises above the sea surface
     top = float(-np.min(mesh.vertices[:, 1])) if len(mesh.vertices) else 0.0
-    points, valid = lift_disparity(disparity, calib)
+    points, valid = disparity_to_points(disparity, calib)
     fb = calib.fx * calib.baseline
     with np.errstate(divide="ignore", invalid="ignore"):
         rendered_disp = np.where(valid, fb / points[..., 2] - calib.doffs, np.nan).astype(np.float32)

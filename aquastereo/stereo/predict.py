@@ -101,16 +101,12 @@ def point_cloud(disparity: np.ndarray, image: np.ndarray, calib: Calibration, ma
     """A ``trimesh.PointCloud`` (metres, camera frame x right, y down, z forward) with the image's colours."""
     import trimesh
 
-    h, w = disparity.shape
-    v, u = np.mgrid[0:h, 0:w]
-    denom = disparity + calib.doffs
-    ok = np.isfinite(denom) & (denom > 1e-6)
-    z = np.where(ok, calib.fx * calib.baseline / np.where(ok, denom, 1.0), np.nan)
+    from ..geometry import disparity_to_points
+
+    points, ok = disparity_to_points(disparity, calib)
     if max_depth is not None:
-        ok &= z <= max_depth
-    x = (u - calib.cx) * z / calib.fx
-    y = (v - calib.cy) * z / calib.fy
-    pts = np.stack([x[ok], y[ok], z[ok]], 1)
+        ok &= points[..., 2] <= max_depth
+    pts = points[ok]
     colours = np.round(np.clip(image[ok], 0, 1) * 255).astype(np.uint8)
     colours = np.concatenate([colours, np.full((len(colours), 1), 255, np.uint8)], 1)
     return trimesh.PointCloud(pts, colors=colours)

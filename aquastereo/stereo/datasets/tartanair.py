@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import InputError
+from ...geometry import depth_to_disparity
 from ...io import read_image
 from ...sample import Calibration, StereoSample
 from .base import Dataset, Entry, layout_error, require_root
@@ -45,13 +46,6 @@ def open_tartanair(root=None, env: str | None = None, **_: object) -> Dataset:
     return Dataset("tartanair", f"tartanair:{root}", entries, default_protocol="paper")
 
 
-def depth_to_tartanair_disparity(depth: np.ndarray) -> np.ndarray:
-    z = np.asarray(depth, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = np.where(np.isfinite(z) & (z > 0), CALIBRATION.fx * CALIBRATION.baseline / z, np.nan)
-    return d.astype(np.float32)
-
-
 def _loader(seq: Path, frame: str, sid: str):
     def load() -> StereoSample:
         paths = [seq / "image_left" / f"{frame}_left.png", seq / "image_right" / f"{frame}_right.png",
@@ -61,6 +55,6 @@ def _loader(seq: Path, frame: str, sid: str):
                 raise InputError(f"tartanair: {sid}: missing {p}")
         depth = np.load(paths[2])
         return StereoSample(left=read_image(paths[0]), right=read_image(paths[1]),
-                            disparity=depth_to_tartanair_disparity(depth), calibration=CALIBRATION,
+                            disparity=depth_to_disparity(depth, CALIBRATION), calibration=CALIBRATION,
                             source=f"tartanair:{paths[0]}")
     return load
