@@ -5,7 +5,6 @@ It lives above ``io`` because it measures LR consistency with ``geometry`` (``io
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path

@@ -10,7 +10,7 @@ import torch
 import yaml
 
 from aquastereo.cli import main
-from aquastereo.distill.data import GeometryPairs, ranges
+from aquastereo.distill.data import GeometryPairs
 from aquastereo.distill.losses import feature_loss, l2_to_teacher
 from aquastereo.distill.perturb import OPS, PerturbConfig, hue_matrix, perturb, veil_colour
 from aquastereo.distill.trainer import STAGES, DistillConfig, DistillObjective

@@ -129,7 +129,7 @@ def test_info_describes_checkpoints_and_models(ckpt, capsys):
 
 
 def test_missing_calibration_file_is_an_input_error(tmp_path):
-    from aquastereo.stereo.predict import read_calibration
+    from aquastereo.io import read_calibration
 
     with pytest.raises(InputError, match="calibration not found"):
         read_calibration(tmp_path / "calib.txt")

@@ -41,7 +41,6 @@ feature shapes must still match the teacher's.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar

@@ -11,7 +11,7 @@ _WHERE = {
     "linear_to_srgb": "images", "srgb_to_linear": "images", "read_image": "images", "write_png": "images",
     "read_mask": "images", "write_mask": "images",
     "read_kitti_disparity": "kitti", "write_kitti_disparity": "kitti",
-    "read_calib": "middlebury", "write_calib": "middlebury",
+    "read_calib": "middlebury", "write_calib": "middlebury", "read_calibration": "middlebury",
     "read_pfm": "pfm", "write_pfm": "pfm",
 }
 

@@ -41,6 +41,30 @@ def read_calib(path: str | Path) -> tuple[Calibration, dict[str, float]]:
     return parse_calib_text(path.read_text(), str(path))
 
 
+def read_calibration(path: str | Path) -> Calibration:
+    """A pair's calibration from a Middlebury ``calib.txt`` or a JSON file.
+
+    JSON holds ``fx fy cx cy baseline [doffs]`` (baseline in metres), either
+    at the top level or under ``"calibration"`` (as a store's manifest line has it).
+    """
+    import json
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"calibration not found: {path}")
+    if path.suffix.lower() != ".json":
+        return read_calib(path)[0]
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON: {exc}") from None
+    if isinstance(data, dict) and isinstance(data.get("calibration"), dict):
+        data = data["calibration"]
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a calibration mapping (fx, fy, cx, cy, baseline[, doffs])")
+    return Calibration.from_dict(data)
+
+
 def write_calib(path: str | Path, calib: Calibration, **extra: float) -> None:
     """Write a calib.txt in Middlebury's layout (baseline in mm)."""
     cam = f"[{calib.fx} 0 {calib.cx}; 0 {calib.fy} {calib.cy}; 0 0 1]"

@@ -16,25 +16,15 @@ with inf/NaN unknown.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ..errors import InputError
 from ..geometry import clean_ground_truth
-from ..io import read_calib, read_image, read_kitti_disparity, read_pfm
-from ..sample import Calibration, StereoSample
+from ..io import read_calib, read_calibration, read_image, read_kitti_disparity, read_pfm
+from ..sample import StereoSample
 from .base import Source
 
 _IMAGE_EXT = (".png", ".jpg", ".jpeg", ".ppm", ".tif", ".tiff")
-
-
-def _read_calibration(path: Path) -> Calibration:
-    if path.suffix == ".json":
-        try:
-            return Calibration.from_dict(json.loads(path.read_text()))
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: invalid JSON ({exc.msg})") from None
-    return read_calib(path)[0]
 
 
 def _read_ndisp(path: Path) -> float | None:
@@ -132,7 +122,7 @@ class FolderSource(Source):
             raise InputError(f"{stem}: left and right images differ in size: {sizes['left']} vs {sizes['right']}")
         if "disparity" in sizes and sizes["disparity"] != sizes["left"]:
             raise InputError(f"{stem}: disparity has shape {sizes['disparity'][::-1]}, expected {sizes['left'][::-1]}")
-        _read_calibration(calib)
+        read_calibration(calib)
 
     def get(self, index: int) -> StereoSample:
         stem, left, right, disp, calib = self.items[index]
@@ -151,6 +141,6 @@ class FolderSource(Source):
             meta["ndisp"] = ndisp
         return StereoSample(
             left=left_img, right=right_img, disparity=disparity,
-            calibration=_read_calibration(calib), id=stem, source=self.spec,
+            calibration=read_calibration(calib), id=stem, source=self.spec,
             meta=meta,
         )

@@ -10,14 +10,13 @@ field of view: ``fx = fy = W / 2``, principal point at the centre, baseline
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from ..io import read_image, write_pfm, write_png
+from ..io import read_calibration, read_image, write_pfm, write_png
 from ..sample import Calibration
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
@@ -63,26 +62,6 @@ def load_rgb(path: str | Path) -> tuple[np.ndarray, str | None]:
     elif mode not in ("RGB", "P", "CMYK", "YCbCr"):
         raise InputError(f"{path}: unsupported image mode {mode}; expected an RGB image")
     return read_image(path, channels="convert"), note
-
-
-def read_calibration(path: str | Path) -> Calibration:
-    """A calibration from Middlebury calib.txt or JSON (see the module docstring)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"calibration not found: {path}")
-    if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: not valid JSON: {exc}") from None
-        if isinstance(data, dict) and isinstance(data.get("calibration"), dict):
-            data = data["calibration"]
-        if not isinstance(data, dict):
-            raise InputError(f"{path}: expected a calibration mapping (fx, fy, cx, cy, baseline[, doffs])")
-        return Calibration.from_dict(data)
-    from ..io import read_calib
-
-    return read_calib(path)[0]
 
 
 def colorize(disparity: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ per-variant defaults so that a saved config rebuilds the same network.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from ...errors import InputError
