@@ -120,6 +120,10 @@ def plot(spec: Spec, results: dict[str, Any], path: Path) -> bool:
         ax.bar(pos, [np.nan if v is None else v for v in ours], width, label=f"{col} (ours)")
         if any(np.isfinite(v) for v in paper):
             ax.plot(pos, paper, "k.", ms=6, label="paper" if j == 0 else None)
+    for i, lab in enumerate(labels):
+        if not any(isinstance(results["cells"].get(lab, {}).get(c, {}).get("epe"), (int, float)) for c in cols):
+            ax.text(i, 0.02, "not run", ha="center", va="bottom", fontsize=8, color="0.4",
+                    transform=ax.get_xaxis_transform())
     ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("EPE (px)")
     ax.set_title(f"{spec.title} [{results['scale']}]", fontsize=9)
