@@ -408,10 +408,13 @@ def _run_experiment_run(args) -> int:
         if not args.resume:
             raise InputError(f"{out} holds an earlier run of this experiment: add --resume to continue it "
                              "(finished steps are reused), or choose another --out")
-    elif out.exists() and any(out.iterdir()):
-        raise InputError(f"{out} is not empty and holds no experiment run; choose another --out")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputError(f"{out} is not an empty folder and holds no experiment run; choose another --out")
     runner = Runner(spec, out, inputs, strict=args.strict, progress=not args.no_progress)  # validates before writing
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot write to {out}: {exc.strerror or exc}") from None
     meta.write_text(json.dumps({"name": spec.name, "scale": spec.scale, "spec_path": str(path), "spec": spec.raw,
                                 "inputs": inputs, "versions": versions()}, indent=1, sort_keys=True) + "\n")
     results = runner.run()

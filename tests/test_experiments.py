@@ -232,3 +232,13 @@ def test_cpu_comparison_smoke_scale_runs_end_to_end(tmp_path, capsys):
     assert "missing input" in results["cells"]["Hybrid (refined analytic render)"]["Test (analytic)"]["not_run"]
     assert set(results["dataset_stats"]["clean"]) >= {"uciqe", "uiqm", "L_mean"}
     assert results["dataset_stats"]["clean"]["uciqe"] > results["dataset_stats"]["analytic"]["uciqe"]
+
+
+def test_an_output_that_is_a_file_or_under_one_exits_2(tmp_path, capsys):
+    path = write(tmp_path, tiny_spec())
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    for out in (afile, afile / "run"):
+        assert main(["experiment", "run", str(path), "--out", str(out)]) == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert afile.read_text() == "mine"
