@@ -1,6 +1,6 @@
 # Paper Table 2 (tab:uwstereo-3datasets-total): PSMNet, StereoBase and IGEV++ trained on SceneFlow,
-# KITTI or the rendered UW-Dataset, evaluated zero-shot on UWStereo. PSMNet and StereoBase are not
-# part of this version: their rows are reported "not run".
+# KITTI or the rendered UW-Dataset, evaluated zero-shot on UWStereo. StereoBase is not part of this
+# version: its rows are reported "not run".
 name: table2-training-sets
 title: Training sets x networks on UWStereo (paper Table 2)
 paper: {table: "Table 2 (tab:uwstereo-3datasets-total)"}
@@ -30,9 +30,9 @@ models:
       crop: [384, 736]
   igev-kitti: {train: {<<: *paper_schedule, train: ["kitti15:${kitti15}", "kitti12:${kitti12}"]}}
   igev-uw: {train: {<<: *paper_schedule, train: ["@uw-dataset"]}}
-  psmnet-sceneflow: {network: psmnet}
-  psmnet-kitti: {network: psmnet}
-  psmnet-uw: {network: psmnet}
+  psmnet-sceneflow: {train: {<<: *paper_schedule, model: {preset: psmnet}}}
+  psmnet-kitti: {train: {<<: *paper_schedule, model: {preset: psmnet}, train: ["kitti15:${kitti15}", "kitti12:${kitti12}"]}}
+  psmnet-uw: {train: {<<: *paper_schedule, model: {preset: psmnet}, train: ["@uw-dataset"]}}
   stereobase-sceneflow: {network: stereobase}
   stereobase-kitti: {network: stereobase}
   stereobase-uw: {network: stereobase}

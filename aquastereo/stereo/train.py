@@ -175,6 +175,8 @@ def loss_limits(config: TrainConfig, family: str) -> tuple[float, float, float, 
     """Largest ground-truth disparity counted by each loss term (3 initial, GRU) for a dataset family."""
     if config.loss_max_disp is not None:
         return config.loss_max_disp
+    if config.model.variant == "psmnet":  # the paper's: every output counts pixels below max_disp
+        return (float(config.model.max_disp),) * 4
     scale = config.model.max_disp / 768.0
     base = (192.0,) * 4 if family in _SHORT_RANGE_DATASETS else (192.0, 384.0, 700.0, 700.0)
     return tuple(v * scale for v in base)
@@ -235,7 +237,8 @@ def sequence_loss(initial: list[torch.Tensor], predictions: list[torch.Tensor], 
         if m.any():
             loss = loss + g ** (n - i - 1) * (pred.float() - gt).abs()[m].mean()
     with torch.no_grad():
-        err = (predictions[-1].float() - gt).abs()[m]
+        final = predictions[-1] if predictions else initial[-1]  # PSMNet has no iterations
+        err = (final.float() - gt).abs()[m]
         metrics = {"loss": float(loss), "epe": float(err.mean()) if err.numel() else float("nan"),
                    "1px": float((err < 1).float().mean()) if err.numel() else float("nan"),
                    "3px": float((err < 3).float().mean()) if err.numel() else float("nan")}
@@ -273,8 +276,9 @@ class SupervisedObjective:
         config = self.config
         with torch.autocast(batch["left"].device.type, dtype=torch.bfloat16, enabled=config.bf16):
             initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
+        weights = getattr(getattr(net, "module", net), "loss_weights", (1.0, 0.5, 0.2))
         return sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
-                             config.loss_gamma, config.loss_gamma_adjusted)
+                             config.loss_gamma, config.loss_gamma_adjusted, weights)
 
 
 # --- the loop -----------------------------------------------------------------------------

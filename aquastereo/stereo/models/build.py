@@ -59,7 +59,14 @@ def build_model(config: ModelConfig | dict | str | None = None, pretrained: bool
     ``model.config`` is the resolved config.
     """
     cfg = resolve(config)
-    model = IGEVStereo(cfg, _encoder(cfg, pretrained))
+    if cfg.variant == "psmnet":
+        from .psmnet import PSMNet
+
+        if cfg.dino != "none":
+            raise InputError("model config: psmnet takes no DINOv2")
+        model = PSMNet(cfg)
+    else:
+        model = IGEVStereo(cfg, _encoder(cfg, pretrained))
     if pretrained and cfg.weights:
         from ..checkpoint import load_weights_into
 

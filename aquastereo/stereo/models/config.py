@@ -13,13 +13,14 @@ from typing import Any
 
 from ...errors import InputError
 
-VARIANTS = ("igev", "resnet+dinov2", "vgg19+dinov2", "aquastereo")
+VARIANTS = ("igev", "resnet+dinov2", "vgg19+dinov2", "aquastereo", "psmnet")
 DINO_KINDS = ("vits14", "vitb14", "tiny", "none")
 FRAME_ORDERS = ("paper", "reference")
 
 _DEFAULT_BACKBONE = {"igev": "mobilenetv2_100", "resnet+dinov2": "resnet34", "vgg19+dinov2": "vgg19",
-                     "aquastereo": "x3d"}
-_DEFAULT_DINO = {"igev": "none", "resnet+dinov2": "vits14", "vgg19+dinov2": "vits14", "aquastereo": "vits14"}
+                     "aquastereo": "x3d", "psmnet": "psmnet-spp"}
+_DEFAULT_DINO = {"igev": "none", "resnet+dinov2": "vits14", "vgg19+dinov2": "vits14", "aquastereo": "vits14",
+                 "psmnet": "none"}
 
 
 @dataclass
@@ -157,6 +158,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "vgg19+dinov2": dict(variant="vgg19+dinov2"),
     "aquastereo": dict(variant="aquastereo", dino="vits14"),
     "aquastereo-vitb": dict(variant="aquastereo", dino="vitb14"),
+    # PSMNet (Chang & Chen 2018), a baseline of the paper's Tables 1-2: its own CNN + SPP, 192 px.
+    # (planes / intervals are IGEV++'s and unused; set to values max_disp 192 accepts.)
+    "psmnet": dict(variant="psmnet", max_disp=192, planes=16, intervals=(1, 2, 3), test_iters=1, train_iters=1),
 }
 
 

@@ -11,7 +11,11 @@ from .build import build_model, count_parameters
 
 
 def _parts(model: nn.Module) -> dict[str, int]:
-    parts = {"encoder": model.encoder, "context": model.cnet, "update": model.update, "aggregation": model.cost_agg}
+    if model.config.variant == "psmnet":
+        parts = {"features (CNN + SPP)": model.features_net, "3D CNN": nn.ModuleList([model.dres0, model.dres1,
+                                                                                       model.hourglasses, model.heads])}
+    else:
+        parts = {"encoder": model.encoder, "context": model.cnet, "update": model.update, "aggregation": model.cost_agg}
     out = {k: count_parameters(v) for k, v in parts.items()}
     out["other"] = count_parameters(model) - sum(out.values())
     return out
@@ -19,6 +23,11 @@ def _parts(model: nn.Module) -> dict[str, int]:
 
 def summary(model: nn.Module) -> dict[str, Any]:
     cfg = model.config
+    if cfg.variant == "psmnet":
+        return {"variant": "psmnet (Chang & Chen 2018: CNN + SPP, stacked-hourglass 3D CNN)",
+                "parameters": f"{count_parameters(model):,} ({count_parameters(model, True):,} trainable)",
+                "parameters by part": ", ".join(f"{k} {v:,}" for k, v in _parts(model).items()),
+                "cost volume": f"concatenation, 64 channels, max_disp {cfg.max_disp}"}
     return {
         "variant": cfg.variant,
         "backbone": cfg.backbone + (f" + DINOv2 {cfg.dino}" if cfg.dino != "none" else ""),
