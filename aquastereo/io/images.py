@@ -21,16 +21,19 @@ def linear_to_srgb(image: np.ndarray) -> np.ndarray:
     return np.asarray(colour.cctf_encoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
 
 
-def _open(path: str | Path) -> Image.Image:
+def open_image(path: str | Path, what: str = "image") -> Image.Image:
+    """Open and decode an image file; a missing or unreadable one is one clear line naming ``what`` it is."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"image not found: {path}")
+        raise InputError(f"{what} not found: {path}")
     try:
         img = Image.open(path)
         img.load()
     except (UnidentifiedImageError, OSError) as exc:
-        raise InputError(f"cannot read image {path}: {exc}") from None
+        raise InputError(f"cannot read {what} {path}: {exc}") from None
     return img
+
+
 
 
 def read_image(path: str | Path, channels: str = "convert") -> np.ndarray:
@@ -39,7 +42,7 @@ def read_image(path: str | Path, channels: str = "convert") -> np.ndarray:
     ``channels="convert"`` turns grayscale into three equal channels and drops
     an alpha channel; ``"strict"`` refuses anything that is not RGB.
     """
-    img = _open(path)
+    img = open_image(path)
     if channels == "strict" and img.mode not in ("RGB",):
         raise InputError(f"{path}: expected an RGB image, got mode {img.mode}")
     if img.mode in ("I;16", "I;16B", "I;16L", "I"):
@@ -65,5 +68,5 @@ def write_mask(path: str | Path, mask: np.ndarray) -> None:
 
 def read_mask(path: str | Path) -> np.ndarray:
     """Read a mask PNG: pixels above half intensity are True."""
-    arr = np.asarray(_open(path).convert("L"))
+    arr = np.asarray(open_image(path, "mask").convert("L"))
     return arr >= 128

@@ -12,14 +12,9 @@ from ..errors import InputError
 
 def read_kitti_disparity(path: str | Path) -> np.ndarray:
     """Read a KITTI 16-bit disparity PNG as float32 pixels, NaN where 0."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"disparity PNG not found: {path}")
-    try:
-        img = Image.open(path)
-        img.load()
-    except OSError as exc:
-        raise InputError(f"cannot read disparity PNG {path}: {exc}") from None
+    from .images import open_image
+
+    img = open_image(path, "disparity PNG")
     if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
         raise InputError(f"{path}: expected a 16-bit KITTI disparity PNG, got mode {img.mode}")
     raw = np.asarray(img, dtype=np.float32)

@@ -44,16 +44,10 @@ class PredictResult:
 
 def load_rgb(path: str | Path) -> tuple[np.ndarray, str | None]:
     """An image as H x W x 3 sRGB floats, and a note when it had to be converted (grayscale, alpha)."""
-    from PIL import Image
+    from ..io.images import open_image
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"image not found: {path}")
-    try:
-        with Image.open(path) as img:
-            mode = img.mode
-    except OSError as exc:
-        raise InputError(f"cannot read image {path}: {exc}") from None
+    mode = open_image(path).mode
     note = None
     if mode in ("L", "I", "I;16", "I;16B", "I;16L", "1", "F"):
         note = f"{path.name} is grayscale ({mode}): converted to RGB by repeating its channel"
