@@ -223,7 +223,7 @@ def _open_in_process(root):
 def test_writers_started_together_all_join_one_store(tmp_path):
     import multiprocessing
 
-    roots = [str(tmp_path / f"ds{i // 4}") for i in range(4 * 12)]
+    roots = [str(tmp_path / f"ds{i // 4}") for i in range(4 * 60)]
     with multiprocessing.get_context("fork").Pool(4) as pool:
         results = pool.map(_open_in_process, roots, chunksize=1)
     assert results == ["ok"] * len(roots)

@@ -334,11 +334,11 @@ class DatasetStore:
         """A folder without dataset.json may hold only a store's own skeleton (a store being made)."""
         if not root.is_dir() or (root / DATASET_JSON).exists():
             return
-        foreign = [
-            p.name
-            for p in root.iterdir()
-            if p.name not in _SKELETON and not (p.name.startswith(f".{DATASET_JSON}.") and p.name.endswith(".tmp"))
-        ]
+        names = [p.name for p in root.iterdir()]
+        if DATASET_JSON in names:  # made by another writer since the check above
+            return
+        foreign = [n for n in names
+                   if n not in _SKELETON and not (n.startswith(f".{DATASET_JSON}.") and n.endswith(".tmp"))]
         if foreign:
             raise InputError(f"{root} is not empty and holds no AquaStereo dataset; choose another --out")
 
