@@ -53,6 +53,8 @@ table:
   protocol: paper
   columns: [Total]
   rows:
+    - {label: "Teacher (clean pairs only)", model: teacher, dataset: uwstereo,
+       note: "not a row of the paper's table: where every student starts"}
     - {label: "Baseline without self-distill", model: baseline, dataset: uwstereo, paper: {Total: [2.9530, 12.144]}}
     - {label: "Self-distill without weight sharing", model: disjoint, dataset: uwstereo, paper: {Total: [2.7510, 11.195]}}
     - {label: "Self-distill + Share extractor", model: share-extractor, dataset: uwstereo, paper: {Total: [2.7740, 11.262]}}
