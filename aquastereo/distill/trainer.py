@@ -174,12 +174,11 @@ class _StudentStep(nn.Module):
         self.student = student
 
     def forward(self, left, right, perturbed_left, perturbed_right, full: str | None):
-        """``full``: None (features of the counterparts only), 'underwater' or 'perturbed' (which pair gets the whole matcher)."""
+        """``full``: None (features of the counterparts only), 'underwater' or 'perturbed' (which pair
+        gets the whole matcher). ``perturbed_*`` None: no counterparts (no feature term)."""
         if full == "perturbed":
-            initial, predictions, feats = self.student(perturbed_left, perturbed_right, all_predictions=True,
-                                                       return_features=True)
-            return initial, predictions, feats
-        feats = self.student.features(perturbed_left, perturbed_right)
+            return self.student(perturbed_left, perturbed_right, all_predictions=True, return_features=True)
+        feats = None if perturbed_left is None else self.student.features(perturbed_left, perturbed_right)
         if full is None:
             return None, None, feats
         initial, predictions = self.student(left, right, all_predictions=True)
@@ -196,8 +195,7 @@ class DistillObjective(SupervisedObjective):
         self.variant = VARIANTS[config.variant]
         self.lambda_sup = config.effective_lambda_sup
         self.teacher, _ = load_checkpoint(config.teacher)
-        self.find_unused_parameters = self.lambda_sup == 0 or bool(self.variant.share)
-        self.last_perturbation: dict[str, dict[str, list]] = {}
+        self.find_unused_parameters = self.lambda_sup == 0  # only the extractor is used then
 
     def prepare(self, model: nn.Module) -> None:
         t_ch, t_size = _feature_shapes(self.teacher)
@@ -238,33 +236,35 @@ class DistillObjective(SupervisedObjective):
 
     def loss(self, net: nn.Module, batch: dict[str, torch.Tensor], step: int):
         config, k = self.config, self.config.k
-        world_rank = int(torch.distributed.get_rank()) if torch.distributed.is_initialized() else 0
-        g = torch.Generator().manual_seed(int(np.random.SeedSequence([config.seed, step, world_rank]).generate_state(1)[0]))
-        rep = lambda t: t.repeat(k, *([1] * (t.dim() - 1)))
-        disp = torch.where(batch["valid"], batch["disp"], torch.full_like(batch["disp"], float("nan")))
-        pert = perturb(config.perturb, rep(batch["left"]), rep(batch["right"]), rep(disp),
-                       rep(batch["range_left"]), rep(batch["range_right"]), g, valid=rep(batch["valid"]))
-        self.last_perturbation = pert.params
-        with torch.no_grad():
-            teacher_feats = self.teacher.features(batch["clean_left"], batch["clean_right"])
         full = None if self.lambda_sup == 0 else config.supervise
-        with torch.autocast(batch["left"].device.type, dtype=torch.bfloat16, enabled=config.bf16):
-            initial, predictions, feats = net(batch["left"], batch["right"], pert.left, pert.right, full)
-        loss = batch["left"].new_zeros(())
+        rep = lambda t: t.repeat(k, *([1] * (t.dim() - 1)))
+        pert = None
         metrics: dict[str, float] = {}
+        if self.variant.feature or full == "perturbed":  # the counterparts are used
+            rank = int(torch.distributed.get_rank()) if torch.distributed.is_initialized() else 0
+            g = torch.Generator().manual_seed(int(np.random.SeedSequence([config.seed, step, rank]).generate_state(1)[0]))
+            disp = torch.where(batch["valid"], batch["disp"], torch.full_like(batch["disp"], float("nan")))
+            pert = perturb(config.perturb, rep(batch["left"]), rep(batch["right"]), rep(disp),
+                           rep(batch["range_left"]), rep(batch["range_right"]), g, valid=rep(batch["valid"]))
+            metrics.update({f"perturb/{name}": float(np.mean(rec["applied"])) for name, rec in pert.params.items()})
+        with torch.autocast(batch["left"].device.type, dtype=torch.bfloat16, enabled=config.bf16):
+            initial, predictions, feats = net(batch["left"], batch["right"], pert and pert.left,
+                                              pert and pert.right, full)
+        loss = batch["left"].new_zeros(())
         if self.variant.feature:
+            with torch.no_grad():  # the teacher runs once per clean pair, not once per counterpart
+                teacher_feats = self.teacher.features(batch["clean_left"], batch["clean_right"])
             l_feat = feature_loss(feats, teacher_feats, k, config.stage_weights, (pert.keep_left, pert.keep_right))
             loss = loss + config.lambda_feat * l_feat
             metrics["feat"] = float(l_feat.detach())
-        if full == "underwater":
-            l_sup, sup = sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
-                                       config.loss_gamma, config.loss_gamma_adjusted)
-            l_sup = k * l_sup  # the paper's sum over k of a term that does not depend on k
-        elif full == "perturbed":
-            l_sup, sup = sequence_loss(initial, predictions, rep(batch["disp"]), pert.valid, rep(batch["limits"]),
-                                       config.loss_gamma, config.loss_gamma_adjusted)
-            l_sup = k * l_sup  # sequence_loss averages over the K counterparts; the paper sums
         if full is not None:
+            target = ((batch["disp"], batch["valid"], batch["limits"]) if full == "underwater" else
+                      (rep(batch["disp"]), pert.valid, rep(batch["limits"])))
+            l_sup, sup = sequence_loss(initial, predictions, *target, config.loss_gamma, config.loss_gamma_adjusted,
+                                       self.student.loss_weights)
+            # The paper sums over the K counterparts: K times the unperturbed pair's term, or K times
+            # the mean that sequence_loss takes over the counterparts.
+            l_sup = k * l_sup
             loss = loss + self.lambda_sup * l_sup
             metrics.update(sup=float(l_sup.detach()), epe=sup["epe"], **{"1px": sup["1px"], "3px": sup["3px"]})
         if self.variant.l2:
@@ -272,8 +272,6 @@ class DistillObjective(SupervisedObjective):
             loss = loss + config.lambda_l2 * l2
             metrics["l2"] = float(l2.detach())
         metrics["loss"] = float(loss.detach())
-        for name, rec in pert.params.items():
-            metrics[f"perturb/{name}"] = float(np.mean(rec["applied"]))
         return loss, metrics
 
 

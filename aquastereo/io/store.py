@@ -332,10 +332,10 @@ class DatasetStore:
     @staticmethod
     def _refuse_foreign(root: Path) -> None:
         """A folder without dataset.json may hold only a store's own skeleton (a store being made)."""
-        if not root.is_dir() or (root / DATASET_JSON).exists():
+        if not root.is_dir():
             return
         names = [p.name for p in root.iterdir()]
-        if DATASET_JSON in names:  # made by another writer since the check above
+        if DATASET_JSON in names:  # a store (perhaps made by another writer a moment ago)
             return
         foreign = [n for n in names
                    if n not in _SKELETON and not (n.startswith(f".{DATASET_JSON}.") and n.endswith(".tmp"))]

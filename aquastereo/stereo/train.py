@@ -254,7 +254,7 @@ class SupervisedObjective:
     The trainer (:func:`train`) owns the optimiser, schedule, DDP, logging and
     checkpoints; an objective says what data it reads, which module the
     trainer wraps (for DDP) and calls, and what one batch's loss is. Other
-    objectives (e.g. :class:`aquastereo.distill.objective.DistillObjective`)
+    objectives (e.g. :class:`aquastereo.distill.trainer.DistillObjective`)
     reuse the same loop.
     """
 
@@ -270,15 +270,15 @@ class SupervisedObjective:
         return PairDataset(self.config)
 
     def network(self, model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+        self.model = model
         return model
 
     def loss(self, net: torch.nn.Module, batch: dict[str, torch.Tensor], step: int):
         config = self.config
         with torch.autocast(batch["left"].device.type, dtype=torch.bfloat16, enabled=config.bf16):
             initial, predictions = net(batch["left"], batch["right"], all_predictions=True)
-        weights = getattr(getattr(net, "module", net), "loss_weights", (1.0, 0.5, 0.2))
         return sequence_loss(initial, predictions, batch["disp"], batch["valid"], batch["limits"],
-                             config.loss_gamma, config.loss_gamma_adjusted, weights)
+                             config.loss_gamma, config.loss_gamma_adjusted, self.model.loss_weights)
 
 
 # --- the loop -----------------------------------------------------------------------------

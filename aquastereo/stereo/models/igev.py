@@ -74,6 +74,9 @@ class IGEVStereo(nn.Module):
     views, as :meth:`features` gives them.
     """
 
+    #: Smooth-L1 weights of the three initial disparities in the training loss (IGEV++'s).
+    loss_weights = (1.0, 0.5, 0.2)
+
     def __init__(self, config: ModelConfig, encoder: nn.Module) -> None:
         super().__init__()
         self.config = config
