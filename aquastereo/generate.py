@@ -276,9 +276,10 @@ def plan(config: GenerateConfig, source_size: int | None) -> list[PlannedSample]
     return out
 
 
-def package_versions() -> dict[str, str]:
+def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """Python's and the packages' versions ("not installed" where absent); ``extra`` adds names."""
     names = ["aquastereo", "numpy", "torch", "mitsuba", "drjit", "jerlov", "colour-science", "trimesh",
-             "kornia", "OpenEXR", "opencv-python-headless", "scikit-image", "pyoidn"]
+             "kornia", "OpenEXR", "opencv-python-headless", "scikit-image", "pyoidn", *extra]
     out = {"python": platform.python_version()}
     for name in names:
         try:

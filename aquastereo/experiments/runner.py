@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -61,16 +60,18 @@ def _substitute(value: Any, fn) -> Any:
     return value
 
 
-def versions() -> dict[str, str]:
-    from importlib import metadata
+def _write_json(path: Path, obj: Any) -> None:
+    """A step's record, written whole or not at all (a half-written done.json would pass for done)."""
+    from ..io.store import atomic_write_bytes, dumps_strict
 
-    out = {"python": sys.version.split()[0]}
-    for pkg in ("aquastereo", "torch", "numpy", "kornia", "timm", "mitsuba", "jerlov", "diffusers"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
+    atomic_write_bytes(path, (dumps_strict(obj, indent=1) + "\n").encode())
+
+
+def versions() -> dict[str, str]:
+    """What experiment.json records: generate's package list plus the learning stack."""
+    from ..generate import package_versions
+
+    return package_versions(("timm", "diffusers", "transformers", "safetensors"))
 
 
 class Runner:
@@ -159,18 +160,13 @@ class Runner:
 
     def _check_network(self, step: Step, expected: dict[str, Any]) -> None:
         """A checkpoint named as a given network must be one: a mismatch is a bad spec (exit 2)."""
-        from ..stereo.checkpoint import config_path, read_checkpoint_config
+        from ..stereo.checkpoint import checkpoint_doc
         from ..stereo.models.build import resolve
         from ..stereo.models.config import ModelConfig
 
         where = f"{self.spec.path}: models.{step.name}"
         want = resolve(ModelConfig.from_dict(expected, f"{where}.model"))
-        if step.path.suffix != ".safetensors" and not config_path(step.path).is_file():
-            from ..stereo.checkpoint import _official_doc
-
-            doc = _official_doc(step.path)
-        else:
-            doc = read_checkpoint_config(step.path)
+        doc = checkpoint_doc(step.path)
         have = resolve(ModelConfig.from_dict(doc["model"], f"{step.path}: model"))
         weights = {"weights", "backbone_weights", "dino_weights", "x3d_weights", "dino_registers"}
         a, b = want.to_dict(), have.to_dict()
@@ -240,7 +236,7 @@ class Runner:
             rc = cli(args)
             if rc != 0:
                 raise InputError(f"dataset {step.name}: generate exited {rc}")
-            done.write_text(json.dumps({"hash": step.hash, "config": config}, sort_keys=True, indent=1) + "\n")
+            _write_json(done, {"hash": step.hash, "config": config})
             return
         if "train" not in config and "distill" not in config:
             return
@@ -263,7 +259,7 @@ class Runner:
             self.log(f"experiment: model {step.name}: distilling {cfg.steps} steps (variant {cfg.variant})"
                      f"{' (resumed)' if resume else ''}")
             distill(cfg, resume=resume, progress=self.progress)
-        done.write_text(json.dumps({"hash": step.hash, "config": config}, sort_keys=True, indent=1) + "\n")
+        _write_json(done, {"hash": step.hash, "config": config})
 
     def _evaluate(self, subject: str, dataset: str) -> dict[str, Any]:
         """One evaluation (cached): ``subject`` a model name or ``method:SPEC``."""
@@ -304,9 +300,7 @@ class Runner:
         result, _ = evaluate(method, ds, get_protocol(self.spec.protocol), limit=self.spec.limit, progress=self.progress)
         record = {"splits": {k: {"epe": v["epe"], "d1": v["d1"], "n": v["n"]} for k, v in result["splits"].items()},
                   "total": {"epe": result["total"]["epe"], "d1": result["total"]["d1"], "n": result["total"]["n"]}}
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(record, sort_keys=True, indent=1) + "\n")
-        os.replace(tmp, path)
+        _write_json(path, record)
         self.timings[f"eval {subject} on {dataset}"] = time.perf_counter() - t0
         return record
 
@@ -372,8 +366,8 @@ class Runner:
                    **({"dataset_stats": stats} if stats else {}),
                    "steps": {n: {"kind": s.kind, "hash": s.hash, "not_run": s.not_run} for n, s in self.steps.items()},
                    "conclusions": evaluate_conclusions(self.spec, cells)}
-        (self.run_dir / "results.json").write_text(json.dumps(results, sort_keys=True, indent=1) + "\n")
-        (self.run_dir / "timings.json").write_text(json.dumps(self.timings, sort_keys=True, indent=1) + "\n")
+        _write_json(self.run_dir / "results.json", results)
+        _write_json(self.run_dir / "timings.json", self.timings)
         return results
 
     def _appearance(self, name: str) -> dict[str, float]:

@@ -98,14 +98,19 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     path = Path(path)
     if not path.is_file():
         raise InputError(f"checkpoint not found: {path}")
-    if path.suffix != ".safetensors" and not config_path(path).is_file():
-        doc = _official_doc(path)  # an official IGEV++ release file, used as it is
-    else:
-        doc = read_checkpoint_config(path)
+    doc = checkpoint_doc(path)
     config = ModelConfig.from_dict(doc["model"], where=f"{config_path(path)}: model")
     model = build_model(config, pretrained=False)
     load_weights_into(model, path)
     return model.to(device).eval(), doc
+
+
+def checkpoint_doc(path: str | Path) -> dict[str, Any]:
+    """A checkpoint's config document: its YAML (or metadata), or for an official IGEV++ file the igev preset's."""
+    path = Path(path)
+    if path.suffix != ".safetensors" and not config_path(path).is_file():
+        return _official_doc(path)  # an official IGEV++ release file, used as it is
+    return read_checkpoint_config(path)
 
 
 def _official_doc(path: Path) -> dict[str, Any]:
