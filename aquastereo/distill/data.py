@@ -19,13 +19,12 @@ import numpy as np
 import torch
 
 from ..errors import InputError
-from ..geometry import clean_ground_truth, depth_to_range, disparity_to_depth, right_view_disparity
-from ..io import read_image, read_mask, read_pfm
-from ..io.store import read_manifest
+from ..geometry import depth_to_range, disparity_to_depth, right_view_disparity
+from ..io import read_image
+from ..io.store import MANIFEST, read_manifest
 from ..sample import Calibration
 
 CLEAN = ("clean_left.png", "clean_right.png")
-UNDERWATER = ("left.png", "right.png")
 
 
 def store_root(spec: str) -> Path:
@@ -38,7 +37,7 @@ def store_root(spec: str) -> Path:
                          "only they link each underwater pair to its clean source")
     else:
         root = Path(spec)
-    if not (root / "manifest.jsonl").is_file():
+    if not (root / MANIFEST).is_file():
         raise InputError(f"{root} is not a dataset store (no manifest.jsonl): make one with aquastereo generate")
     return root
 
@@ -84,21 +83,15 @@ class GeometryPairs(torch.utils.data.Dataset):
 
     def load(self, i: int) -> dict[str, np.ndarray]:
         """Sample ``i`` whole (no crop), as float32 arrays."""
-        from ..stereo.datasets.store import sample_file
+        from ..stereo.datasets.store import sample_file, sample_loader
 
         root, line = self.items[i]
-        path = lambda n: sample_file(root, line, n)
-        for n in (*CLEAN, *UNDERWATER, "disparity.pfm"):
-            if not path(n).is_file():
-                raise InputError(f"{root}: sample {line['id']}: missing {path(n)}")
-        disp, _ = clean_ground_truth(read_pfm(path("disparity.pfm")), str(path("disparity.pfm")))
-        valid = np.isfinite(disp)
-        if path("valid.png").is_file():
-            valid &= read_mask(path("valid.png"))
-        calib = Calibration.from_dict(line["calibration"])
-        range_l, range_r = ranges(disp, calib)
-        out = {"clean_left": read_image(path(CLEAN[0])), "clean_right": read_image(path(CLEAN[1])),
-               "left": read_image(path(UNDERWATER[0])), "right": read_image(path(UNDERWATER[1])),
+        sample = sample_loader(root, line)()  # the evaluation loader's own checks and ground-truth cleaning
+        clean = [read_image(sample_file(root, line, name)) for name in CLEAN]
+        disp = sample.disparity
+        valid = np.isfinite(disp) & (sample.valid if sample.valid is not None else True)
+        range_l, range_r = ranges(disp, sample.calibration)
+        out = {"clean_left": clean[0], "clean_right": clean[1], "left": sample.left, "right": sample.right,
                "disp": np.nan_to_num(disp, nan=0.0), "valid": valid, "range_left": range_l, "range_right": range_r}
         shapes = {v.shape[:2] for v in out.values()}
         if len(shapes) != 1:

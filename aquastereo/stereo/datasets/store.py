@@ -66,7 +66,7 @@ def open_store(root=None, split_by: str | None = None, pair: str = "underwater",
             raise InputError(f"aquastereo: {manifest}: sample {line['id']} has no 'calibration'")
         sid = str(line["id"])
         split = line.get("split") or (_dotted(line, split_by) if split_by else None) or "all"
-        entries.append(Entry(sid, str(split), _loader(root, line, sid, PAIRS[pair])))
+        entries.append(Entry(sid, str(split), sample_loader(root, line, PAIRS[pair])))
     if not entries:
         raise layout_error("aquastereo", root, EXPECTED, "an empty manifest.jsonl")
     name = "aquastereo" if pair == "underwater" else "aquastereo-clean"
@@ -74,7 +74,10 @@ def open_store(root=None, split_by: str | None = None, pair: str = "underwater",
                    info={"split_by": split_by, "pair": pair})
 
 
-def _loader(root: Path, line: dict, sid: str, views: tuple[str, str] = PAIRS["underwater"]):
+def sample_loader(root: Path, line: dict, views: tuple[str, str] = PAIRS["underwater"]):
+    """A function that reads one manifest line's sample (``views``: which pair) as a StereoSample."""
+    sid = str(line["id"])
+
     def load() -> StereoSample:
         paths = {n: _file(root, line, sid, n) for n in (*views, "disparity.pfm", "valid.png")}
         for n in (*views, "disparity.pfm"):
