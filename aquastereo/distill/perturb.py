@@ -224,6 +224,12 @@ def veil_colour(linear: torch.Tensor, depth: torch.Tensor, share: float = 0.1) -
 # --- the ops --------------------------------------------------------------------------------------
 
 
+def _through_water(x: torch.Tensor, veil: torch.Tensor, coeff: torch.Tensor, rng: torch.Tensor) -> torch.Tensor:
+    """``x t + veil (1 - t)`` with ``t = exp(-coeff r)``: more water of coefficient ``coeff`` along each ray."""
+    t = torch.exp(-coeff * torch.nan_to_num(rng, nan=0.0).clamp_min(0))
+    return x * t + veil * (1 - t)
+
+
 def _turbidity(op: Turbidity, lin, depths, g, record):
     """On linear RGB views."""
     b, device = lin[0].shape[0], lin[0].device
@@ -233,11 +239,7 @@ def _turbidity(op: Turbidity, lin, depths, g, record):
     record["turbidity"] = {"applied": applied.tolist(), "beta": beta.tolist(), "veil_gain": gain.tolist()}
     db = _col(beta, device) * _spectral(op.spectral, device)
     veil = veil_colour(lin[0], depths[0]) * _col(gain, device)
-    out = []
-    for x, r in zip(lin, depths):
-        t = torch.exp(-db * torch.nan_to_num(r, nan=0.0).clamp_min(0))
-        out.append(x * t + veil * (1 - t))
-    return out
+    return [_through_water(x, veil, db, r) for x, r in zip(lin, depths)]
 
 
 # RGB -> YIQ; a hue turn rotates the chroma plane (I, Q) and keeps luma Y.
@@ -265,12 +267,9 @@ def _colour(op: Colour, lin, depths, g, record):
     k = _col(att, device) * _spectral(op.spectral, device)
     matrix = (hue_matrix(hue) @ torch.diag_embed(gains)).to(device=device, dtype=torch.float32)
     veil = veil_colour(lin[0], depths[0])
-    out = []
-    for x, r in zip(lin, depths):
-        # more absorption along the direct path: the scene's signal above the veil fades, the veil stays
-        x = veil + (x - veil) * torch.exp(-k * torch.nan_to_num(r, nan=0.0).clamp_min(0))
-        out.append(torch.einsum("bij,bjhw->bihw", matrix, x).clamp(0, 1))
-    return out
+    # more absorption along the direct path: the scene's signal above the veil fades, the veil stays
+    return [torch.einsum("bij,bjhw->bihw", matrix, _through_water(x, veil, k, r)).clamp(0, 1)
+            for x, r in zip(lin, depths)]
 
 
 def _blur(op: Blur, views, g, record):
