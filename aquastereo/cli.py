@@ -437,9 +437,12 @@ def _run_experiment_report(args) -> int:
 
 
 def _add_import_weights(sub) -> None:
-    p = sub.add_parser("import-weights", help="convert released weights (official IGEV++) to an AquaStereo checkpoint")
-    p.add_argument("kind", choices=["igev++"], help="whose release: igev++ (gangweix/IGEV-plusplus .pth files)")
-    p.add_argument("src", help="the released file, e.g. sceneflow.pth")
+    p = sub.add_parser("import-weights", help="convert released weights (official IGEV++, the AquaStereo "
+                                              "authors') to an AquaStereo checkpoint")
+    p.add_argument("kind", choices=["igev++", "aquastereo-reference", "aquastereo-reference-vitb"],
+                   help="whose release: igev++ (gangweix/IGEV-plusplus .pth files), aquastereo-reference "
+                        "(qz-wei/AquaStereo's AquaStereo_vits_best.pth) or aquastereo-reference-vitb (..._vitb_best.pth)")
+    p.add_argument("src", help="the released file, e.g. sceneflow.pth or AquaStereo_vits_best.pth")
     p.add_argument("out", help="the checkpoint to write (.safetensors, with its .yaml beside it)")
     p.set_defaults(func=_run_import_weights)
 
@@ -452,6 +455,16 @@ def _run_import_weights(args) -> int:
     out = Path(args.out)
     if out.suffix not in ("", ".safetensors"):
         raise InputError(f"the output must be a .safetensors file, got {out}")
+    if args.kind != "igev++":
+        from .stereo.models.reference import import_reference
+
+        info = import_reference(args.kind, args.src, out)
+        dropped = info["dropped_keys"]
+        print(f"mapped {info['mapped_keys']} tensors of {info['source_keys']} keys; dropped "
+              f"{info['aliases_dropped']} aliases (the context network's norm3, equal to downsample.1) and "
+              f"{len(dropped)} tensors their forward never uses: {', '.join(dropped)}")
+        print(f"wrote {info['checkpoint']} and {info['config']}; feed it 0..1 images")
+        return 0
     info = import_official_igev(args.src, out)
     print(f"mapped {info['mapped_keys']} tensors ({info['official_keys']} official keys, aliases dropped); "
           f"wrote {info['checkpoint']} and {info['config']}; feed it 0..1 images")

@@ -15,7 +15,10 @@ inputs:
   pred_nmrf: folder of NMRF predictions
   pred_monster: folder of MonSter predictions
   pred_foundationstereo: folder of FoundationStereo predictions
-  aquastereo_checkpoint: an AquaStereo matcher checkpoint (.safetensors with its YAML)
+  aquastereo_checkpoint: >-
+    an AquaStereo matcher checkpoint (.safetensors with its YAML). For the paper's own row use the authors'
+    release, converted once with `aquastereo import-weights aquastereo-reference-vitb AquaStereo_vitb_best.pth
+    aquastereo_vitb.safetensors` (or aquastereo-reference for the ViT-S file); the release .pth also loads as it is
 scales:
   paper: {}
 datasets:

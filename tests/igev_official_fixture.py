@@ -23,15 +23,16 @@ SIZE = (64, 128)
 ITERS = 4
 
 
-def official_shapes() -> dict[str, list[int]]:
-    return json.loads((FIXTURES / "igev_official_keys.json").read_text())
+def official_shapes(name: str = "igev_official_keys.json") -> dict[str, list[int]]:
+    return json.loads((FIXTURES / name).read_text())
 
 
-def official_state(seed: int = 0) -> dict[str, torch.Tensor]:
-    """Weights for every official key, drawn in sorted-key order; the norm3 aliases equal downsample.1."""
+def official_state(seed: int = 0, name: str = "igev_official_keys.json") -> dict[str, torch.Tensor]:
+    """Weights for every key of ``fixtures/NAME``, drawn in its order; the norm3 aliases equal downsample.1."""
     rng = np.random.default_rng(seed)
     out: dict[str, torch.Tensor] = {}
-    for key, shape in official_shapes().items():
+    shapes = official_shapes(name)
+    for key, shape in shapes.items():
         if ".norm3." in key:
             continue
         if key.endswith("num_batches_tracked"):
@@ -48,7 +49,7 @@ def official_state(seed: int = 0) -> dict[str, torch.Tensor]:
         else:
             arr = rng.normal(0.0, 0.05, shape)
         out[key] = torch.from_numpy(np.asarray(arr, dtype=np.float32))
-    for key in official_shapes():
+    for key in shapes:
         if ".norm3." in key:
             out[key] = out[key.replace(".norm3.", ".downsample.1.")].clone()
     return {"module." + k: v for k, v in sorted(out.items())}  # as released: a DataParallel state dict

@@ -7,6 +7,7 @@ import torch
 
 from aquastereo.errors import InputError
 from aquastereo.stereo.models import ModelConfig, build_model, count_parameters, preset
+from aquastereo.stereo.models.encoders import resize_perception
 from aquastereo.stereo.models.x3d import X3D
 
 # A small head, so that every extractor variant runs in well under a second on 64 x 96 images.
@@ -77,7 +78,7 @@ def test_frame_orders_differ_and_perception_frames_are_learnt():
     assert not torch.allclose(fp[0], fr[0])
     frames = paper.encoder.backbone.perception_frames
     assert frames.requires_grad and frames.shape == (1, 3, 2, 16, 16) and frames.abs().max() < 0.2
-    assert paper.encoder.backbone.perception(2, (64, 96)).shape == (2, 3, 2, 64, 96)
+    assert resize_perception(frames, 2, (64, 96)).shape == (2, 3, 2, 64, 96)
 
 
 def test_x3d_l_layout_follows_pytorchvideo():
@@ -149,6 +150,21 @@ def test_dinov2_meta_weights_load_strictly(tmp_path, registers):
     assert torch.equal(got["blocks.1.attn.qkv.weight"], vit.state_dict()["blocks.1.attn.qkv.weight"])
     assert torch.equal(got["patch_embed.proj.weight"], vit.state_dict()["patch_embed.proj.weight"])
     assert not any(p.requires_grad for p in model.encoder.dino.parameters())
+
+
+def test_dinov2_register_mismatch_says_what_the_file_holds(tmp_path):
+    from aquastereo.stereo.models.dinov2 import create_vit
+
+    path = tmp_path / "dinov2_tiny_reg4_pretrain.pth"
+    torch.save(_meta_dinov2(create_vit("tiny", 4), 4), path)
+    with pytest.raises(InputError, match=r"holds DINOv2 with 4 register tokens \(a \*_reg4_pretrain file\), but the "
+                                         r"model config asks for dino_registers 0: set dino_registers: 4"):
+        build_model(tiny("aquastereo", dino_weights=str(path), dino_registers=0))
+    plain = tmp_path / "dinov2_tiny_pretrain.pth"
+    torch.save(_meta_dinov2(create_vit("tiny")), plain)
+    with pytest.raises(InputError, match="holds DINOv2 with no register tokens, but the model config asks for "
+                                         "dino_registers 4"):
+        build_model(tiny("aquastereo", dino_weights=str(plain), dino_registers=4))
 
 
 def test_dinov2_timm_safetensors_and_bad_files(tmp_path):

@@ -83,9 +83,20 @@ def load_weights_into(model: nn.Module, path: str | Path) -> None:
     from .models.weights import load_strict, read_state_dict
 
     from .models.official import convert_official, looks_official
+    from .models.reference import convert_reference, describe_mismatch, looks_paper_preset, looks_reference
 
     state = read_state_dict(path, "an AquaStereo matcher checkpoint")
-    if looks_official(state):  # a released IGEV++ file (sceneflow.pth, ...): rename its keys
+    variant = getattr(getattr(model, "module", model), "config", None)
+    variant = getattr(variant, "variant", None)
+    if looks_reference(state):  # the authors' AquaStereo release: rename, drop what their forward never uses
+        if variant != "aquastereo-reference":
+            raise InputError(f"{path} is the AquaStereo authors' release (their encoder), but the model config is "
+                             f"the {variant} variant: use preset aquastereo-reference (ViT-S) or "
+                             "aquastereo-reference-vitb")
+        state = convert_reference(state, path)[0]
+    elif variant == "aquastereo-reference" and looks_paper_preset(state):
+        raise InputError(describe_mismatch(state, path, "aquastereo-reference"))
+    elif looks_official(state):  # a released IGEV++ file (sceneflow.pth, ...): rename its keys
         state = convert_official(state, path)
     load_strict(getattr(model, "module", model), state, "matcher", path)
 
@@ -118,9 +129,14 @@ def _official_doc(path: Path) -> dict[str, Any]:
     from .models.official import looks_official
     from .models.weights import read_state_dict
 
+    from .models.reference import looks_reference, vit_of
+
     state = read_state_dict(path, "a matcher checkpoint")
+    if looks_reference(state):  # the authors' AquaStereo release (AquaStereo_vit{s,b}_best.pth)
+        return {"format": FORMAT, "model": {"preset": vit_of(state)[1]},
+                "meta": {"imported_from": str(path), "source_format": "AquaStereo release (qz-wei/AquaStereo)"}}
     if not looks_official(state):
         raise InputError(f"checkpoint {path} has no config: expected {config_path(path)} (the model config YAML "
-                         "written beside it), or an official IGEV++ state dict")
+                         "written beside it), an official IGEV++ state dict or an AquaStereo release")
     return {"format": FORMAT, "model": {"variant": "igev"},
             "meta": {"imported_from": str(path), "source_format": "official IGEV++ (IGEV-plusplus)"}}

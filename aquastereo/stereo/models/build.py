@@ -23,7 +23,9 @@ def resolve(config: ModelConfig | dict | str | None) -> ModelConfig:
     elif isinstance(config, dict):
         config = ModelConfig.from_dict(config)
     config = config.resolved()
-    if config.variant != "igev" and config.dino != "none" and config.dino_registers is None:
+    if config.variant == "aquastereo-reference":
+        config = dataclasses.replace(config, dino_registers=0)  # none built: a reg4 file's are dropped
+    elif config.variant != "igev" and config.dino != "none" and config.dino_registers is None:
         regs = registers_in(read_state_dict(config.dino_weights, "DINOv2 weights")) if config.dino_weights else 0
         config = dataclasses.replace(config, dino_registers=regs)
     return config
@@ -36,6 +38,12 @@ def _encoder(cfg: ModelConfig, pretrained: bool) -> nn.Module:
             raise InputError(f"model config: the {cfg.variant} variant takes no DINOv2 (use resnet+dinov2, "
                              "vgg19+dinov2 or aquastereo)")
         return MobileNetV2Features(cfg.backbone, w(cfg.backbone_weights))
+    if cfg.variant == "aquastereo-reference":
+        from .reference import ReferencePerceptionEncoder
+
+        return ReferencePerceptionEncoder(cfg.dino, cfg.feature_channels, cfg.x3d_width, cfg.x3d_depth,
+                                          cfg.perception_size, cfg.perception_init_std, w(cfg.x3d_weights),
+                                          w(cfg.dino_weights))
     if cfg.variant == "aquastereo":
         backbone = PerceptionVideoFeatures(cfg.x3d_width, cfg.x3d_depth, cfg.frame_order, cfg.perception_size,
                                            cfg.perception_init_std, w(cfg.x3d_weights))

@@ -13,14 +13,15 @@ from typing import Any
 
 from ...errors import InputError
 
-VARIANTS = ("igev", "resnet+dinov2", "vgg19+dinov2", "aquastereo", "psmnet", "stereobase")
+VARIANTS = ("igev", "resnet+dinov2", "vgg19+dinov2", "aquastereo", "aquastereo-reference", "psmnet", "stereobase")
 DINO_KINDS = ("vits14", "vitb14", "tiny", "none")
 FRAME_ORDERS = ("paper", "reference")
 
 _DEFAULT_BACKBONE = {"igev": "mobilenetv2_100", "resnet+dinov2": "resnet34", "vgg19+dinov2": "vgg19",
-                     "aquastereo": "x3d", "psmnet": "psmnet-spp", "stereobase": "mobilenetv2_100"}
+                     "aquastereo": "x3d", "aquastereo-reference": "x3d", "psmnet": "psmnet-spp",
+                     "stereobase": "mobilenetv2_100"}
 _DEFAULT_DINO = {"igev": "none", "resnet+dinov2": "vits14", "vgg19+dinov2": "vits14", "aquastereo": "vits14",
-                 "psmnet": "none", "stereobase": "none"}
+                 "aquastereo-reference": "vits14", "psmnet": "none", "stereobase": "none"}
 
 
 @dataclass
@@ -38,7 +39,8 @@ class ModelConfig:
     Features: ``variant`` picks the extractor (``igev``: MobileNetV2 with
     IGEV's decoder; ``resnet+dinov2`` / ``vgg19+dinov2``: a timm CNN fused with
     DINOv2; ``aquastereo``: the X3D video backbone over [P1, L, R, P2] fused with
-    DINOv2). ``backbone`` is the timm model name (default per variant),
+    DINOv2; ``aquastereo-reference``: the authors' released encoder, see
+    :mod:`.reference`). ``backbone`` is the timm model name (default per variant),
     ``feature_channels`` what the fused extractors hand the matcher at 1/4,
     1/8, 1/16, 1/32 (IGEV's MobileNetV2 layout by default). ``dino`` is
     ``vits14``, ``vitb14``, ``tiny`` (tests) or ``none``; ``dino_registers`` is
@@ -120,6 +122,14 @@ class ModelConfig:
             raise bad(f"groups must be positive, got {self.groups}")
         if self.dino_registers is not None and self.dino_registers < 0:
             raise bad(f"dino_registers must be >= 0, got {self.dino_registers}")
+        if self.variant == "aquastereo-reference":
+            if self.dino == "none":
+                raise bad("the aquastereo-reference variant is built around DINOv2 (dino: vits14 or vitb14)")
+            if self.dino_registers:
+                raise bad("the aquastereo-reference variant builds DINOv2 without register tokens, as the authors' "
+                          "code does (a reg4 file's are dropped): leave dino_registers out or 0")
+            if self.frame_order != "reference":
+                raise bad("the aquastereo-reference variant stacks [L, P1, P2, R] (frame_order: reference)")
 
     def resolved(self) -> "ModelConfig":
         """A copy with the per-variant defaults (backbone, dino) filled in."""
@@ -158,6 +168,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "vgg19+dinov2": dict(variant="vgg19+dinov2"),
     "aquastereo": dict(variant="aquastereo", dino="vits14"),
     "aquastereo-vitb": dict(variant="aquastereo", dino="vitb14"),
+    # The authors' released model (qz-wei/AquaStereo): IGEV++ with their encoder, which differs from the
+    # paper's description (see aquastereo.stereo.models.reference). For their AquaStereo_vit{s,b}_best.pth.
+    "aquastereo-reference": dict(variant="aquastereo-reference", dino="vits14", frame_order="reference"),
+    "aquastereo-reference-vitb": dict(variant="aquastereo-reference", dino="vitb14", frame_order="reference"),
     # PSMNet (Chang & Chen 2018), a baseline of the paper's Tables 1-2: its own CNN + SPP, 192 px.
     # (planes / intervals are IGEV++'s and unused; set to values max_disp 192 accepts.)
     "psmnet": dict(variant="psmnet", max_disp=192, planes=16, intervals=(1, 2, 3), test_iters=1, train_iters=1),

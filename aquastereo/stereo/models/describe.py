@@ -21,6 +21,12 @@ def _parts(model: nn.Module) -> dict[str, int]:
     return out
 
 
+_NOTES = {"stereobase": " (Guo et al. 2023, OpenStereo: IGEV-Stereo's design)",
+          "aquastereo-reference": " (the authors' released encoder, qz-wei/AquaStereo; differs from the paper's: "
+                                  "see aquastereo.stereo.models.reference)",
+          "aquastereo": " (the paper's perception-enhanced encoder, Eqs. of its method section)"}
+
+
 def summary(model: nn.Module) -> dict[str, Any]:
     cfg = model.config
     if cfg.variant == "psmnet":
@@ -37,7 +43,7 @@ def summary(model: nn.Module) -> dict[str, Any]:
         volume = (f"gwc {cfg.groups} groups, max_disp {cfg.max_disp}; {len(cfg.intervals)} ranges of "
                   f"{cfg.planes} planes at intervals {list(cfg.intervals)}")
     return {
-        "variant": cfg.variant + (" (Guo et al. 2023, OpenStereo: IGEV-Stereo's design)" if cfg.variant == "stereobase" else ""),
+        "variant": cfg.variant + _NOTES.get(cfg.variant, ""),
         "backbone": cfg.backbone + (f" + DINOv2 {cfg.dino}" if cfg.dino != "none" else ""),
         "parameters": f"{count_parameters(model):,} ({count_parameters(model, True):,} trainable)",
         "parameters by part": ", ".join(f"{k} {v:,}" for k, v in _parts(model).items()),

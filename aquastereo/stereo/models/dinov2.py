@@ -45,17 +45,33 @@ def create_vit(kind: str, registers: int = 0) -> nn.Module:
     return timm.create_model(_TIMM_NAMES[kind], pretrained=False, **common)
 
 
-def load_dino_weights(vit: nn.Module, path: str | Path) -> None:
-    """Strictly load Meta's or timm's DINOv2 weights from ``path`` into ``vit``."""
+def load_dino_weights(vit: nn.Module, path: str | Path, drop_registers: bool = False) -> list[str]:
+    """Strictly load Meta's or timm's DINOv2 weights from ``path`` into ``vit``.
+
+    The file's register tokens must match the ViT's (``dino_registers``), or
+    with ``drop_registers`` (the authors' reference encoder, which builds none)
+    are set aside; returns the keys set aside.
+    """
     from timm.models.vision_transformer import checkpoint_filter_fn
 
     what = "DINOv2 ViT weights (Meta's dinov2_vit*14*_pretrain.pth or timm's safetensors)"
     state = read_state_dict(path, what)
+    found, want = registers_in(state), int(getattr(vit, "num_reg_tokens", 0) or 0)
+    dropped = []
+    if drop_registers and found:
+        dropped = [k for k in ("register_tokens", "reg_token") if k in state]
+        state = {k: v for k, v in state.items() if k not in dropped}
+        found = 0
+    if found != want:
+        holds = f"{found} register tokens (a *_reg{found}_pretrain file)" if found else "no register tokens"
+        raise InputError(f"{path} holds DINOv2 with {holds}, but the model config asks for dino_registers {want}: "
+                         f"set dino_registers: {found}, or leave it out to read it from the file")
     try:
         state = checkpoint_filter_fn(state, vit)
     except Exception as exc:  # the filter indexes keys a foreign file may lack
         raise InputError(f"{path} does not look like DINOv2 weights: {type(exc).__name__}: {exc}") from None
     load_strict(vit, state, "DINOv2 ViT", path)
+    return dropped
 
 
 class DinoFeatures(nn.Module):

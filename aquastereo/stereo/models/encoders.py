@@ -70,6 +70,14 @@ class CNNFeatures(nn.Module):
         return [f.chunk(2, 0)[0] for f in feats], [f.chunk(2, 0)[1] for f in feats]
 
 
+def resize_perception(frames: torch.Tensor, batch: int, size: tuple[int, int]) -> torch.Tensor:
+    """Learnable perception frames ``1 x 3 x T x h x w`` at ``size`` (bilinear per frame): ``batch x 3 x T x H x W``."""
+    p = frames[0].transpose(0, 1)  # T x 3 x h x w
+    if tuple(p.shape[-2:]) != tuple(size):
+        p = F.interpolate(p, size=tuple(size), mode="bilinear", align_corners=False)
+    return p.transpose(0, 1).unsqueeze(0).expand(batch, -1, -1, -1, -1)
+
+
 class PerceptionVideoFeatures(nn.Module):
     """The perception-enhanced video encoder: X3D over two learnable frames and the pair.
 
@@ -94,16 +102,9 @@ class PerceptionVideoFeatures(nn.Module):
         self.register_buffer("mean", torch.tensor(KINETICS_MEAN).view(1, 3, 1, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(KINETICS_STD).view(1, 3, 1, 1, 1), persistent=False)
 
-    def perception(self, batch: int, size: tuple[int, int]) -> torch.Tensor:
-        """The two perception frames at ``size``: ``batch x 3 x 2 x H x W``."""
-        p = self.perception_frames[0].transpose(0, 1)  # 2 x 3 x h x w
-        if tuple(p.shape[-2:]) != tuple(size):
-            p = F.interpolate(p, size=size, mode="bilinear", align_corners=False)
-        return p.transpose(0, 1).unsqueeze(0).expand(batch, -1, -1, -1, -1)
-
     def forward(self, left: torch.Tensor, right: torch.Tensor):
         views = (torch.stack([left, right], 2) - self.mean) / self.std  # B x 3 x 2 x H x W
-        p = self.perception(left.shape[0], left.shape[-2:]).to(views.dtype)
+        p = resize_perception(self.perception_frames, left.shape[0], left.shape[-2:]).to(views.dtype)
         if self.frame_order == "paper":
             frames = torch.cat([p[:, :, :1], views, p[:, :, 1:]], 2)
         else:

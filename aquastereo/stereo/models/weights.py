@@ -42,6 +42,12 @@ def read_state_dict(path: str | Path, what: str) -> dict[str, torch.Tensor]:
             state = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch and safetensors raise many types for a damaged or foreign file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "Weights only load failed" in str(exc):
+            raise InputError(
+                f"{path} holds Python objects besides tensors (e.g. a pickled optimizer or scheduler), which are "
+                "not unpickled here; if you trust the file, keep only its weights with: python -c \"import torch; "
+                f"c = torch.load('{path}', weights_only=False); torch.save(c.get('model_state', c), "
+                "'weights.pth')\"") from None
         raise InputError(f"cannot read {what} from {path}: {first[:200]}") from None
     for _ in range(3):
         if isinstance(state, dict):

@@ -40,9 +40,9 @@ class Conv2plus1d(nn.Module):
     ``conv_t`` is the spatial 1x3x3 convolution and ``conv_xy`` the depthwise 5x1x1
     temporal one; ``conv_t`` runs first."""
 
-    def __init__(self, in_ch: int, out_ch: int) -> None:
+    def __init__(self, in_ch: int, out_ch: int, stride: int = 2) -> None:
         super().__init__()
-        self.conv_t = Conv3d(in_ch, out_ch, (1, 3, 3), stride=(1, 2, 2), padding=(0, 1, 1), bias=False)
+        self.conv_t = Conv3d(in_ch, out_ch, (1, 3, 3), stride=(1, stride, stride), padding=(0, 1, 1), bias=False)
         self.conv_xy = Conv3d(out_ch, out_ch, (5, 1, 1), padding=(2, 0, 0), groups=out_ch, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -50,9 +50,9 @@ class Conv2plus1d(nn.Module):
 
 
 class Stem(nn.Module):
-    def __init__(self, in_ch: int, out_ch: int) -> None:
+    def __init__(self, in_ch: int, out_ch: int, stride: int = 2) -> None:
         super().__init__()
-        self.conv = Conv2plus1d(in_ch, out_ch)
+        self.conv = Conv2plus1d(in_ch, out_ch, stride)
         self.norm = nn.BatchNorm3d(out_ch)
         self.activation = nn.ReLU()
 
@@ -128,15 +128,20 @@ class ResStage(nn.Module):
 
 
 class X3D(nn.Module):
-    """``blocks[0]`` the stem (1/2), ``blocks[1..4]`` the stages (1/4 .. 1/32); :attr:`channels` per stage."""
+    """``blocks[0]`` the stem (1/2), ``blocks[1..4]`` the stages (1/4 .. 1/32); :attr:`channels` per stage.
 
-    def __init__(self, width_factor: float = 2.0, depth_factor: float = 5.0, bottleneck_factor: float = 2.25) -> None:
+    ``stem_stride=1`` (the AquaStereo authors' setting) keeps the stem at full
+    resolution, so the stages run at 1/2 .. 1/16; the weights are the same shapes.
+    """
+
+    def __init__(self, width_factor: float = 2.0, depth_factor: float = 5.0, bottleneck_factor: float = 2.25,
+                 stem_stride: int = 2) -> None:
         super().__init__()
         stem_dim = round_width(12, width_factor)
         dims = [12]
         for _ in range(3):
             dims.append(round_width(dims[-1], 2.0))
-        blocks: list[nn.Module] = [Stem(3, stem_dim)]
+        blocks: list[nn.Module] = [Stem(3, stem_dim, stem_stride)]
         dim_in, channels = stem_dim, []
         for base, depth in zip(dims, (1, 2, 5, 3)):
             dim_out = round_width(base, width_factor)
@@ -144,6 +149,7 @@ class X3D(nn.Module):
             channels.append(dim_out)
             dim_in = dim_out
         self.blocks = nn.ModuleList(blocks)
+        self.stem_channels = stem_dim
         self.channels = tuple(channels)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
