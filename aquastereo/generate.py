@@ -350,7 +350,8 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         from .render.analytic import render_pair_analytic
 
         r = render_pair_analytic(left_lin, right_lin, src.disparity, src.calibration, optics, cond.lights,
-                                 cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg)
+                                 cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg,
+                                 keep_parts=False)
         timings = {"render_s": time.perf_counter() - t1}
         settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
         settings.update(r.settings)
@@ -415,8 +416,20 @@ def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
 
 
 def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
-    """Render one planned sample: its files' bytes, its meta record and its timings (no store is touched)."""
+    """Render one planned sample: its files' bytes, its meta record and its timings (no store is touched).
+
+    Its steps are reported (:mod:`aquastereo.stage`) as ``"ID: step"``.
+    """
+    from .stage import prefixed, report
+
+    with prefixed(item.id):
+        report(f"rendering ({config.renderer})")
+        return _render_sample(config, item, source)
+
+
+def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample):
     from .geometry import lr_consistency, seen_by_both
+    from .stage import report
     from .io import srgb_to_linear, write_exr, write_mask, write_pfm, write_png
     from .io.images import to_uint8
 
@@ -452,6 +465,7 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
               "disparity.pfm": (write_pfm, disp), "valid.png": (write_mask, valid)}
     if physical_lr is not None:  # the physical pair the hybrid refiner started from
         images.update({"physical_left.png": (write_png, phys.left_s), "physical_right.png": (write_png, phys.right_s)})
+    report("encoding and checksums")
     files = _encode(images)
     meta = {
         "id": item.id,
@@ -775,6 +789,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     from tqdm import tqdm
 
     from .io.contact_sheet import write_contact_sheet
+    from .stage import listening
 
     source = open_config_source(config)
     items = plan(config, source.size)
@@ -811,7 +826,10 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     try:
         executor = make_executor(config, source, todo, ray_address) if todo else None
         if executor is not None:
-            rendered = _drive(store, items, executor, bar, progress)
+            # Steps within a sample show beside the bar (samples rendered in this process only).
+            with listening(lambda step: bar.set_postfix_str(step, refresh=True)):
+                rendered = _drive(store, items, executor, bar, progress)
+            bar.set_postfix_str("")
     except BaseException:
         if executor is not None:
             executor.close(cancel=True)

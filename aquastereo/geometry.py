@@ -104,8 +104,10 @@ def ray_directions(height: int, width: int, calib: Calibration) -> np.ndarray:
     """Unit view direction of each pixel centre in the camera frame (x right, y down, z forward). H x W x 3."""
     u = (np.arange(width, dtype=np.float64) - calib.cx) / calib.fx
     v = (np.arange(height, dtype=np.float64) - calib.cy) / calib.fy
-    d = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.ones((1, 1))), axis=-1)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+    d = np.empty((height, width, 3))
+    d[..., 0], d[..., 1], d[..., 2] = u[None, :], v[:, None], 1.0
+    d /= np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)[..., None]
+    return d
 
 
 def depth_to_range(depth: np.ndarray, calib: Calibration) -> np.ndarray:
@@ -246,6 +248,22 @@ def right_view_disparity(
         a right pixel at ``u`` sees left column ``u + d_right``.
     """
     d = np.asarray(disparity, dtype=np.float64)
+    h, w = d.shape
+    d_right = np.empty((h, w), np.float32)
+    x_left = np.empty((h, w), np.float32)
+    rows = max(1, BAND_PIXELS // max(w, 1))  # rows are independent: bands keep the temporaries small
+    for y in range(0, h, rows):
+        band = slice(y, y + rows)
+        d_right[band], x_left[band] = _right_view_band(d[band], max_ratio, max_span, doffs)
+    return d_right, x_left
+
+
+#: Row-independent image work (:func:`right_view_disparity`) is done in bands of about this many pixels.
+BAND_PIXELS = 1 << 18
+
+
+def _right_view_band(d: np.ndarray, max_ratio: float, max_span: float, doffs: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`right_view_disparity` of a band of rows (float64 disparity in)."""
     h, w = d.shape
     d0, d1 = d[:, :-1], d[:, 1:]
     x0 = np.arange(w - 1, dtype=np.float64)[None, :]

@@ -56,14 +56,20 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     return np.round(np.clip(np.nan_to_num(image, nan=0.0), 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
+#: zlib level of the PNGs written. Lossless at any level; 1 encodes a 384 x 736 view about 4x faster
+#: than PIL's default 6, for files about 20 % larger (datasets written before used 6: same pixels).
+PNG_COMPRESS_LEVEL = 1
+
+
 def write_png(path: str | Path, srgb: np.ndarray) -> None:
     """Write display sRGB in [0, 1] (H x W x 3 or H x W) as an 8-bit PNG."""
-    Image.fromarray(to_uint8(srgb)).save(path, format="PNG", optimize=False)
+    Image.fromarray(to_uint8(srgb)).save(path, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
 
 
 def write_mask(path: str | Path, mask: np.ndarray) -> None:
     """Write a bool mask as an 8-bit PNG (255 = True)."""
-    Image.fromarray(np.where(np.asarray(mask, dtype=bool), 255, 0).astype(np.uint8), mode="L").save(path, format="PNG")
+    Image.fromarray(np.where(np.asarray(mask, dtype=bool), 255, 0).astype(np.uint8), mode="L").save(
+        path, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
 
 
 def read_mask(path: str | Path) -> np.ndarray:

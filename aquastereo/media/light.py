@@ -524,15 +524,12 @@ class VeilTable:
     ranges: np.ndarray
     values: np.ndarray
 
-    def __call__(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
-        """Bilinear in direction, linear in range (in 1/r past the last finite one). (..., 3) -> (..., 3)."""
-        tx = np.abs(dirs[..., 0]) / dirs[..., 2]
-        ty = dirs[..., 1] / dirs[..., 2]
-        fx, fy = _fraction(self.tan_x, tx), _fraction(self.tan_y, ty)
-        x0 = np.minimum(np.floor(fx).astype(np.int64), max(len(self.tan_x) - 2, 0))
-        y0 = np.minimum(np.floor(fy).astype(np.int64), max(len(self.tan_y) - 2, 0))
-        x1, y1 = np.minimum(x0 + 1, len(self.tan_x) - 1), np.minimum(y0 + 1, len(self.tan_y) - 1)
-        wx, wy = (fx - x0)[..., None], (fy - y0)[..., None]
+    def __call__(self, dirs: np.ndarray, ranges: np.ndarray, corners: tuple | None = None) -> np.ndarray:
+        """Bilinear in direction, linear in range (in 1/r past the last finite one). (..., 3) -> (..., 3).
+
+        ``corners``: :meth:`corners` of the same ``dirs``, to look several ranges up along one set of rays.
+        """
+        bases, weights = corners if corners is not None else self.corners(dirs)
         # Range: V(0) = 0, linear in r up to the last finite range, then linear in 1/r out to open water.
         r = np.asarray(ranges, dtype=np.float64)
         r = np.where(np.isfinite(r) & (r >= 0), r, np.inf)
@@ -547,13 +544,26 @@ class VeilTable:
         # Table columns: 0 .. n-1 the finite ranges, n open water; "column -1" is V(0) = 0.
         col_lo = np.where(inside, hi - 2, n - 1)
         col_hi = np.where(inside, hi - 1, n)
+        flat = self.values.reshape(-1, self.values.shape[-1])
+        lo_col, zero = np.maximum(col_lo, 0), (col_lo < 0)[..., None]
+        lo = sum(wt * np.take(flat, base + lo_col, axis=0) for base, wt in zip(bases, weights))
+        up = sum(wt * np.take(flat, base + col_hi, axis=0) for base, wt in zip(bases, weights))
+        lo = np.where(zero, 0.0, lo)
+        return lo + frac * (up - lo)
 
-        def at(yi, xi):
-            lo = np.where((col_lo >= 0)[..., None], self.values[yi, xi, np.maximum(col_lo, 0)], 0.0)
-            return lo + frac * (self.values[yi, xi, col_hi] - lo)
-
-        return ((1 - wy) * ((1 - wx) * at(y0, x0) + wx * at(y0, x1))
-                + wy * ((1 - wx) * at(y1, x0) + wx * at(y1, x1)))
+    def corners(self, dirs: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The four table directions around each ray: flat row offsets into ``values`` and bilinear weights."""
+        tx = np.abs(dirs[..., 0]) / dirs[..., 2]
+        ty = dirs[..., 1] / dirs[..., 2]
+        fx, fy = _fraction(self.tan_x, tx), _fraction(self.tan_y, ty)
+        nx, cols = len(self.tan_x), self.values.shape[2]
+        x0 = np.minimum(np.floor(fx).astype(np.int64), max(nx - 2, 0))
+        y0 = np.minimum(np.floor(fy).astype(np.int64), max(len(self.tan_y) - 2, 0))
+        x1, y1 = np.minimum(x0 + 1, nx - 1), np.minimum(y0 + 1, len(self.tan_y) - 1)
+        wx, wy = (fx - x0)[..., None], (fy - y0)[..., None]
+        bases = [(yi * nx + xi) * cols for yi, xi in ((y0, x0), (y0, x1), (y1, x0), (y1, x1))]
+        weights = [(1 - wy) * (1 - wx), (1 - wy) * wx, wy * (1 - wx), wy * wx]
+        return bases, weights
 
 
 def _fraction(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -561,6 +571,10 @@ def _fraction(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
     if len(grid) == 1:
         return np.zeros_like(x)
     return np.interp(x, grid, np.arange(len(grid), dtype=np.float64))
+
+
+#: :meth:`InWaterLight.veil` works on images in row bands of about this many pixels.
+VEIL_BAND_PIXELS = 1 << 17
 
 
 @dataclass(frozen=True, eq=False)
@@ -660,8 +674,8 @@ class InWaterLight:
         path = _path_integral(c * (1.0 + vy[..., None] / mu_s), np.minimum(r, t_surf)[..., None])
         return np.where(shadowed, 0.0, j_ss * path)
 
-    def veil_parts(self, dirs: np.ndarray, ranges: np.ndarray,
-                   blocker_ranges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def veil_parts(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None,
+                   table: VeilTable | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Single- and multiple-scattering path radiance along view rays, each (..., 3).
 
         Args:
@@ -676,10 +690,12 @@ class InWaterLight:
         the shading of the source depending only on the distance to it, the
         veil of a ray ending at ``r`` before a scene at ``R >= r`` is
         ``V(R) - exp(-c r) V(R - r)``.
+
+        ``table``: the multiple-scattering table to read (default: :meth:`table_for` these ``dirs``).
         """
         dirs = np.asarray(dirs, dtype=np.float64)
         ss = self.single_scattering(dirs, ranges)
-        table = self.table_for(dirs)
+        table = table if table is not None else self.table_for(dirs)
         if blocker_ranges is None:
             return ss, table(dirs, ranges)
         r = np.asarray(ranges, dtype=np.float64)
@@ -687,14 +703,33 @@ class InWaterLight:
         closed = np.isfinite(r)
         rest = np.where(closed, big - np.where(closed, r, 0.0), np.inf)
         rest = np.where(np.isfinite(rest), rest, np.inf)
-        ms = table(dirs, big) - np.where(closed[..., None], np.exp(-self.c * np.where(closed, r, 0.0)[..., None])
-                                         * table(dirs, np.where(closed, rest, 0.0)), 0.0)
+        corners = table.corners(dirs)
+        ms = table(dirs, big, corners) - np.where(
+            closed[..., None], np.exp(-self.c * np.where(closed, r, 0.0)[..., None])
+            * table(dirs, np.where(closed, rest, 0.0), corners), 0.0)
         return ss, np.maximum(ms, 0.0)
 
     def veil(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None) -> np.ndarray:
-        """Path radiance (the veil) along view rays, (..., 3), image units (see :meth:`veil_parts`)."""
-        ss, ms = self.veil_parts(dirs, ranges, blocker_ranges)
-        return ss + ms
+        """Path radiance (the veil) along view rays, (..., 3), image units (see :meth:`veil_parts`).
+
+        An image (H x W x 3 ``dirs``) is evaluated in row bands of about
+        :data:`VEIL_BAND_PIXELS` pixels, all reading the whole view's table,
+        so that the temporaries scale with the band, not the image.
+        """
+        dirs = np.asarray(dirs, dtype=np.float64)
+        if dirs.ndim != 3 or dirs.shape[0] * dirs.shape[1] <= VEIL_BAND_PIXELS:
+            ss, ms = self.veil_parts(dirs, ranges, blocker_ranges)
+            return ss + ms
+        table = self.table_for(dirs)
+        ranges = np.asarray(ranges, dtype=np.float64)
+        blocker = None if blocker_ranges is None else np.asarray(blocker_ranges, dtype=np.float64)
+        out = np.empty(dirs.shape)
+        rows = max(1, VEIL_BAND_PIXELS // dirs.shape[1])
+        for y in range(0, dirs.shape[0], rows):
+            band = slice(y, y + rows)
+            ss, ms = self.veil_parts(dirs[band], ranges[band], None if blocker is None else blocker[band], table)
+            out[band] = ss + ms
+        return out
 
     def b_inf(self, dirs: np.ndarray) -> np.ndarray:
         """The veil at infinite range per view direction (open water), (..., 3)."""

@@ -33,6 +33,7 @@ colour at the farther neighbouring range, and are flagged in ``right_valid``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,6 +44,7 @@ from ..media.light import (
 )
 from ..media.optics import WaterOptics
 from ..sample import Calibration
+from ..stage import report
 
 
 def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, origin: np.ndarray, baseline: float,
@@ -78,11 +80,16 @@ def scattered_light(signal: np.ndarray, range_m: np.ndarray, calib: Calibration,
     lifted mesh does). Computed at reduced resolution (the spread is wide);
     the unscattered part is not included.
 
+    The convolutions are done at once in the frequency domain (a sum of
+    convolutions is one inverse transform of the summed products); the
+    kernels' transforms depend only on the light, the focal lengths and the
+    reduced size, and are kept for the next call (:func:`_spread_spectra`).
+
     Args:
         signal: H x W x 3 surface radiance (before the camera-side water).
         range_m: H x W range (m; non-finite: no surface).
     """
-    from scipy.signal import fftconvolve
+    from scipy import fft
 
     h, w = range_m.shape
     finite = np.isfinite(range_m) & (range_m > 0)
@@ -91,38 +98,64 @@ def scattered_light(signal: np.ndarray, range_m: np.ndarray, calib: Calibration,
     f = max(1, int(np.ceil(max(h, w) / SPREAD_MAX_SIDE)))
     hs, ws = -(-h // f), -(-w // f)
     levels = SPREAD_RANGES_M
+    n_levels = len(levels)
     # Each pixel's weight on the two tabulated ranges around its own (log range).
-    r = np.clip(np.where(finite, range_m, levels[1]), levels[1], levels[-1])
-    idx = np.clip(np.searchsorted(levels, r, side="right") - 1, 1, len(levels) - 2)
+    r = np.clip(range_m[finite], levels[1], levels[-1])
+    idx = np.clip(np.searchsorted(levels, r, side="right") - 1, 1, n_levels - 2)
     t = (np.log(r) - np.log(levels[idx])) / (np.log(levels[idx + 1]) - np.log(levels[idx]))
-    sig = np.where(finite[..., None], signal, 0.0)
+    # Block means at the reduced size, per range layer, in one pass: each pixel adds its radiance,
+    # weighted, to its block's two layers (blocks past the picture's edge count as dark).
+    cell = ((np.arange(h)[:, None] // f) * ws + np.arange(w)[None, :] // f)[finite] * n_levels + idx
+    used = np.bincount(idx, minlength=n_levels) > 0
+    active = np.flatnonzero(used | np.roll(used, 1))  # the layers below and above each pixel's range
+    layers = np.zeros((3, hs * ws * n_levels))
+    for k in range(3):
+        s = signal[..., k][finite]
+        layers[k] = (np.bincount(cell, weights=s * (1.0 - t), minlength=hs * ws * n_levels)
+                     + np.bincount(cell + 1, weights=s * t, minlength=hs * ws * n_levels))
+    layers = layers.reshape(3, hs, ws, n_levels)[..., active].transpose(3, 0, 1, 2) / (f * f)  # (A, 3, hs, ws)
+    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f)
+    total = np.zeros((3, shape[0], shape[1] // 2 + 1), dtype=np.complex128)
+    for a, j in enumerate(active):
+        total += fft.rfft2(layers[a], s=shape, workers=-1) * spectra(int(j))
+    low = fft.irfft2(total, s=shape, workers=-1)[:, hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1]  # "same" part
+    low = np.clip(low, 0.0, None).transpose(1, 2, 0)
+    out = low[(np.arange(h) // f)[:, None], (np.arange(w) // f)[None, :]]  # each pixel takes its block's value
+    out[~finite] = 0.0
+    return out
 
-    def shrink(img: np.ndarray) -> np.ndarray:
-        pad = np.zeros((hs * f, ws * f) + img.shape[2:])
-        pad[:h, :w] = img
-        return pad.reshape(hs, f, ws, f, *img.shape[2:]).mean(axis=(1, 3))
 
-    dy = np.arange(-(hs - 1), hs)[:, None] * (f / calib.fy)
-    dx = np.arange(-(ws - 1), ws)[None, :] * (f / calib.fx)
+@lru_cache(maxsize=4)
+def _spread_spectra(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int):
+    """The transform size and, per range layer (computed when first asked), the 3 kernels' transforms.
+
+    A kernel is the layer's spread in angle laid on the reduced pixel grid:
+    each angle bin's share divided evenly among the pixels whose centre
+    falls in it; bins narrower than a pixel fall on the centre pixel, those
+    past the picture's edge are lost.
+    """
+    from scipy import fft
+
+    dy = np.arange(-(hs - 1), hs)[:, None] * (f / fy)
+    dx = np.arange(-(ws - 1), ws)[None, :] * (f / fx)
     angle = np.degrees(np.arctan(np.hypot(dx, dy)))
     n_bins = len(SPREAD_EDGES_DEG) - 1
     bins = np.clip(np.searchsorted(SPREAD_EDGES_DEG, angle, side="right") - 1, 0, n_bins - 1)
     counts = np.bincount(bins.ravel(), minlength=n_bins)
-    # Bins narrower than a pixel fall on the centre pixel; those past the picture's edge are lost.
     sub_pixel = (counts == 0) & (SPREAD_EDGES_DEG[1:] <= angle.max())
-    centre = (hs - 1, ws - 1)
-    out = np.zeros((hs, ws, 3))
-    for j in np.unique(np.concatenate([idx[finite], idx[finite] + 1])):
-        weight = np.where(finite & (idx == j), 1.0 - t, 0.0) + np.where(finite & (idx + 1 == j), t, 0.0)
-        layer = shrink(sig * weight[..., None])
-        for k in range(3):
-            per_bin = light.spread[j, :, k]
-            kernel = np.where(counts[bins] > 0, per_bin[bins] / np.maximum(counts[bins], 1), 0.0)
-            kernel[centre] += per_bin[sub_pixel].sum()
-            if kernel.any() and layer[..., k].any():
-                out[..., k] += fftconvolve(layer[..., k], kernel, mode="same")
-    full = np.repeat(np.repeat(out, f, axis=0), f, axis=1)[:h, :w]
-    return np.where(finite[..., None], np.clip(full, 0.0, None), 0.0)
+    share = np.where(counts[bins] > 0, 1.0 / np.maximum(counts[bins], 1), 0.0)
+    shape = (fft.next_fast_len(3 * hs - 2, real=True), fft.next_fast_len(3 * ws - 2, real=True))
+    cache: dict[int, np.ndarray] = {}
+
+    def spectra(j: int) -> np.ndarray:
+        if j not in cache:
+            per_bin = light.spread[j]  # (n_bins, 3)
+            kernels = per_bin[bins].transpose(2, 0, 1) * share
+            kernels[:, hs - 1, ws - 1] += per_bin[sub_pixel].sum(axis=0)
+            cache[j] = fft.rfft2(kernels, s=shape, workers=-1)
+        return cache[j]
+
+    return shape, spectra
 
 
 @dataclass
@@ -147,7 +180,7 @@ def render_pair_analytic(
     left_linear: np.ndarray, right_linear: np.ndarray, disparity: np.ndarray, calib: Calibration,
     optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0, *,
     depth_m: float = 5.0, sun_zenith_deg: float = 30.0, direct: str = "forward",
-    light: InWaterLight | None = None,
+    light: InWaterLight | None = None, keep_parts: bool = True,
 ) -> AnalyticRender:
     """Render a pair through the water with the revised model and the shared light model.
 
@@ -158,6 +191,7 @@ def render_pair_analytic(
         optics: the band optics; ``depth_m`` and ``sun_zenith_deg`` place the camera and the sun.
         direct: "forward" (the light model's forward-scattering transmission) or "beam" (exp(-c r)).
         light: the light model (:func:`aquastereo.media.light.light_for`), made when omitted.
+        keep_parts: keep each view's direct signal and veil (``direct``, ``veil``; None without).
     """
     if direct not in DIRECT_MODELS:
         raise InputError(f"direct must be one of {', '.join(DIRECT_MODELS)}, got {direct!r}")
@@ -176,34 +210,43 @@ def render_pair_analytic(
     xs = np.where(right_valid, x_src, 0.0)
     x0 = np.clip(np.floor(xs).astype(int), 0, w - 1)
     x1 = np.clip(x0 + 1, 0, w - 1)
-    t = (xs - x0)[..., None]
+    t = (xs - x0).astype(np.float32)[..., None]
     rows = np.arange(h)[:, None]
-    tex_right = (1 - t) * left_linear[rows, x0] + t * left_linear[rows, x1]
+    tex_right = (1 - t) * left_linear[rows, x0] + t * left_linear[rows, x1]  # float32, as the left texture
     tex_right = np.where(right_valid[..., None], tex_right, right_linear)
 
     if light is None and ("sun" in lights or direct == "forward"):
+        report("light model")
         light = light_for(optics, depth_m, sun_zenith_deg)
     outs, directs, veils = [], [], []
     views = ((left_linear, r_left, calib, np.zeros(3)), (tex_right, r_right, right_calib, np.array([calib.baseline, 0, 0])))
-    for albedo, range_m, cal, origin in views:
+    for name, (albedo, range_m, cal, origin) in zip(("left", "right"), views):
+        report(f"{name} view: direct light")
         dirs = ray_directions(h, w, cal)
-        albedo = np.asarray(albedo, dtype=np.float64)
-        sig = np.zeros((h, w, 3))
-        if "sun" in lights:
-            sig += albedo * np.asarray(optics.sun_at_depth)[None, None, :]
+        # In place where it can be: at 4000 x 3000 each H x W x 3 float64 temporary is 288 MB.
+        sun = np.asarray(optics.sun_at_depth, dtype=np.float64)[None, None, :]
+        sig = albedo * sun if "sun" in lights else np.zeros((h, w, 3))
         if "spot" in lights:
-            sig += spot_radiance(albedo, range_m, dirs, origin, calib.baseline, optics, spot_power)
-        direct_img = sig * np.exp(-np.asarray(optics.c)[None, None, :] * range_m[..., None])
+            sig += spot_radiance(np.asarray(albedo, dtype=np.float64), range_m, dirs, origin, calib.baseline,
+                                 optics, spot_power)
+        direct_img = np.exp(-np.asarray(optics.c)[None, None, :] * range_m[..., None])
+        direct_img *= sig
         if direct == "forward":
-            direct_img = direct_img + scattered_light(sig, range_m, cal, light)
+            direct_img += scattered_light(sig, range_m, cal, light)
+        del sig
+        report(f"{name} view: veil")
         veil_img = light.veil(dirs, range_m, blocker_range(range_m)) if "sun" in lights else np.zeros((h, w, 3))
         if "spot" in lights:
-            veil_img = veil_img + spot_veil(dirs, range_m, origin, calib.baseline, spot_power, np.asarray(optics.c),
-                                            np.asarray(optics.b), optics.g)
-        directs.append(direct_img)
-        veils.append(veil_img)
-        outs.append((direct_img + veil_img).astype(np.float32))
+            veil_img += spot_veil(dirs, range_m, origin, calib.baseline, spot_power, np.asarray(optics.c),
+                                  np.asarray(optics.b), optics.g)
+        if keep_parts:
+            directs.append(direct_img.astype(np.float32))
+            veils.append(veil_img.astype(np.float32))
+        direct_img += veil_img
+        outs.append(direct_img.astype(np.float32))
+        del direct_img, veil_img, dirs
     settings = {"direct": direct, "light": light.to_record() if light is not None else None,
                 "spot_backscatter": "single scattering (quadrature)" if "spot" in lights else None}
     return AnalyticRender(outs[0], outs[1], r_left, r_right, right_valid,
-                          np.stack(directs).astype(np.float32), np.stack(veils).astype(np.float32), settings)
+                          np.stack(directs) if keep_parts else None, np.stack(veils) if keep_parts else None,
+                          settings)

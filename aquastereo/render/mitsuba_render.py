@@ -111,6 +111,7 @@ from ..geometry import disparity_to_points, ray_directions, ray_norm
 from ..media.light import SPOT_BEAM_DEG, SPOT_CUTOFF_DEG, InWaterLight, blocker_range, light_for, spot_positions
 from ..media.optics import WaterOptics
 from ..sample import Calibration
+from ..stage import report
 from .denoise import denoise_pass
 from .mesh import disparity_to_mesh
 from .surface_light import render_surface_light, vectorised_variant
@@ -641,6 +642,7 @@ def render_pair(
     timings["mesh"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if "sun" in lights and light is None:
+        report("light model")
         light = light_for(optics, depth_m, sun_zenith_deg)
     timings["light"] = time.perf_counter() - t0
 
@@ -656,6 +658,7 @@ def render_pair(
         timings["scene_build"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         surface_seed = scenes["surface"]["sensor"]["sampler"]["seed"] if "surface" in scenes else 0
+        report(f"{view} view: Mitsuba {', '.join(n for n in scenes if n != 'aov')} ({spp} spp)")
         passes = {name: render_surface_pass(scene, calib, view, h, w, optics, spp, surface_seed, max_depth, timings)
                   if name == "surface" else _render(scene, spp, timings)[..., :3]
                   for name, scene in scenes.items() if name != "aov"}
@@ -674,6 +677,7 @@ def render_pair(
     right_valid = (views["right"]["coverage"] >= 0.5) & np.isfinite(mismatch) & (mismatch <= VALID_TOLERANCE_PX)
 
     t0 = time.perf_counter()
+    report("denoise and veil" if denoise else "veil")
     textures = {"left": left_linear, "right": _sample_texture(left_linear, views["right"]["uv"])}
     images = {}
     for view in ("left", "right"):
