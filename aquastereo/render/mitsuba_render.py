@@ -401,25 +401,9 @@ def build_view_scenes(
             scene["water_surface"] = surface_dict(sea_y)
         return scene
 
-    black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
     scenes: dict[str, dict[str, Any]] = {}
     if "sun" in lights:
-        # The surface's own (emitted) light through the water; the veil is apart (table or pass).
-        scene = base(0)
-        emission = texture * np.asarray(optics.sun_at_depth, dtype=np.float32)[None, None, :]
-        scene["surface_mesh"] = mitsuba_mesh(mesh, "surface_mesh", black,
-                                             {"type": "area", "radiance": _bitmap_texture(emission)})
-        scenes["surface"] = scene
-        if veil == "volumetric":
-            light = light if light is not None else light_for(optics, depth_m, sun_zenith_deg)
-            scene = base(3)
-            scene["surface_mesh"] = mitsuba_mesh(mesh, "surface_mesh", black)
-            scene["sun"] = {
-                "type": "directional",
-                "direction": [float(v) for v in light.sun_direction],
-                "irradiance": {"type": "rgb", "value": [float(v) for v in light.beam_irradiance]},
-            }
-            scenes["veil"] = scene
+        scenes.update(_sun_scenes(base, mesh, texture, optics, veil, light, depth_m, sun_zenith_deg))
     if "spot" in lights:
         scene = base(1)
         reflectance = np.clip(texture, 0.0, MAX_REFLECTANCE)
@@ -434,6 +418,30 @@ def build_view_scenes(
         "sensor": sensor_dict(calib, height, width, view, aov_spp, seed * 16 + view_index * 4 + 2, medium_id=None),
         "surface_mesh": mitsuba_mesh(mesh, "surface_mesh", {"type": "diffuse"}),
     }
+    return scenes
+
+
+_BLACK = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+
+
+def _sun_scenes(base, mesh, texture: np.ndarray, optics: WaterOptics, veil: str, light: InWaterLight | None,
+                depth_m: float, sun_zenith_deg: float) -> dict[str, dict[str, Any]]:
+    """The sun's passes of one view: the surfaces' own light ("surface"), and a path-traced veil ("veil")."""
+    scene = base(0)  # the surface's own (emitted) light through the water; the veil is apart (table or pass)
+    emission = texture * np.asarray(optics.sun_at_depth, dtype=np.float32)[None, None, :]
+    scene["surface_mesh"] = mitsuba_mesh(mesh, "surface_mesh", _BLACK,
+                                         {"type": "area", "radiance": _bitmap_texture(emission)})
+    scenes = {"surface": scene}
+    if veil == "volumetric":
+        light = light if light is not None else light_for(optics, depth_m, sun_zenith_deg)
+        scene = base(3)
+        scene["surface_mesh"] = mitsuba_mesh(mesh, "surface_mesh", _BLACK)
+        scene["sun"] = {
+            "type": "directional",
+            "direction": [float(v) for v in light.sun_direction],
+            "irradiance": {"type": "rgb", "value": [float(v) for v in light.beam_irradiance]},
+        }
+        scenes["veil"] = scene
     return scenes
 
 
@@ -613,20 +621,8 @@ def render_pair(
         :class:`PairRender`.
     """
     t_start = time.perf_counter()
-    disparity = np.asarray(disparity, dtype=np.float32)
-    if disparity.ndim != 2:
-        raise InputError(f"disparity must be H x W, got shape {disparity.shape}")
+    disparity, left_linear = _checked_pair(left_linear, disparity, calib, lights, veil, spp)
     h, w = disparity.shape
-    left_linear = np.asarray(left_linear, dtype=np.float32)
-    if left_linear.shape != (h, w, 3):
-        raise InputError(f"left image has shape {left_linear.shape}, expected {(h, w, 3)} (the disparity's size)")
-    if lights not in LIGHTS:
-        raise InputError(f"lights must be one of {', '.join(LIGHTS)}, got {lights!r}")
-    if veil not in VEILS:
-        raise InputError(f"veil must be one of {', '.join(VEILS)}, got {veil!r}")
-    if spp < 1:
-        raise InputError(f"spp must be >= 1, got {spp}")
-    _check_square_pixels(calib)
     info = select_variant()
     timings: dict[str, float] = {}
 
@@ -646,55 +642,19 @@ def render_pair(
         light = light_for(optics, depth_m, sun_zenith_deg)
     timings["light"] = time.perf_counter() - t0
 
-    views: dict[str, dict[str, Any]] = {}
-    timings["scene_build"] = 0.0
-    timings["aov"] = 0.0
-    for view in ("left", "right"):
-        t0 = time.perf_counter()
-        scenes = build_view_scenes(
-            mesh, left_linear, calib, h, w, optics, view, lights, sun_zenith_deg, spot_power,
-            spp, seed, max_depth, aov_spp, depth_m=depth_m, veil=veil, light=light,
-        )
-        timings["scene_build"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        surface_seed = scenes["surface"]["sensor"]["sampler"]["seed"] if "surface" in scenes else 0
-        report(f"{view} view: Mitsuba {', '.join(n for n in scenes if n != 'aov')} ({spp} spp)")
-        passes = {name: render_surface_pass(scene, calib, view, h, w, optics, spp, surface_seed, max_depth, timings)
-                  if name == "surface" else _render(scene, spp, timings)[..., :3]
-                  for name, scene in scenes.items() if name != "aov"}
-        timings[f"render_{view}"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        range_m, coverage, uv = _decode_aov(_render(scenes["aov"], aov_spp, timings), view_calibration(calib, view))
-        timings["aov"] += time.perf_counter() - t0
-        views[view] = {"passes": passes, "range": range_m, "coverage": coverage, "uv": uv}
-
-    norm = ray_norm(h, w, view_calibration(calib, "right"))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        right_z = views["right"]["range"] / norm
-        right_disp = np.where(np.isfinite(right_z) & (right_z > 0), fb / right_z - calib.doffs, np.nan)
-    right_disp = right_disp.astype(np.float32)
-    mismatch = right_view_consistency(rendered_disp, right_disp)
-    right_valid = (views["right"]["coverage"] >= 0.5) & np.isfinite(mismatch) & (mismatch <= VALID_TOLERANCE_PX)
+    scene_args = dict(lights=lights, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power, spp=spp, seed=seed,
+                      max_depth=max_depth, aov_spp=aov_spp, depth_m=depth_m, veil=veil, light=light)
+    views = {view: _render_view(mesh, left_linear, calib, optics, view, scene_args, timings)
+             for view in ("left", "right")}
+    right_disp, right_valid = _right_view_check(views["right"], calib, rendered_disp)
 
     t0 = time.perf_counter()
     report("denoise and veil" if denoise else "veil")
     textures = {"left": left_linear, "right": _sample_texture(left_linear, views["right"]["uv"])}
     images = {}
-    for view in ("left", "right"):
-        total = np.zeros((h, w, 3), dtype=np.float32)
-        for name, img in list(views[view]["passes"].items()):
-            if denoise:
-                guide = None if name == "veil" else textures[view]  # the veil has no texture
-                img, denoiser = denoise_pass(img, views[view]["range"], guide, denoiser)
-                if keep_passes:
-                    views[view]["passes"][name + "_denoised"] = img
-            total += img
-        if "sun" in lights and veil == "table":
-            veil_img = table_veil(light, calib, view, views[view]["range"], views[view]["coverage"])
-            views[view]["passes"]["veil"] = veil_img
-            total += veil_img
-        images[view] = total
-    left_img, right_img = images["left"], images["right"]
+    for view in views:  # the first view resolves an "auto" denoiser for the second and the record
+        images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
+                                                denoise, denoiser, keep_passes)
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -724,8 +684,8 @@ def render_pair(
     if keep_passes:
         settings["passes"] = {view: views[view]["passes"] for view in views}
     return PairRender(
-        left_linear=left_img.astype(np.float32),
-        right_linear=right_img.astype(np.float32),
+        left_linear=images["left"],
+        right_linear=images["right"],
         left_range=views["left"]["range"],
         right_range=views["right"]["range"],
         right_valid=right_valid,
@@ -737,3 +697,79 @@ def render_pair(
         variant=info.variant,
         settings=settings,
     )
+
+
+def _checked_pair(left_linear, disparity, calib: Calibration, lights: str, veil: str, spp: int):
+    """``render_pair``'s inputs as float32 arrays, or one clear error."""
+    disparity = np.asarray(disparity, dtype=np.float32)
+    if disparity.ndim != 2:
+        raise InputError(f"disparity must be H x W, got shape {disparity.shape}")
+    h, w = disparity.shape
+    left_linear = np.asarray(left_linear, dtype=np.float32)
+    if left_linear.shape != (h, w, 3):
+        raise InputError(f"left image has shape {left_linear.shape}, expected {(h, w, 3)} (the disparity's size)")
+    if lights not in LIGHTS:
+        raise InputError(f"lights must be one of {', '.join(LIGHTS)}, got {lights!r}")
+    if veil not in VEILS:
+        raise InputError(f"veil must be one of {', '.join(VEILS)}, got {veil!r}")
+    if spp < 1:
+        raise InputError(f"spp must be >= 1, got {spp}")
+    _check_square_pixels(calib)
+    return disparity, left_linear
+
+
+def _render_view(mesh, left_linear: np.ndarray, calib: Calibration, optics: WaterOptics, view: str,
+                 scene_args: dict[str, Any], timings: dict[str, float]) -> dict[str, Any]:
+    """One view's radiance passes (raw) and its decoded range / coverage / texture-coordinate pass."""
+    h, w = left_linear.shape[:2]
+    spp, aov_spp, max_depth = scene_args["spp"], scene_args["aov_spp"], scene_args["max_depth"]
+    t0 = time.perf_counter()
+    scenes = build_view_scenes(mesh, left_linear, calib, h, w, optics, view, **scene_args)
+    timings["scene_build"] = timings.get("scene_build", 0.0) + time.perf_counter() - t0
+    t0 = time.perf_counter()
+    surface_seed = scenes["surface"]["sensor"]["sampler"]["seed"] if "surface" in scenes else 0
+    report(f"{view} view: Mitsuba {', '.join(n for n in scenes if n != 'aov')} ({spp} spp)")
+    passes = {name: render_surface_pass(scene, calib, view, h, w, optics, spp, surface_seed, max_depth, timings)
+              if name == "surface" else _render(scene, spp, timings)[..., :3]
+              for name, scene in scenes.items() if name != "aov"}
+    timings[f"render_{view}"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    range_m, coverage, uv = _decode_aov(_render(scenes["aov"], aov_spp, timings), view_calibration(calib, view))
+    timings["aov"] = timings.get("aov", 0.0) + time.perf_counter() - t0
+    return {"passes": passes, "range": range_m, "coverage": coverage, "uv": uv}
+
+
+def _right_view_check(right: dict[str, Any], calib: Calibration, rendered_disp: np.ndarray):
+    """The right view's rendered disparity, and where it is covered and agrees with the left's (``right_valid``)."""
+    h, w = rendered_disp.shape
+    norm = ray_norm(h, w, view_calibration(calib, "right"))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        right_z = right["range"] / norm
+        right_disp = np.where(np.isfinite(right_z) & (right_z > 0),
+                              calib.fx * calib.baseline / right_z - calib.doffs, np.nan)
+    right_disp = right_disp.astype(np.float32)
+    mismatch = right_view_consistency(rendered_disp, right_disp)
+    right_valid = (right["coverage"] >= 0.5) & np.isfinite(mismatch) & (mismatch <= VALID_TOLERANCE_PX)
+    return right_disp, right_valid
+
+
+def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: Calibration, view: str, lights: str,
+                   veil: str, denoise: bool, denoiser: str, keep_passes: bool) -> tuple[np.ndarray, str]:
+    """One view's image: its passes (denoised, texture-guided but for a path-traced veil) plus the table veil.
+
+    Returns the image and the denoiser used (``denoiser`` resolved when it was "auto").
+    """
+    passes = view_out["passes"]
+    total = np.zeros(texture.shape, dtype=np.float32)
+    for name, img in list(passes.items()):
+        if denoise:
+            guide = None if name == "veil" else texture  # the veil has no texture
+            img, denoiser = denoise_pass(img, view_out["range"], guide, denoiser)
+            if keep_passes:
+                passes[name + "_denoised"] = img
+        total += img
+    if "sun" in lights and veil == "table":
+        veil_img = table_veil(light, calib, view, view_out["range"], view_out["coverage"])
+        passes["veil"] = veil_img
+        total += veil_img
+    return total.astype(np.float32), denoiser
