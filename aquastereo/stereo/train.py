@@ -341,19 +341,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True,
 
     from .checkpoint import load_weights_into, save_checkpoint
     from .models.build import build_model
-    from .models.inference import pick_device
 
-    world, rank, local_rank = _distributed()
-    if world > 1:
-        import torch.distributed as dist
-
-        backend = "nccl" if torch.cuda.is_available() else "gloo"
-        dist.init_process_group(backend)
-        device = torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
-        if device.type == "cuda":
-            torch.cuda.set_device(device)
-    else:
-        device = pick_device(config.device)
+    world, rank, device = _start(config)
     out = Path(config.out)
     main = rank == 0
     state_path = out / "last.state.pt"
@@ -375,19 +364,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True,
     if main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
-    sampler = None
-    if world > 1:
-        sampler = torch.utils.data.distributed.DistributedSampler(data, shuffle=True, seed=config.seed)
-    loader_gen = torch.Generator().manual_seed(config.seed)
-    loader = torch.utils.data.DataLoader(data, batch_size=config.batch_size, shuffle=sampler is None,
-                                         sampler=sampler, num_workers=config.workers, drop_last=len(data) >= config.batch_size,
-                                         pin_memory=device.type == "cuda", generator=loader_gen,
-                                         persistent_workers=False)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, eps=1e-8)
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, config.steps + 100,
-                                                    pct_start=config.pct_start, cycle_momentum=False,
-                                                    anneal_strategy="linear")
+    loader, sampler = _loader(data, config, world, device)
+    params, optimizer, scheduler = _optimiser(model, config)
     step, epoch = 0, 0
     if resume:
         state = torch.load(state_path, map_location="cpu", weights_only=True)
@@ -465,6 +443,46 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True,
         dist.destroy_process_group()
     return {"steps": step, "rank": rank, "metrics": last_metrics, "seconds": time.perf_counter() - t0,
             "out": str(out), "final": str(out / "final.safetensors")}
+
+
+def _start(config: TrainConfig):
+    """(world size, rank, device): joins the process group when launched by torchrun."""
+    from .models.inference import pick_device
+
+    world, rank, local_rank = _distributed()
+    if world == 1:
+        return world, rank, pick_device(config.device)
+    import torch.distributed as dist
+
+    dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    device = torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return world, rank, device
+
+
+def _loader(data, config: TrainConfig, world: int, device):
+    """The seeded data loader (sharded across ranks when distributed) and its sampler (None on one process)."""
+    sampler = None
+    if world > 1:
+        sampler = torch.utils.data.distributed.DistributedSampler(data, shuffle=True, seed=config.seed)
+    loader_gen = torch.Generator().manual_seed(config.seed)
+    loader = torch.utils.data.DataLoader(data, batch_size=config.batch_size, shuffle=sampler is None,
+                                         sampler=sampler, num_workers=config.workers,
+                                         drop_last=len(data) >= config.batch_size,
+                                         pin_memory=device.type == "cuda", generator=loader_gen,
+                                         persistent_workers=False)
+    return loader, sampler
+
+
+def _optimiser(model, config: TrainConfig):
+    """The trainable parameters, AdamW and IGEV++'s one-cycle linear schedule."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, eps=1e-8)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, config.steps + 100,
+                                                    pct_start=config.pct_start, cycle_momentum=False,
+                                                    anneal_strategy="linear")
+    return params, optimizer, scheduler
 
 
 def validate(model, config: TrainConfig, device) -> dict[str, float]:
