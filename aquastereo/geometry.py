@@ -100,13 +100,19 @@ def ray_norm(height: int, width: int, calib: Calibration) -> np.ndarray:
     return np.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
 
 
-def ray_directions(height: int, width: int, calib: Calibration) -> np.ndarray:
-    """Unit view direction of each pixel centre in the camera frame (x right, y down, z forward). H x W x 3."""
+def pixel_rays(height: int, width: int, calib: Calibration) -> np.ndarray:
+    """Each pixel centre's ray ``((u - cx) / fx, (v - cy) / fy, 1)`` (unit depth, not unit length). H x W x 3."""
     u = (np.arange(width, dtype=np.float64) - calib.cx) / calib.fx
     v = (np.arange(height, dtype=np.float64) - calib.cy) / calib.fy
     d = np.empty((height, width, 3))
     d[..., 0], d[..., 1], d[..., 2] = u[None, :], v[:, None], 1.0
-    d /= np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)[..., None]
+    return d
+
+
+def ray_directions(height: int, width: int, calib: Calibration) -> np.ndarray:
+    """Unit view direction of each pixel centre in the camera frame (x right, y down, z forward). H x W x 3."""
+    d = pixel_rays(height, width, calib)
+    d /= np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2 + 1.0)[..., None]
     return d
 
 

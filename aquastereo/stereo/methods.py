@@ -16,8 +16,6 @@ Built in:
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,28 +27,10 @@ from ..geometry import check_sign
 from ..io import read_kitti_disparity, read_pfm
 from ..io.images import to_uint8
 from ..sample import StereoSample
+from .method import Method, Prediction
 from .metrics import fill_background
 
-
-@dataclass
-class Prediction:
-    """A left disparity (H x W float32, NaN where the method gives none) and what the method reports."""
-
-    disparity: np.ndarray
-    info: dict[str, Any] = field(default_factory=dict)
-
-
-class Method(ABC):
-    """pair -> disparity. ``name`` is stable; ``to_dict`` records every setting."""
-
-    name: str
-
-    @abstractmethod
-    def predict(self, sample: StereoSample) -> Prediction:
-        """The left disparity of ``sample`` (its size), x_right = x_left - d."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name}
+__all__ = ["Method", "Prediction", "SGBMMethod", "PredictionsMethod", "open_method"]
 
 
 def _parse_options(text: str) -> dict[str, str]:

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from ...errors import InputError
+from ...geometry import pixel_rays, ray_norm
 from ...sample import Calibration
 
 _KEYSETS = [("K1", "K2", "D1", "D2"), ("cameraMatrix1", "cameraMatrix2", "distCoeffs1", "distCoeffs2"),
@@ -228,25 +229,16 @@ def remap_nearest(field: np.ndarray, maps) -> np.ndarray:
                      borderValue=float("nan"))
 
 
-def _rays(calib: Calibration, width: int, height: int) -> np.ndarray:
-    u = (np.arange(width) - calib.cx) / calib.fx
-    v = (np.arange(height) - calib.cy) / calib.fy
-    uu, vv = np.meshgrid(u, v)
-    return np.stack([uu, vv, np.ones_like(uu)], axis=-1)
-
-
 def rectified_depth_from_depth(depth_raw: np.ndarray, rect: Rectification) -> np.ndarray:
     """Planar depth in the rectified left camera from the raw left camera's planar depth."""
     h, w = depth_raw.shape
     z = remap_nearest(depth_raw, rect.map_left)
-    raw_z = _rays(rect.calibration, w, h) @ rect.R1[:, 2]  # (R1^T r)_z = (column 2 of R1) . r
+    raw_z = pixel_rays(h, w, rect.calibration) @ rect.R1[:, 2]  # (R1^T r)_z = (column 2 of R1) . r
     return (z / raw_z).astype(np.float32)
 
 
 def rectified_depth_from_range(range_raw: np.ndarray, rect: Rectification) -> np.ndarray:
     """Planar depth in the rectified left camera from the raw left camera's range (distance along rays)."""
-    from ...geometry import ray_norm
-
     h, w = range_raw.shape
     r = remap_nearest(range_raw, rect.map_left)
     return (r / ray_norm(h, w, rect.calibration)).astype(np.float32)

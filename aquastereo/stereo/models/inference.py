@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from ...errors import InputError
-from ..methods import Method, Prediction
+from ..method import Method, Prediction
 from .build import count_parameters
 
 
