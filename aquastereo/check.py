@@ -125,52 +125,69 @@ def check_dataset(root: str | Path, recompute_lr: bool = True, stats: bool = Fal
     lines = scan.lines
     report.samples = len(lines)
     seen = set()
-    lo, hi, valid_px, total_px = np.inf, -np.inf, 0, 0
+    span = [np.inf, -np.inf, 0, 0]  # disparity min, max; valid pixels, pixels
     water, renderers, modes = Counter(), Counter(), Counter()
     for line in lines:
-        sid = line["id"]
-        seen.add(sid)
-        files_ok = True
-        for name, entry in sorted(line["files"].items()):
-            path = root / entry.get("path", "") if isinstance(entry, dict) else None
-            if path is None or not path.is_file():
-                report.problems.append(f"{sid}: missing {name}")
-                files_ok = False
-            elif sha256_file(path) != entry.get("sha256"):
-                report.problems.append(f"{sid}: checksum mismatch in {entry['path']}")
-                files_ok = False
-        for name in REQUIRED:
-            if name not in line["files"]:
-                report.problems.append(f"{sid}: its manifest line lists no {name}")
-                files_ok = False
+        seen.add(line["id"])
         water[(line.get("condition") or {}).get("water_type", "?")] += 1
         renderers[(line.get("renderer") or {}).get("name", "?")] += 1
         modes[line.get("data_mode") or "cg"] += 1
-        if not files_ok:
-            continue
-        disp = read_pfm(root / line["files"]["disparity.pfm"]["path"])
-        valid = read_mask(root / line["files"]["valid.png"]["path"])
-        if np.isfinite(disp).any():
-            lo, hi = min(lo, float(np.nanmin(disp))), max(hi, float(np.nanmax(disp)))
-        if not valid.any():
-            report.problems.append(f"{sid}: no pixel is valid (seen by both views)")
-        valid_px += int(valid.sum())
-        total_px += valid.size
-        if recompute_lr:
-            lr = lr_consistency(read_image(root / line["files"]["left.png"]["path"]),
-                                read_image(root / line["files"]["right.png"]["path"]), disp, valid).to_dict()
-            recorded = line.get("lr_consistency") or {}
-            if recorded and abs((recorded.get("break_px") or 0) - lr["break_px"]) > 1e-6 * max(1, lr["break_px"]):
-                report.problems.append(f"{sid}: LR consistency differs from the manifest "
-                                       f"({lr['break_px']:.4f} vs {recorded['break_px']:.4f} break px)")
-            report.lr.append(lr)
-            if "physical_left.png" in line["files"] and "physical_right.png" in line["files"]:
-                report.physical_lr.append(lr_consistency(
-                    read_image(root / line["files"]["physical_left.png"]["path"]),
-                    read_image(root / line["files"]["physical_right.png"]["path"]), disp, valid).to_dict())
-        elif "lr_consistency" in line:
-            report.lr.append(line["lr_consistency"])
-    # the listed lines were verified above; only folders without a line still need their files read
+        _check_sample(root, line, report, recompute_lr, span)
+    _check_leftovers(root, seen, info, len(lines), report)
+    lo, hi, valid_px, total_px = span
+    report.disparity_range = (lo, hi) if np.isfinite(lo) else (float("nan"), float("nan"))
+    report.valid_fraction = valid_px / total_px if total_px else float("nan")
+    report.water_types, report.renderers, report.modes = dict(water), dict(renderers), dict(modes)
+    if stats:
+        report.realism = realism_stats(root, lines)
+    return report
+
+
+def _check_sample(root: Path, line: dict[str, Any], report: CheckReport, recompute_lr: bool, span: list) -> None:
+    """One manifest line: its files and checksums, then (files intact) its disparity, mask and LR consistency."""
+    sid = line["id"]
+    files_ok = True
+    for name, entry in sorted(line["files"].items()):
+        path = root / entry.get("path", "") if isinstance(entry, dict) else None
+        if path is None or not path.is_file():
+            report.problems.append(f"{sid}: missing {name}")
+            files_ok = False
+        elif sha256_file(path) != entry.get("sha256"):
+            report.problems.append(f"{sid}: checksum mismatch in {entry['path']}")
+            files_ok = False
+    for name in REQUIRED:
+        if name not in line["files"]:
+            report.problems.append(f"{sid}: its manifest line lists no {name}")
+            files_ok = False
+    if not files_ok:
+        return
+    disp = read_pfm(root / line["files"]["disparity.pfm"]["path"])
+    valid = read_mask(root / line["files"]["valid.png"]["path"])
+    if np.isfinite(disp).any():
+        span[0], span[1] = min(span[0], float(np.nanmin(disp))), max(span[1], float(np.nanmax(disp)))
+    if not valid.any():
+        report.problems.append(f"{sid}: no pixel is valid (seen by both views)")
+    span[2] += int(valid.sum())
+    span[3] += valid.size
+    if recompute_lr:
+        lr = lr_consistency(read_image(root / line["files"]["left.png"]["path"]),
+                            read_image(root / line["files"]["right.png"]["path"]), disp, valid).to_dict()
+        recorded = line.get("lr_consistency") or {}
+        if recorded and abs((recorded.get("break_px") or 0) - lr["break_px"]) > 1e-6 * max(1, lr["break_px"]):
+            report.problems.append(f"{sid}: LR consistency differs from the manifest "
+                                   f"({lr['break_px']:.4f} vs {recorded['break_px']:.4f} break px)")
+        report.lr.append(lr)
+        if "physical_left.png" in line["files"] and "physical_right.png" in line["files"]:
+            report.physical_lr.append(lr_consistency(
+                read_image(root / line["files"]["physical_left.png"]["path"]),
+                read_image(root / line["files"]["physical_right.png"]["path"]), disp, valid).to_dict())
+    elif "lr_consistency" in line:
+        report.lr.append(line["lr_consistency"])
+
+
+def _check_leftovers(root: Path, seen: set[str], info: dict[str, Any], listed: int, report: CheckReport) -> None:
+    """What is not a listed sample: unlisted or orphan folders, claims, partial samples, missing planned ones."""
+    # the listed lines were verified already; only folders without a line still need their files read
     added = {line["id"] for line in unlisted_folders(root, seen)[0]}
     samples_dir = root / SAMPLES
     if samples_dir.is_dir():
@@ -192,15 +209,9 @@ def check_dataset(root: str | Path, recompute_lr: bool = True, stats: bool = Fal
         report.problems.append(f"partial samples left in {PARTIAL}/ (an interrupted run; rerunning generate "
                                "replaces them)")
     planned = info.get("num_samples")
-    if planned is not None and planned > len(lines):
+    if planned is not None and planned > listed:
         what = "being rendered now" if busy else "rerun generate to resume"
-        report.problems.append(f"{len(lines)} of {planned} planned samples complete ({what})")
-    report.disparity_range = (lo, hi) if np.isfinite(lo) else (float("nan"), float("nan"))
-    report.valid_fraction = valid_px / total_px if total_px else float("nan")
-    report.water_types, report.renderers, report.modes = dict(water), dict(renderers), dict(modes)
-    if stats:
-        report.realism = realism_stats(root, lines)
-    return report
+        report.problems.append(f"{listed} of {planned} planned samples complete ({what})")
 
 
 def repair_dataset(root: str | Path) -> list[str]:
