@@ -10,7 +10,7 @@ from aquastereo.cli import main
 from aquastereo.errors import InputError
 from aquastereo.io import write_kitti_disparity, write_pfm
 from aquastereo.stereo.datasets import open_dataset
-from aquastereo.stereo.evaluate import EvaluateConfig, evaluate, run_evaluate
+from aquastereo.stereo.evaluate import EvaluateConfig, evaluate, result_table, run_evaluate
 from aquastereo.stereo.methods import open_method
 from aquastereo.stereo.protocols import get_protocol
 from aquastereo.stereo.tables import latex_table, markdown_table, rows_from_results
@@ -113,8 +113,8 @@ def test_tables_paper_layout():
                            "splits": {s: {"epe": e + i, "d1": 10 * (e + i)} for i, s in
                                       enumerate(["Coral", "Default", "Industry", "Ship"])},
                            "total": {"epe": e + 1.5, "d1": 10 * e + 15}}
-    rows, cols, outlier = rows_from_results([res("PSMNet", 2.68), res("Ours", 1.528)])
-    assert cols == ["Coral", "Default", "Industry", "Ship", "Total"]
+    rows, cols, outlier, key = rows_from_results([res("PSMNet", 2.68), res("Ours", 1.528)])
+    assert cols == ["Coral", "Default", "Industry", "Ship", "Total"] and (outlier, key) == ("D1", "d1")
     md = markdown_table(rows, cols, outlier)
     assert md.splitlines()[0] == ("| Method | Coral EPE | Coral D1 | Default EPE | Default D1 | Industry EPE | "
                                   "Industry D1 | Ship EPE | Ship D1 | Total EPE | Total D1 |")
@@ -122,6 +122,41 @@ def test_tables_paper_layout():
     tex = latex_table(rows, cols, outlier)
     assert r"\multicolumn{2}{c}{Coral}" in tex and r"\cmidrule(lr){10-11}" in tex
     assert r"\textbf{3.028}" in tex and tex.strip().endswith(r"\end{tabular}")
+
+
+def test_a_bad_n_protocol_keys_its_rate_by_its_own_name(tmp_path):
+    """Under middlebury the outlier rate is bad-2.0: stored as ``bad2.0``, headed ``bad-2.0``; no ``d1`` anywhere."""
+    from aquastereo.stereo.evaluate import results_csv, write_results
+
+    store, pred = _store_with_predictions(tmp_path)
+    r, timing = evaluate(open_method(f"predictions:{pred}"), open_dataset(f"aquastereo:{store}"),
+                         get_protocol("middlebury"), progress=False)
+    assert r["protocol"]["outlier_key"] == "bad2.0"
+    for cell in [r["total"], *r["splits"].values(), *r["samples"]]:
+        assert "d1" not in cell and cell["bad2.0"] == pytest.approx(cell["bad"]["2"])  # 2.0 is a bad tau too
+    # row 0 (19 px of each image's counted pixels) is 4 px off: > 2 px
+    s0 = r["samples"][0]
+    assert s0["bad2.0"] == pytest.approx(100 * 19 / s0["n_valid"], abs=1e-4)
+    paths = write_results(r, timing, tmp_path / "out" / "mb.json")
+    md, csv_text = paths[1].read_text(), paths[2].read_text()
+    assert "| Method | Coral EPE | Coral bad-2.0 | Ship EPE | Ship bad-2.0 | Total EPE | Total bad-2.0 |" in md
+    table = [line for line in md.splitlines() if line.startswith("|") or line.startswith("EPE in px")]
+    assert len(table) == 4 and "bad-2.0 in %" in table[-1] and not any("D1" in t or "d1" in t for t in table)
+    assert csv_text.splitlines()[0] == "split,epe,bad2.0,n,pixels" and results_csv(r) == csv_text
+    assert "D1" not in result_table(r, "latex") and "bad-2.0" in result_table(r, "latex")
+
+    # a result written before the key existed: the rate under d1, the protocol without outlier_key
+    old = json.loads(json.dumps(r))
+    del old["protocol"]["outlier_key"]
+    for cell in [old["total"], *old["splits"].values()]:
+        cell["d1"] = cell.pop("bad2.0")
+    assert result_table(old) == result_table(r)
+    rows, _, outlier, key = rows_from_results([old, r])  # old and new read into one table
+    assert (outlier, key) == ("bad-2.0", "bad2.0") and rows[0][1]["Total"]["bad2.0"] == r["total"]["bad2.0"]
+    kitti = json.loads(json.dumps(r))
+    kitti["protocol"] = get_protocol("kitti").to_dict()
+    with pytest.raises(ValueError, match="one table, one outlier rate"):
+        rows_from_results([r, kitti])
 
 
 def test_cli_evaluate_and_bad_input(tmp_path, capsys):

@@ -56,6 +56,8 @@ def write(tmp_path, spec, name="spec.yaml"):
     (lambda s: s["table"]["rows"][0]["paper"].update(Nope=[1, 2]), "no column 'Nope'"),
     (lambda s: s["datasets"]["far"].update(spec="uwstereo:${undeclared}"), "is not declared under inputs"),
     (lambda s: s["conclusions"][0].update(better="Q"), "better names no row label"),
+    (lambda s: (s["table"].update(protocol="middlebury"), s["conclusions"][0].update(metric="d1")),
+     "metric 'd1': the table's protocol reports epe and bad2.0"),
 ])
 def test_bad_specs_are_refused_in_one_line(edit, message):
     spec = tiny_spec()
@@ -88,6 +90,33 @@ def test_bad_spec_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys):
     assert main(["experiment", "run", str(write(tmp_path, tiny_spec())), "--out", str(out), "--input", "nope=1"]) == 2
     assert "declares no such input" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_reports_name_the_protocols_outlier_rate_and_read_old_results():
+    """Under a bad-N protocol the cells hold ``bad2.0``; results and cached evaluations with ``d1`` still read."""
+    from aquastereo.experiments.report import csv_text, latex, markdown
+    from aquastereo.experiments.runner import evaluate_conclusions, upgrade_cells
+
+    raw = tiny_spec()
+    raw["table"]["protocol"] = "middlebury"
+    raw["conclusions"][0]["metric"] = "bad2.0"
+    spec = parse_spec(raw, "spec")
+    new = {"A": {"UW": {"epe": 1.5, "bad2.0": 7.25, "n": 1}, "Far": {"not_run": "missing input elsewhere"}},
+           "B": {"UW": {"epe": 2.5, "bad2.0": 9.5, "n": 1}}}
+    old = {"A": {"UW": {"epe": 1.5, "d1": 7.25, "n": 1}, "Far": {"not_run": "missing input elsewhere"}},
+           "B": {"UW": {"epe": 2.5, "d1": 9.5, "n": 1}}}  # as written before the key existed
+    assert upgrade_cells(old, "bad2.0") == new and upgrade_cells(old, "d1") == old
+    cached = {"splits": {"Coral": {"epe": 1.0, "d1": 3.0, "n": 2}}, "total": {"epe": 1.0, "d1": 3.0, "n": 2}}
+    assert upgrade_cells(cached, "bad2.0")["total"] == {"epe": 1.0, "bad2.0": 3.0, "n": 2}
+    assert evaluate_conclusions(spec, new)[0]["verdict"] == "holds"
+    for cells in (new, old):
+        results = {"scale": "smoke", "cells": cells, "extras": {}, "conclusions": []}
+        md = markdown(spec, results)
+        assert "| Method | UW EPE | UW bad-2.0 | Far EPE | Far bad-2.0 |" in md and "D1" not in md
+        assert "| A (ours) | 1.500 | 7.250 |" in md and "| A (paper) | 1.000 | 2.000 |" in md
+        assert r"EPE$\downarrow$ & bad-2.0$\downarrow$" in latex(spec, results)
+        rows = csv_text(spec, results).splitlines()
+        assert rows[0] == "row,source,column,epe,bad2.0,note" and "A,ours,UW,1.5,7.25," in rows
 
 
 # --- running, caching, reports ---------------------------------------------------------------------

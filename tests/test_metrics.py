@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from aquastereo.errors import InputError
+from aquastereo.stereo import metrics
 from aquastereo.stereo.metrics import (bad_error, counted_mask, d1_error, end_point_error, fill_background,
                                        image_stats, reduce_stats)
-from aquastereo.stereo.protocols import PROTOCOLS, get_protocol
+from aquastereo.stereo.protocols import PROTOCOLS, Protocol, get_protocol, stored_outlier_key
 
 torch.set_num_threads(1)
 nan, inf = float("nan"), float("inf")
@@ -57,7 +58,7 @@ def test_image_versus_pooled_averaging():
     per = end_point_error(pred, gt, reduction="none")
     assert per.tolist() == pytest.approx([4.0, 0.0])
     stats = image_stats(pred, gt, taus=(1.0,))
-    assert reduce_stats(stats, "pixel")["d1"] == pytest.approx(25.0)
+    assert reduce_stats(stats, "pixel")["d1"] == pytest.approx(25.0)  # the default test is D1
     assert reduce_stats(stats, "image")["bad"]["1"] == pytest.approx(50.0)
 
 
@@ -98,6 +99,143 @@ def test_protocols_are_named_data():
     assert get_protocol("eth3d").outlier_abs == 1.0
     with pytest.raises(InputError, match="unknown protocol"):
         get_protocol("nope")
+
+
+def test_the_outlier_key_says_what_the_number_is():
+    """``d1`` is KITTI's D1 only; a bad-N protocol stores its rate under its own name."""
+    for name, proto in PROTOCOLS.items():
+        d1 = proto.outlier_abs == 3.0 and proto.outlier_rel == 0.05
+        assert (proto.outlier_key == "d1") == d1 and (proto.outlier_name == "D1") == d1, name
+        assert proto.to_dict()["outlier_key"] == proto.outlier_key
+    assert get_protocol("uwstereo").outlier_key == "d1" and get_protocol("kitti").outlier_key == "d1"
+    assert get_protocol("middlebury").outlier_key == "bad2.0" and get_protocol("middlebury").outlier_name == "bad-2.0"
+    assert get_protocol("eth3d").outlier_key == "bad1.0"
+    with pytest.raises(InputError, match="'d1' and the name 'D1' are for KITTI's D1"):
+        Protocol("mine", "bad-2.0 under the D1 key", outlier_abs=2.0, outlier_rel=None, outlier_name="bad-2.0")
+    with pytest.raises(InputError, match="are for KITTI's D1"):
+        Protocol("mine", "D1 under another key", outlier_key="bad3.0", outlier_name="bad-3.0")
+    with pytest.raises(InputError, match="not a free result key"):
+        Protocol("mine", "a key that collides", outlier_abs=2.0, outlier_rel=None, outlier_name="bad-2.0",
+                 outlier_key="epe")
+    # results written before the key existed hold every outlier rate under d1
+    assert stored_outlier_key({"name": "middlebury", "outlier_name": "bad-2.0"}) == "d1"
+    assert stored_outlier_key(get_protocol("middlebury").to_dict()) == "bad2.0"
+    assert stored_outlier_key(get_protocol("middlebury")) == "bad2.0"
+
+
+# --- torch against NumPy -----------------------------------------------------------------------
+
+def _numpy_stats(pred, gt, mask, abs_thresh, rel_thresh, taus):
+    """The same per-image sums in plain vectorised NumPy: n, error sum, outliers, bad counts."""
+    with np.errstate(invalid="ignore"):
+        m = mask & np.isfinite(gt)
+        err = np.abs(pred - gt)
+        err[~np.isfinite(err)] = np.inf
+        err = np.where(m, err, 0.0)
+        thr = abs_thresh if rel_thresh is None else np.maximum(abs_thresh, rel_thresh * np.abs(gt))
+        return (np.count_nonzero(m, axis=(1, 2)), err.sum(axis=(1, 2), dtype=np.float64),
+                np.count_nonzero(err > thr, axis=(1, 2)), [np.count_nonzero(err > t, axis=(1, 2)) for t in taus])
+
+
+def _holey(rng, shape):
+    gt = rng.uniform(-5, 250, shape).astype(np.float32)
+    gt[rng.random(shape) < 0.15] = nan
+    gt[rng.random(shape) < 0.02] = inf
+    gt[rng.random(shape) < 0.01] = -inf
+    pred = (np.nan_to_num(gt, nan=50.0, posinf=50.0, neginf=50.0) + rng.normal(0, 4, shape)).astype(np.float32)
+    holes = rng.random(shape) < 0.002
+    holes[1:] = False  # holes where pixels count in the first image only: the others keep a finite EPE
+    pred[holes] = nan
+    pred[0, 0, :3] = [inf, -inf, nan]
+    mask = rng.random(shape) < 0.8
+    pred[~mask & (rng.random(shape) < 0.2)] = nan  # holes where nothing counts change nothing
+    return pred, gt, mask
+
+
+@pytest.mark.parametrize("protocol", ["paper", "middlebury"])
+def test_torch_and_numpy_agree_on_every_metric(protocol, monkeypatch):
+    proto = get_protocol(protocol)
+    rng = np.random.default_rng(3)
+    pred, gt, mask = _holey(rng, (5, 61, 203))
+    monkeypatch.setattr(metrics, "_STEP", 2000)  # many steps, blocks of rows on the threads
+    torch.set_num_threads(2)
+    try:
+        s = image_stats(pred, gt, torch.from_numpy(mask), proto.outlier_abs, proto.outlier_rel, proto.bad_taus)
+    finally:
+        torch.set_num_threads(1)
+    n, err_sum, outliers, bad = _numpy_stats(pred, gt, mask, proto.outlier_abs, proto.outlier_rel, proto.bad_taus)
+    assert s.n.tolist() == n.tolist() and s.outliers.tolist() == outliers.tolist()
+    assert [s.bad[t].tolist() for t in proto.bad_taus] == [b.tolist() for b in bad]
+    assert math.isinf(float(s.err_sum[0])) and math.isinf(err_sum[0])
+    assert s.err_sum[1:].numpy() == pytest.approx(err_sum[1:], rel=1e-12)
+    # every rate the evaluation reports, per image and averaged both ways
+    for averaging in ("image", "pixel"):
+        got = reduce_stats(s, averaging, proto.outlier_key)
+        per = (lambda c: c / n) if averaging == "image" else (lambda c: c.sum() / n.sum())
+        mean = np.mean if averaging == "image" else (lambda x: x)
+        assert set(got) == {"epe", proto.outlier_key, "bad"}
+        assert math.isinf(got["epe"])
+        assert got[proto.outlier_key] == pytest.approx(100 * mean(per(outliers)), rel=1e-12)
+        for t, c in zip(proto.bad_taus, bad):
+            assert got["bad"][f"{t:g}"] == pytest.approx(100 * mean(per(c)), rel=1e-12)
+    # without the image with holes the EPE is finite and equal
+    finite = image_stats(pred[1:], gt[1:], mask[1:], proto.outlier_abs, proto.outlier_rel)
+    assert float(finite.err_sum.sum() / finite.n.sum()) == pytest.approx(err_sum[1:].sum() / n[1:].sum(), rel=1e-12)
+
+
+def test_hand_computed_small_case_every_metric():
+    # one image, 2 x 4; the mask drops (1, 3), gt drops (1, 2) (NaN); the prediction has a hole at (1, 1)
+    gt = np.array([[[10.0, 100.0, 40.0, 2.0], [20.0, 30.0, nan, 5.0]]], dtype=np.float32)
+    pred = np.array([[[10.5, 104.0, 43.5, 0.0], [22.5, nan, 1.0, 50.0]]], dtype=np.float32)
+    mask = np.array([[[True, True, True, True], [True, True, True, False]]])
+    # counted: (0,0) err .5, (0,1) err 4, (0,2) err 3.5, (0,3) err 2, (1,0) err 2.5, (1,1) a hole: 6 pixels
+    s = image_stats(pred, gt, mask, 3.0, 0.05, (1.0, 2.0, 3.0))
+    assert float(s.n[0]) == 6 and math.isinf(float(s.err_sum[0]))
+    assert float(s.outliers[0]) == 2  # D1: (0,2) 3.5 > 3 and > 2; the hole. (0,1): 4 < 5 % of 100
+    assert [float(s.bad[t][0]) for t in (1.0, 2.0, 3.0)] == [5, 4, 3]  # 2.0 is not > 2.0
+    filled = pred.copy()
+    filled[0, 1, 1] = 30.0
+    s = image_stats(filled, gt, mask, 2.0, None, (0.5, 4.0))  # the middlebury test, bad-2.0
+    assert float(s.err_sum[0]) == pytest.approx(0.5 + 4 + 3.5 + 2 + 2.5)
+    assert float(s.epe()[0]) == pytest.approx(12.5 / 6)
+    assert float(s.outliers[0]) == 3 and [float(s.bad[t][0]) for t in (0.5, 4.0)] == [4, 0]
+    out = reduce_stats(s, "image", "bad2.0")
+    assert out == {"epe": pytest.approx(12.5 / 6), "bad2.0": pytest.approx(50.0),
+                   "bad": {"0.5": pytest.approx(400 / 6), "4": 0.0}}
+
+
+def test_the_numbers_do_not_depend_on_batch_steps_or_threads(monkeypatch):
+    rng = np.random.default_rng(5)
+    pred, gt, mask = _holey(rng, (3, 37, 150))
+    def table(*a):
+        s = image_stats(*a, taus=(1.0, 2.0, 3.0))
+        return torch.stack([s.n, s.err_sum, s.outliers, *s.bad.values()], 1)
+    ref = table(pred, gt, torch.from_numpy(mask))
+    for step, threads in ((32767, 1), (151, 2), (1000, 3), (10 ** 6, 2)):
+        monkeypatch.setattr(metrics, "_STEP", step)
+        torch.set_num_threads(threads)
+        try:
+            assert torch.equal(table(pred, gt, torch.from_numpy(mask)), ref)
+            assert torch.equal(torch.cat([table(pred[i], gt[i], mask[i]) for i in range(3)]), ref)
+        finally:
+            torch.set_num_threads(1)
+
+
+def test_masks_broadcast_and_bad_shapes_are_refused():
+    gt = np.full((2, 3, 4), 10.0, dtype=np.float32)
+    pred = gt + 5
+    one = np.ones((3, 4), dtype=np.uint8) * 255  # any non-zero counts
+    assert image_stats(pred, gt, one).n.tolist() == [12, 12]
+    with pytest.raises(ValueError, match="does not fit"):
+        image_stats(pred, gt, np.ones((3, 3, 4), bool))
+    with pytest.raises(ValueError, match="differ"):
+        image_stats(pred[:, :2], gt)
+    with pytest.raises(ValueError, match="positive"):
+        image_stats(pred, gt, taus=(0.0,))
+    with pytest.raises(ValueError, match="H x W or B x H x W"):
+        image_stats(pred[None], gt[None])
+    empty = image_stats(np.zeros((2, 0, 4), np.float32), np.zeros((2, 0, 4), np.float32))
+    assert empty.n.tolist() == [0, 0] and empty.err_sum.tolist() == [0, 0]
 
 
 def test_fill_background_like_the_kitti_devkit():

@@ -17,24 +17,39 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ..stereo.protocols import get_protocol
 from ..stereo.tables import latex_table, markdown_table
+from .runner import upgrade_cells
 from .spec import Spec
+
+
+def _outlier(spec: Spec) -> tuple[str, str]:
+    """The name (table header) and the cells' key of the spec protocol's outlier rate: D1/d1, bad-2.0/bad2.0."""
+    protocol = get_protocol(spec.protocol)
+    return protocol.outlier_name, protocol.outlier_key
+
+
+def _cells(spec: Spec, results: dict[str, Any]) -> dict[str, Any]:
+    """The measured cells, results written before protocols declared their key read too."""
+    return upgrade_cells(results["cells"], _outlier(spec)[1])
 
 
 def _rows(spec: Spec, results: dict[str, Any]):
     rows, notes = [], []
     columns = [c.name for c in spec.columns]
+    key = _outlier(spec)[1]
+    cells = _cells(spec, results)
     for row in spec.rows:
         ours, paper = {}, {}
         for col in columns:
-            cell = results["cells"].get(row.label, {}).get(col, {})
+            cell = cells.get(row.label, {}).get(col, {})
             if "not_run" in cell:
                 notes.append(f"{row.label}, {col}: not run: {cell['not_run']}")
             else:
-                ours[col] = {"epe": cell.get("epe"), "d1": cell.get("d1")}
+                ours[col] = {"epe": cell.get("epe"), key: cell.get(key)}
             if col in row.paper:
-                epe, d1 = row.paper[col]
-                paper[col] = {"epe": epe, "d1": d1}
+                epe, rate = row.paper[col]
+                paper[col] = {"epe": epe, key: rate}
         rows.append((f"{row.label} (ours)", ours))
         if row.paper:
             rows.append((f"{row.label} (paper)", paper))
@@ -50,7 +65,8 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
     out = [f"# {spec.title}", "", f"Scale: {results['scale']}. Protocol: {spec.protocol}."]
     if spec.paper.get("table"):
         out[-1] += f" Paper numbers: {spec.paper['table']} of the paper (`../shared/paper/`)."
-    out += ["", markdown_table(rows, columns, digits=spec.digits, bold_best=False).rstrip()]
+    name, key = _outlier(spec)
+    out += ["", markdown_table(rows, columns, name, digits=spec.digits, bold_best=False, key=key).rstrip()]
     if spec.extra:
         head = ["Row"] + [f"{e} (ours)" for e in spec.extra] + [f"{e} (paper)" for e in spec.extra]
         out += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -80,17 +96,20 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
 
 def latex(spec: Spec, results: dict[str, Any]) -> str:
     rows, columns, _ = _rows(spec, results)
-    return latex_table(rows, columns, digits=spec.digits, bold_best=False)
+    name, key = _outlier(spec)
+    return latex_table(rows, columns, name, digits=spec.digits, bold_best=False, key=key)
 
 
 def csv_text(spec: Spec, results: dict[str, Any]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["row", "source", "column", "epe", "d1", "note"])
+    key = _outlier(spec)[1]
+    cells = _cells(spec, results)
+    w.writerow(["row", "source", "column", "epe", key, "note"])
     for row in spec.rows:
         for col in spec.columns:
-            cell = results["cells"].get(row.label, {}).get(col.name, {})
-            w.writerow([row.label, "ours", col.name, cell.get("epe", ""), cell.get("d1", ""),
+            cell = cells.get(row.label, {}).get(col.name, {})
+            w.writerow([row.label, "ours", col.name, cell.get("epe", ""), cell.get(key, ""),
                         f"not run: {cell['not_run']}" if "not_run" in cell else ""])
             if col.name in row.paper:
                 w.writerow([row.label, "paper", col.name, *row.paper[col.name], ""])

@@ -286,8 +286,10 @@ class Runner:
         key = stable_hash({"v": CODE_VERSION, **ident, "dataset": data.hash, "protocol": self.spec.protocol,
                            "limit": self.spec.limit})
         path = self.run_dir / "steps" / f"eval-{key}.json"
+        protocol = get_protocol(self.spec.protocol)
+        outlier = protocol.outlier_key  # the cells' key of the outlier rate (d1, bad2.0)
         if path.is_file():
-            return json.loads(path.read_text())
+            return upgrade_cells(json.loads(path.read_text()), outlier)
         t0 = time.perf_counter()
         try:
             ds = open_dataset(data.spec)
@@ -297,9 +299,12 @@ class Runner:
                 raise
             return {"not_run": str(exc)}
         self.log(f"experiment: evaluating {subject} on {dataset} ({len(ds)} pairs, protocol {self.spec.protocol})")
-        result, _ = evaluate(method, ds, get_protocol(self.spec.protocol), limit=self.spec.limit, progress=self.progress)
-        record = {"splits": {k: {"epe": v["epe"], "d1": v["d1"], "n": v["n"]} for k, v in result["splits"].items()},
-                  "total": {"epe": result["total"]["epe"], "d1": result["total"]["d1"], "n": result["total"]["n"]}}
+        result, _ = evaluate(method, ds, protocol, limit=self.spec.limit, progress=self.progress)
+
+        def cell(v: dict[str, Any]) -> dict[str, Any]:
+            return {"epe": v["epe"], outlier: v[outlier], "n": v["n"]}
+
+        record = {"splits": {k: cell(v) for k, v in result["splits"].items()}, "total": cell(result["total"])}
         _write_json(path, record)
         self.timings[f"eval {subject} on {dataset}"] = time.perf_counter() - t0
         return record
@@ -397,6 +402,20 @@ class Runner:
             out.add(n)
             stack.extend(self.steps[n].deps)
         return out
+
+
+def upgrade_cells(record: dict[str, Any], outlier_key: str) -> dict[str, Any]:
+    """An evaluation record (or a table cell) with its outlier rate under ``outlier_key``.
+
+    Records written before protocols declared their key hold every outlier
+    rate under ``d1``; under a protocol whose key is another (``bad2.0``) the
+    value moves to that key. Anything else is returned as it is.
+    """
+    if outlier_key == "d1" or not isinstance(record, dict):
+        return record
+    if "d1" in record and outlier_key not in record and ("epe" in record or "n" in record):
+        record = {(outlier_key if k == "d1" else k): v for k, v in record.items()}
+    return {k: upgrade_cells(v, outlier_key) if isinstance(v, dict) else v for k, v in record.items()}
 
 
 def evaluate_conclusions(spec: Spec, cells: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:

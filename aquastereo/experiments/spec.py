@@ -272,7 +272,7 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
                              "name the generated dataset in built_from")
         paper = r.get("paper") or {}
         if not isinstance(paper, dict):
-            raise InputError(f"{_where(where, 'table', 'rows', i, 'paper')}: expected {{column: [EPE, D1]}}")
+            raise InputError(f"{_where(where, 'table', 'rows', i, 'paper')}: expected {{column: [EPE, outlier rate]}}")
         for col, vals in paper.items():
             if col not in {c.name for c in columns} | set(EXTRAS):
                 raise InputError(f"{_where(where, 'table', 'rows', i, 'paper')}: no column {col!r}")
@@ -280,7 +280,7 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
                 if not isinstance(vals, (int, float)):
                     raise InputError(f"{_where(where, 'table', 'rows', i, 'paper', col)}: expected a number")
             elif not (isinstance(vals, list) and len(vals) == 2):
-                raise InputError(f"{_where(where, 'table', 'rows', i, 'paper', col)}: expected [EPE, D1]")
+                raise InputError(f"{_where(where, 'table', 'rows', i, 'paper', col)}: expected [EPE, outlier rate]")
         rows.append(Row(str(r["label"]), r.get("model"), r.get("method"), r.get("dataset"),
                         {k: list(v) if isinstance(v, list) else v for k, v in paper.items()},
                         r.get("built_from"), r.get("note")))
@@ -302,6 +302,13 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
         for key in ("better", "than"):
             if c[key] not in labels:
                 raise InputError(f"{_where(where, 'conclusions', i)}: {key} names no row label: {c[key]!r}")
+        if c.get("metric", "epe") != "epe":
+            from ..stereo.protocols import get_protocol
+
+            outlier = get_protocol(str(table.get("protocol") or "paper")).outlier_key
+            if c["metric"] != outlier:
+                raise InputError(f"{_where(where, 'conclusions', i)}: metric {c['metric']!r}: the table's protocol "
+                                 f"reports epe and {outlier}")
     limit = table.get("limit")
     return Spec(name=str(merged["name"]), title=str(merged.get("title") or merged["name"]), scale=scale, scales=names,
                 raw=merged, inputs={str(k): str(v) for k, v in inputs.items()}, datasets=datasets, models=models,

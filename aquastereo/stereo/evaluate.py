@@ -1,13 +1,17 @@
 """Run a method over a dataset under a protocol; write JSON, Markdown and CSV.
 
 The JSON holds ``method``, ``dataset``, ``protocol`` (its full definition),
-``splits: {name: {epe, d1, n, ...}}``, ``total`` and ``samples: [{id, split,
-epe, d1, n_valid, ...}]`` in dataset order. ``n`` counts images with at least
-one counted pixel; ``pixels`` counts pixels. ``d1`` is the protocol's outlier
-rate in percent. Totals are computed over all images of all splits with the
-protocol's averaging (not as a mean of the split values). Nothing in the JSON
-depends on the clock: timings go to ``<out>.timing.json``, so evaluating the
-same method twice gives the same bytes.
+``splits: {name: {epe, KEY, n, ...}}``, ``total`` and ``samples: [{id, split,
+epe, KEY, n_valid, ...}]`` in dataset order. ``n`` counts images with at least
+one counted pixel; ``pixels`` counts pixels. ``KEY`` is the protocol's
+``outlier_key`` (also in the JSON's ``protocol``) and holds its outlier rate
+in percent: ``d1`` for KITTI's D1 (paper/uwstereo, kitti, sceneflow, ...),
+``bad2.0`` under middlebury, ``bad1.0`` under eth3d. Results written before
+protocols declared the key hold the rate under ``d1`` whatever the test
+(:func:`~.protocols.stored_outlier_key` reads both). Totals are computed over
+all images of all splits with the protocol's averaging (not as a mean of the
+split values). Nothing in the JSON depends on the clock: timings go to
+``<out>.timing.json``, so evaluating the same method twice gives the same bytes.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from ..geometry import occlusion_mask
 from .datasets import Dataset, open_dataset
 from .methods import Method, open_method
 from .metrics import ImageStats, counted_mask, fill_background, image_stats, reduce_stats
-from .protocols import Protocol, get_protocol
+from .protocols import Protocol, get_protocol, stored_outlier_key
 from .tables import latex_table, markdown_table, rows_from_results
 
 DIGITS = 6
@@ -96,7 +100,7 @@ def score_sample(pred: np.ndarray, sample, protocol: Protocol) -> tuple[ImageSta
     record = {
         "id": sample.id, "split": sample.meta.get("split", "all"),
         "epe": float(stats.epe()[0]) if n else None,
-        "d1": 100.0 * float(stats.outlier_rate()[0]) if n else None,
+        protocol.outlier_key: 100.0 * float(stats.outlier_rate()[0]) if n else None,
         "n_valid": n,
         "bad": {f"{t:g}": (100.0 * float(c[0]) / n if n else None) for t, c in stats.bad.items()},
         "pred_holes_pct": 100.0 * float(holes.mean()),
@@ -119,9 +123,9 @@ def _cat(stats: list[ImageStats]) -> ImageStats:
 
 def _summary(stats: list[ImageStats], protocol: Protocol) -> dict[str, Any]:
     s = _cat(stats)
-    out = reduce_stats(s, protocol.averaging)
-    return {"epe": out["epe"], "d1": out["d1"], "n": int((s.n > 0).sum()), "pixels": int(s.n.sum()),
-            "bad": out["bad"]}
+    out = reduce_stats(s, protocol.averaging, protocol.outlier_key)
+    return {"epe": out["epe"], protocol.outlier_key: out[protocol.outlier_key], "n": int((s.n > 0).sum()),
+            "pixels": int(s.n.sum()), "bad": out["bad"]}
 
 
 def evaluate(method: Method, dataset: Dataset, protocol: Protocol, limit: int | None = None,
@@ -192,16 +196,18 @@ def default_out(method: Method, dataset: Dataset) -> Path:
 
 
 def result_table(result: dict[str, Any], fmt: str = "markdown") -> str:
-    rows, cols, outlier = rows_from_results([result])
-    return (markdown_table if fmt == "markdown" else latex_table)(rows, cols, outlier)
+    rows, cols, outlier, key = rows_from_results([result])
+    return (markdown_table if fmt == "markdown" else latex_table)(rows, cols, outlier, key=key)
 
 
 def results_csv(result: dict[str, Any]) -> str:
+    """``split,epe,KEY,n,pixels`` rows, ``KEY`` the protocol's outlier key (``d1``, ``bad2.0``)."""
+    key = stored_outlier_key(result.get("protocol"))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["split", "epe", "d1", "n", "pixels"])
+    w.writerow(["split", "epe", key, "n", "pixels"])
     for name, s in list(result["splits"].items()) + [("Total", result["total"])]:
-        w.writerow([name, s["epe"], s["d1"], s["n"], s["pixels"]])
+        w.writerow([name, s["epe"], s[key], s["n"], s["pixels"]])
     return buf.getvalue()
 
 

@@ -10,14 +10,26 @@ mask when the protocol uses it; ``min_disp < d_gt`` (or ``|d_gt|``);
 Averaging: ``"image"`` takes EPE and outlier rate per image, then the mean of
 the per-image values; ``"pixel"`` pools all counted pixels of the set (sum of
 errors over sum of pixels), as the KITTI devkit does.
+
+The outlier rate is stored in results under the protocol's ``outlier_key``:
+``d1`` only for KITTI's D1 (``err > 3 px`` and ``err > 5 %`` of ``|d_gt|``),
+``bad2.0`` for the plain ``err > 2.0 px`` test, and so on. Results written
+before the key existed hold every outlier rate under ``d1``: read them with
+:func:`stored_outlier_key`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
+from typing import Any
 
 from ..errors import InputError
+
+D1_ABS, D1_REL = 3.0, 0.05  # KITTI's D1: err > 3 px and err > 5 % of |d_gt|
+_KEY = re.compile(r"[a-z][a-z0-9._-]*")
+_RESERVED_KEYS = {"epe", "n", "pixels", "bad", "id", "split", "n_valid", "not_run"}  # other keys of a result
 
 
 @dataclass(frozen=True)
@@ -35,7 +47,9 @@ class Protocol:
             ships one, else :func:`aquastereo.geometry.occlusion_mask` of the GT).
         outlier_abs: a pixel is an outlier when ``err > outlier_abs`` ...
         outlier_rel: ... and ``err > outlier_rel * |d_gt|`` (None: absolute test only).
-        outlier_name: what the outlier rate is called (``D1``, ``bad-2.0``).
+        outlier_name: what the outlier rate is called in tables (``D1``, ``bad-2.0``).
+        outlier_key: the key of the outlier rate in result dicts: ``d1`` for
+            KITTI's D1 test (3 px and 5 %) and nothing else, ``bad2.0`` for ``err > 2.0 px``.
         averaging: ``"image"`` (mean of per-image values) or ``"pixel"`` (pooled).
         fill_holes: how non-finite predicted pixels are treated:
             ``"background"`` fills them as the KITTI devkit does (row-wise with
@@ -54,6 +68,7 @@ class Protocol:
     outlier_abs: float = 3.0
     outlier_rel: float | None = 0.05
     outlier_name: str = "D1"
+    outlier_key: str = "d1"
     averaging: str = "image"
     fill_holes: str = "background"
     bad_taus: tuple[float, ...] = (1.0, 2.0, 3.0)
@@ -65,12 +80,33 @@ class Protocol:
             raise InputError(f"protocol {self.name}: averaging must be 'image' or 'pixel', got {self.averaging!r}")
         if self.fill_holes not in ("background", "reject"):
             raise InputError(f"protocol {self.name}: fill_holes must be 'background' or 'reject'")
+        is_d1 = self.outlier_abs == D1_ABS and self.outlier_rel == D1_REL
+        if (self.outlier_key == "d1") != is_d1 or (self.outlier_name == "D1") != is_d1:
+            test = f"err > {self.outlier_abs:g} px" + ("" if self.outlier_rel is None else
+                                                        f" and > {100 * self.outlier_rel:g} %")
+            raise InputError(f"protocol {self.name}: the key 'd1' and the name 'D1' are for KITTI's D1 "
+                             f"(err > 3 px and > 5 %) only; this protocol's outlier test ({test}) has "
+                             f"outlier_key {self.outlier_key!r} and outlier_name {self.outlier_name!r}")
+        if not _KEY.fullmatch(self.outlier_key) or self.outlier_key in _RESERVED_KEYS:
+            raise InputError(f"protocol {self.name}: outlier_key {self.outlier_key!r} is not a free result key")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["bad_taus"] = list(self.bad_taus)
-        d["d1_unit"] = "percent of counted pixels"
+        d["outlier_unit"] = "percent of counted pixels"
         return d
+
+
+def stored_outlier_key(protocol: Protocol | dict[str, Any] | None) -> str:
+    """The key under which a result holds its outlier rate.
+
+    ``protocol`` is a :class:`Protocol` or the ``protocol`` dict of a result
+    (:meth:`Protocol.to_dict`). Results written before protocols declared an
+    ``outlier_key`` hold every outlier rate under ``d1``, whatever its test.
+    """
+    if isinstance(protocol, Protocol):
+        return protocol.outlier_key
+    return (protocol or {}).get("outlier_key", "d1")
 
 
 PROTOCOLS: dict[str, Protocol] = {}
@@ -105,14 +141,16 @@ register_protocol(Protocol(
     name="middlebury",
     description="Middlebury: non-occluded pixels with ground truth, outliers err > 2.0 px (bad-2.0), "
                 "per image then averaged over images",
-    region="noc", outlier_abs=2.0, outlier_rel=None, outlier_name="bad-2.0", averaging="image",
+    region="noc", outlier_abs=2.0, outlier_rel=None, outlier_name="bad-2.0", outlier_key="bad2.0",
+    averaging="image",
     bad_taus=(0.5, 1.0, 2.0, 4.0),
 ))
 register_protocol(Protocol(
     name="eth3d",
     description="ETH3D two-view: non-occluded pixels with ground truth, outliers err > 1.0 px (bad-1.0), "
                 "per image then averaged over images",
-    region="noc", outlier_abs=1.0, outlier_rel=None, outlier_name="bad-1.0", averaging="image",
+    region="noc", outlier_abs=1.0, outlier_rel=None, outlier_name="bad-1.0", outlier_key="bad1.0",
+    averaging="image",
     bad_taus=(0.5, 1.0, 2.0, 4.0),
 ))
 register_protocol(Protocol(

@@ -486,7 +486,7 @@ def _optimiser(model, config: TrainConfig):
 
 
 def validate(model, config: TrainConfig, device) -> dict[str, float]:
-    """EPE / D1 of the current model on each validation dataset, through the evaluation harness."""
+    """EPE and the protocol's outlier rate (D1, bad-2.0, ...) on each validation dataset, through the harness."""
     from .evaluate import evaluate
     from .protocols import get_protocol
 
@@ -498,7 +498,8 @@ def validate(model, config: TrainConfig, device) -> dict[str, float]:
             raise InputError(f"validation needs a registered dataset, got {spec}")
         protocol = get_protocol(config.val_protocol or ds.default_protocol)
         result, _ = evaluate(_LiveMethod(model, device), ds, protocol, limit=config.val_limit, progress=False)
-        results[f"val/{spec.split(':')[0]}/epe"] = result["total"]["epe"]
-        results[f"val/{spec.split(':')[0]}/d1"] = result["total"]["d1"]
+        name = spec.split(':')[0]
+        results[f"val/{name}/epe"] = result["total"]["epe"]
+        results[f"val/{name}/{protocol.outlier_key}"] = result["total"][protocol.outlier_key]  # d1, bad2.0, ...
     model.train(was_training)
     return results
