@@ -106,6 +106,39 @@ def test_sweep_keeps_geometry_and_other_parameters(tmp_path):
     assert contrast[0] > contrast[1] > contrast[2], contrast
 
 
+def test_turbidity_brightens_the_far_veil(tmp_path):
+    """More scattering, brighter veil: the far pixels get brighter, and more so than the near ones.
+
+    In Jerlov II at 4 m, c >= 0.45/m at turbidity 1 and the far wall is 9-16 m away, so its own
+    light reaches the camera attenuated by exp(-c r) < 2 %: the far pixels are veil, and tripling b
+    (turbidity 1 -> 3) raises it by well over a quarter (1.5-2x over seeds 0-5). The near pixels
+    (a few metres) are mostly their surface's light, which more turbidity dims while it adds veil,
+    so their brightness moves much less (0.8-1.2x). Radiance is read back from left.exr over the
+    exposure gain recorded in meta.json.
+    """
+    from aquastereo.io import read_exr, read_pfm
+
+    out = tmp_path / "sw"
+    assert main(["generate", "--out", str(out), "--num", "1", "--water", "II", "--depth-m", "4",
+                 "--sweep", "turbidity=1,3", *FAST]) == 0
+    lines = read_manifest(out)
+    assert [line["condition"]["turbidity"] for line in lines] == [1.0, 3.0]
+    assert len({json.dumps({k: v for k, v in line["condition"].items() if k != "turbidity"}, sort_keys=True)
+                for line in lines}) == 1  # everything else equal
+    assert len({line["files"]["disparity.pfm"]["sha256"] for line in lines}) == 1  # the same geometry
+    means = []
+    for line in lines:
+        folder = out / "samples" / line["id"]
+        gain = json.loads((folder / "meta.json").read_text())["exposure_gain"]
+        radiance = read_exr(folder / "left.exr").mean(axis=2) / gain  # undo the automatic exposure
+        d = read_pfm(folder / "disparity.pfm")
+        far, near = d < np.nanpercentile(d, 20), d > np.nanpercentile(d, 80)  # small disparity: far
+        means.append((radiance[far].mean(), radiance[near].mean()))
+    (far1, near1), (far3, near3) = means
+    assert far3 > 1.25 * far1, means
+    assert far3 / far1 > 1.2 * (near3 / near1), means
+
+
 BAD = [
     (["--num", "0"], "--num"),
     (["--water", "XII"], "water"),

@@ -1,5 +1,7 @@
 """Source pairs: the embedded Motorcycle, procedural scenes with exact disparity, folders, resizing."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -45,6 +47,192 @@ def test_procedural_is_seeded_and_unbounded():
     assert not np.array_equal(a.get(7).left, a.get(8).left)
     assert not np.array_equal(a.get(7).left, open_source("procedural:32x48", seed=2).get(7).left)
     assert a.size is None
+
+
+# --- the procedural source against the plain per-ray algorithm ---------------------------------
+#
+# The source skips work that cannot change a result and runs the rest vectorised (and, with Dr.Jit's
+# LLVM backend, as kernels). These are the algorithm it replaced, written out plainly: every ray
+# against every object, the terrain marched on the whole grid and bisected, the texture corner by
+# corner. A seed must give the same bytes through both.
+
+def _ref_value_noise(p, seed):
+    cell = np.floor(p).astype(np.int64)
+    f = p - cell
+    f = f * f * (3.0 - 2.0 * f)
+
+    def h(ix, iy, iz):
+        n = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791) ^ (seed * 2654435761)
+        n = (n ^ (n >> 13)) * 1274126177
+        return ((n ^ (n >> 16)) & 0xFFFF) / 65535.0
+
+    x, y, z = cell[:, 0], cell[:, 1], cell[:, 2]
+    out = 0.0
+    for dx in (0, 1):
+        wx = f[:, 0] if dx else 1 - f[:, 0]
+        for dy in (0, 1):
+            wy = f[:, 1] if dy else 1 - f[:, 1]
+            for dz in (0, 1):
+                wz = f[:, 2] if dz else 1 - f[:, 2]
+                out = out + wx * wy * wz * h(x + dx, y + dy, z + dz)
+    return out
+
+
+def _ref_texture(points, palette, freq, seed, stripes):
+    n = np.zeros(len(points))
+    amp, total = 1.0, 0.0
+    for octave in range(4):
+        n += amp * _ref_value_noise(points * freq * 2**octave, seed + octave)
+        total += amp
+        amp *= 0.5
+    n /= total
+    if stripes:
+        n = 0.5 * n + 0.5 * (0.5 + 0.5 * np.sin(points[:, 0] * freq * 1.5 + points[:, 2] * freq * 0.7))
+    t = np.clip((n - 0.2) / 0.6, 0, 1)[:, None]
+    lo, mid, hi = palette
+    return np.clip(np.where(t < 0.5, lo + (mid - lo) * (t * 2), mid + (hi - mid) * (t * 2 - 1)), 0.01, 0.95)
+
+
+def _ref_plane_t(pl, origin, dirs):
+    denom = dirs @ pl.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((pl.point - origin) @ pl.normal) / denom
+    p = origin + dirs * t[:, None] - pl.point
+    inside = (np.abs(p @ pl.u_axis) <= pl.half_u) & (np.abs(p @ pl.v_axis) <= pl.half_v)
+    return np.where(inside & np.isfinite(t), t, np.inf)
+
+
+def _ref_box_t(box, origin, dirs):
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    rot = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+    o = rot @ (origin - box.center)
+    d = dirs @ rot.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-box.half - o) / d, (box.half - o) / d
+        tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+        tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+    return np.where((tmax >= tmin) & (tmax > 0), np.where(tmin > 0, tmin, np.inf), np.inf)
+
+
+def _ref_cast(scene, origin, dirs):
+    best_t, best_id = np.full(len(dirs), np.inf), np.full(len(dirs), -1)
+
+    def take(t, obj):
+        nonlocal best_t, best_id
+        better = (t > 1e-6) & (t < best_t)
+        best_t, best_id = np.where(better, t, best_t), np.where(better, obj, best_id)
+
+    take(_ref_plane_t(scene.wall, origin, dirs), 1)
+    for i, box in enumerate(scene.boxes):
+        take(_ref_box_t(box, origin, dirs), 2 + i)
+    for i, plate in enumerate(scene.plates):
+        take(_ref_plane_t(plate, origin, dirs), 2 + len(scene.boxes) + i)
+    found = np.full(len(dirs), np.inf)
+    active = np.flatnonzero(dirs[:, 1] > 1e-3)
+    prev_t = prev_s = None
+    rays, los, his = [], [], []
+    for t in np.geomspace(0.3, 60.0, 64):
+        if prev_t is not None:
+            keep = prev_t < best_t[active]
+            active, prev_s = active[keep], prev_s[keep]
+        p = origin + dirs[active] * t
+        s = p[:, 1] - scene._terrain_height(p[:, 0], p[:, 2])
+        if prev_s is not None:
+            hit = (prev_s < 0) & (s >= 0)
+            rays.append(active[hit])
+            los.append(np.full(hit.sum(), prev_t))
+            his.append(np.full(hit.sum(), t))
+            active, s = active[~hit], s[~hit]
+        prev_s, prev_t = s, t
+    rays, lo, hi = np.concatenate(rays), np.concatenate(los), np.concatenate(his)
+    for _ in range(24):
+        mid = 0.5 * (lo + hi)
+        pm = origin + dirs[rays] * mid[:, None]
+        below = pm[:, 1] - scene._terrain_height(pm[:, 0], pm[:, 2]) >= 0
+        hi, lo = np.where(below, mid, hi), np.where(below, lo, mid)
+    found[rays] = hi
+    take(found, 0)
+    return best_t, best_id
+
+
+def _ref_pair(height, width, seed, index):
+    """(left, right, disparity) of the procedural source's pair, by the plain algorithm."""
+    from aquastereo.io import linear_to_srgb
+
+    scene = ProceduralScene(np.random.default_rng([seed, index, 0x5EED]))
+    cal = open_source(f"procedural:{height}x{width}").calibration()
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    dirs = np.stack([(u - cal.cx) / cal.fx, (v - cal.cy) / cal.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    views = []
+    for ox in (0.0, cal.baseline):
+        origin = np.array([ox, 0.0, 0.0])
+        t, ids = _ref_cast(scene, origin, dirs)
+        pts = origin + dirs * np.where(np.isfinite(t), t, 0.0)[:, None]
+        rgb = np.zeros((len(dirs), 3))
+        for obj in np.unique(ids[ids >= 0]):
+            m = ids == obj
+            rgb[m] = _ref_texture(pts[m], scene.palettes[obj], scene.freqs[obj], scene.tex_seed + 7 * obj,
+                                  bool(scene.stripes[obj]))
+        views.append((linear_to_srgb(rgb.reshape(height, width, 3)), t.reshape(height, width)))
+    (left, z), (right, _) = views
+    disparity = np.where(np.isfinite(z), cal.fx * cal.baseline / z, np.nan).astype(np.float32)
+    return left, right, disparity
+
+
+@pytest.mark.parametrize("kernels", [False, True])
+def test_procedural_pairs_are_those_of_the_plain_algorithm(monkeypatch, kernels):
+    """The same bytes as the plain per-ray algorithm, through numpy alone and through the Dr.Jit kernels."""
+    from aquastereo.sources import procedural
+
+    size = (120, 176)  # 21120 rays: above the kernels' threshold
+    assert size[0] * size[1] >= procedural.KERNEL_MIN_RAYS
+    monkeypatch.setattr(procedural, "USE_KERNELS", kernels)
+    if kernels and procedural._Kernels.get(size[0] * size[1]) is None:
+        pytest.skip("Dr.Jit's LLVM backend is not available")
+    for seed, index in ((0, 0), (3, 5), (11, 2)):
+        s = open_source(f"procedural:{size[0]}x{size[1]}", seed=seed).get(index)
+        left, right, disparity = _ref_pair(*size, seed, index)
+        assert np.array_equal(s.left, left) and np.array_equal(s.right, right)
+        assert np.array_equal(s.disparity, disparity, equal_nan=True)
+    small = open_source("procedural:40x56", seed=2).get(1)  # below the threshold: numpy either way
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip((small.left, small.right, small.disparity),
+                                                                    _ref_pair(40, 56, 2, 1)))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_makes_the_same_pairs_without_the_parents_kernels():
+    """A child forked from a process that ran the Dr.Jit kernels cannot use the parent's threads:
+    it takes the numpy path, with the same bytes."""
+    from aquastereo.sources import procedural
+
+    s = open_source("procedural:120x176", seed=1).get(3)
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 when its pair is the parent's and it had no kernels
+        code = 1
+        try:
+            c = open_source("procedural:120x176", seed=1).get(3)
+            same = all(np.array_equal(a, b, equal_nan=True)
+                       for a, b in zip((s.left, s.right, s.disparity), (c.left, c.right, c.disparity)))
+            code = 0 if same and procedural._Kernels.get(10**6) is None else 1
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+
+
+def test_procedural_cast_without_a_raster_and_the_march_grid_count():
+    from aquastereo.sources.procedural import _MARCH_T, _count_below
+
+    src = open_source("procedural:60x80", seed=4)
+    dirs = src._rays()
+    raster = (dirs[:80, 0], dirs[::80, 1])
+    scene = ProceduralScene(np.random.default_rng([4, 0, 0x5EED]))
+    for origin in (np.zeros(3), np.array([0.12, 0.0, 0.0])):
+        a, b = scene.cast(origin, dirs, raster), scene.cast(origin, dirs)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    values = np.concatenate([_MARCH_T, np.nextafter(_MARCH_T, 0), np.nextafter(_MARCH_T, np.inf),
+                             np.random.default_rng(0).uniform(0.0, 80.0, 1000), [0.0, 1e-7, np.inf]])
+    assert np.array_equal(_count_below(_MARCH_T, values), np.searchsorted(_MARCH_T, values))
 
 
 def test_folder_split_layout_round_trip(tmp_path):
