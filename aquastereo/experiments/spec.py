@@ -199,6 +199,36 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
     both = sorted(set(datasets) & set(models))
     if both:
         raise InputError(f"{where}: {both[0]!r} names both a dataset and a model")
+    _check_items(datasets, models, inputs, where)
+
+    table = _check_keys(merged["table"], TABLE_KEYS, _where(where, "table"))
+    columns = _columns(table, datasets, where)
+    extra = list(table.get("extra") or [])
+    bad = [e for e in extra if e not in EXTRAS]
+    if bad:
+        raise InputError(f"{_where(where, 'table', 'extra')}: unknown {bad[0]!r} (known: {', '.join(EXTRAS)})")
+    rows = _rows(table, columns, models, datasets, extra, where)
+    if not rows:
+        raise InputError(f"{_where(where, 'table')}: no rows")
+    if len({r.label for r in rows}) != len(rows):
+        raise InputError(f"{_where(where, 'table', 'rows')}: a label is given twice")
+    report = _check_keys(merged.get("report") or {}, {"stats"}, _where(where, "report"))
+    for name in report.get("stats") or []:
+        if name not in datasets or not ("generate" in datasets[name] or "clean_of" in datasets[name]):
+            raise InputError(f"{_where(where, 'report', 'stats')}: {name!r} is no generated dataset")
+    conclusions = merged.get("conclusions") or []
+    _check_conclusions(conclusions, {r.label for r in rows}, table, where)
+    limit = table.get("limit")
+    return Spec(name=str(merged["name"]), title=str(merged.get("title") or merged["name"]), scale=scale, scales=names,
+                raw=merged, inputs={str(k): str(v) for k, v in inputs.items()}, datasets=datasets, models=models,
+                protocol=str(table.get("protocol") or "paper"), columns=columns, rows=rows, extra=extra,
+                limit=int(limit) if limit is not None else None, digits=int(table.get("digits", 3)),
+                conclusions=list(conclusions), paper=dict(merged.get("paper") or {}), path=where)
+
+
+
+def _check_items(datasets: dict, models: dict, inputs: dict, where: str) -> None:
+    """Each dataset and model entry: one kind, its fields' types, references and inputs declared, no cycles."""
     for name, d in datasets.items():
         d = _check_keys(d, set(DATASET_KINDS) | {"note"}, _where(where, "datasets", name))
         kinds = [k for k in DATASET_KINDS if k in d]
@@ -233,7 +263,10 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
                 raise InputError(f"{_where(where, section, name)}: ${{{undeclared[0]}}} is not declared under inputs")
     _check_cycles({**{n: refs(d) for n, d in datasets.items()}, **{n: refs(m) for n, m in models.items()}}, where)
 
-    table = _check_keys(merged["table"], TABLE_KEYS, _where(where, "table"))
+
+
+def _columns(table: dict, datasets: dict, where: str) -> list[Column]:
+    """The table's columns (a name, or a name with a dataset and split)."""
     cols = table.get("columns") or ["Total"]
     columns = []
     for i, c in enumerate(cols):
@@ -249,10 +282,11 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
             columns.append(Column(str(c["name"]), c.get("dataset"), split))
     if len({c.name for c in columns}) != len(columns):
         raise InputError(f"{_where(where, 'table', 'columns')}: a column name is given twice")
-    extra = list(table.get("extra") or [])
-    bad = [e for e in extra if e not in EXTRAS]
-    if bad:
-        raise InputError(f"{_where(where, 'table', 'extra')}: unknown {bad[0]!r} (known: {', '.join(EXTRAS)})")
+    return columns
+
+
+def _rows(table: dict, columns: list[Column], models: dict, datasets: dict, extra: list, where: str) -> list[Row]:
+    """The table's rows: a label, one of model or method, datasets defined, the paper's values per column."""
     rows = []
     for i, r in enumerate(table.get("rows") or []):
         r = _check_keys(r, ROW_KEYS, _where(where, "table", "rows", i))
@@ -284,16 +318,11 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
         rows.append(Row(str(r["label"]), r.get("model"), r.get("method"), r.get("dataset"),
                         {k: list(v) if isinstance(v, list) else v for k, v in paper.items()},
                         r.get("built_from"), r.get("note")))
-    if not rows:
-        raise InputError(f"{_where(where, 'table')}: no rows")
-    if len({r.label for r in rows}) != len(rows):
-        raise InputError(f"{_where(where, 'table', 'rows')}: a label is given twice")
-    report = _check_keys(merged.get("report") or {}, {"stats"}, _where(where, "report"))
-    for name in report.get("stats") or []:
-        if name not in datasets or not ("generate" in datasets[name] or "clean_of" in datasets[name]):
-            raise InputError(f"{_where(where, 'report', 'stats')}: {name!r} is no generated dataset")
-    conclusions = merged.get("conclusions") or []
-    labels = {r.label for r in rows}
+    return rows
+
+
+def _check_conclusions(conclusions: list, labels: set[str], table: dict, where: str) -> None:
+    """Each conclusion names two row labels and a metric the table's protocol reports."""
     for i, c in enumerate(conclusions):
         c = _check_keys(c, {"says", "better", "than", "column", "metric"}, _where(where, "conclusions", i))
         for key in ("says", "better", "than"):
@@ -309,12 +338,6 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
             if c["metric"] != outlier:
                 raise InputError(f"{_where(where, 'conclusions', i)}: metric {c['metric']!r}: the table's protocol "
                                  f"reports epe and {outlier}")
-    limit = table.get("limit")
-    return Spec(name=str(merged["name"]), title=str(merged.get("title") or merged["name"]), scale=scale, scales=names,
-                raw=merged, inputs={str(k): str(v) for k, v in inputs.items()}, datasets=datasets, models=models,
-                protocol=str(table.get("protocol") or "paper"), columns=columns, rows=rows, extra=extra,
-                limit=int(limit) if limit is not None else None, digits=int(table.get("digits", 3)),
-                conclusions=list(conclusions), paper=dict(merged.get("paper") or {}), path=where)
 
 
 def _check_cycles(graph: dict[str, set[str]], where: str) -> None:

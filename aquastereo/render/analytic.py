@@ -125,7 +125,7 @@ def scattered_light(signal: np.ndarray, range_m: np.ndarray, calib: Calibration,
     return out
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=2)  # both views of a pair share an entry; a sweep moves on to the next
 def _spread_spectra(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int):
     """The transform size and, per range layer (computed when first asked), the 3 kernels' transforms.
 
