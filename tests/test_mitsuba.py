@@ -78,6 +78,31 @@ def test_absorbing_water_beer_lambert(variant):
         np.testing.assert_allclose(out.left_range[inner], r[inner], rtol=0.003)
 
 
+@pytest.mark.parametrize("variant", _variants())
+def test_coverage_and_range_of_half_covered_pixels(variant):
+    """The mesh ends mid-pixel on the border: those pixels are half covered, at the plane's true range.
+
+    Mitsuba's shape_index AOV holds a registry id that grows with every scene a
+    process loads (not 1): read as 1, half-covered pixels came out covered, at
+    half their range, and a pair rendered twice differed (ids 2, then 3).
+    """
+    select_variant(variant)
+    h = w = 16
+    cal = Calibration(fx=16.0, fy=16.0, cx=7.5, cy=7.5, baseline=0.1)
+    tex = np.full((h, w, 3), 0.5, np.float32)
+    d = np.full((h, w), cal.fx * cal.baseline / 2.0, np.float32)
+    keep = [mi.load_dict({"type": "scene", "r": {"type": "rectangle"}}) for _ in range(3)]  # registry ids move on
+    runs = [render_pair(tex, d, cal, optics(), lights="sun", spp=4, aov_spp=256, denoise=False) for _ in range(2)]
+    del keep
+    r = 2.0 * ray_norm(h, w, cal).astype(np.float64)
+    for out in runs:
+        edge = out.left_coverage[1:-1, 0]
+        assert np.all(np.abs(out.left_coverage[1:-1, 1:-1] - 1.0) < 1e-6)
+        assert np.all((edge > 0.35) & (edge < 0.65)), edge
+        np.testing.assert_allclose(out.left_range[1:-1, 0], r[1:-1, 0], rtol=0.01)
+    np.testing.assert_array_equal(runs[0].left_coverage, runs[1].left_coverage)
+
+
 def test_texture_and_principal_point_alignment():
     """The left view reproduces its texture pixel for pixel, with an off-centre principal point."""
     select_variant("scalar_rgb")

@@ -482,15 +482,34 @@ def render_surface_pass(scene_dict: dict[str, Any], calib: Calibration, view: st
     return _fill_non_finite(image)
 
 
-def _render(scene_dict: dict[str, Any], spp: int, timings: dict[str, float] | None = None) -> np.ndarray:
-    """Load and render one scene dict; adds the bare ``mi.render`` seconds to ``timings["mi_render"]``."""
+def _render(scene_dict: dict[str, Any], spp: int, timings: dict[str, float] | None = None,
+            shape_index: int | None = None) -> np.ndarray:
+    """Load and render one scene dict; adds the bare ``mi.render`` seconds to ``timings["mi_render"]``.
+
+    ``shape_index``: the channel holding a ``shape_index`` AOV of a one-shape
+    scene, scaled here to 0 (miss) .. 1 (hit). In the vectorised variants
+    Mitsuba writes the shape's id in Dr.Jit's instance registry there, which
+    grows with every scene a process loads (2, 3, ... for the same mesh), not
+    its index in the scene; in ``scalar_rgb`` it writes 1. Taken as 1
+    everywhere, partly covered pixels came out covered and their mean range
+    was divided by the wrong coverage.
+    """
+    import drjit as dr
     import mitsuba as mi
 
     scene = mi.load_dict(scene_dict)
+    shape_id = 1
+    if shape_index is not None:
+        try:
+            shape_id = max(1, int(dr.reinterpret_array(mi.UInt32, scene.shapes_dr())[0]))
+        except (TypeError, RuntimeError):  # scalar variants: no pointer array (and the AOV is 1 on a hit)
+            shape_id = 1
     t0 = time.perf_counter()
     image = np.array(mi.render(scene, spp=int(spp)), dtype=np.float32)
     if timings is not None:
         timings["mi_render"] = timings.get("mi_render", 0.0) + time.perf_counter() - t0
+    if shape_index is not None:
+        image[..., shape_index] /= shape_id
     return _fill_non_finite(image)
 
 
@@ -512,7 +531,7 @@ def _fill_non_finite(image: np.ndarray) -> np.ndarray:
 def _decode_aov(aov: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(range with NaN where no surface, coverage in [0, 1], uv H x W x 2) from the AOV image."""
     h, w = aov.shape[:2]
-    coverage = np.clip(aov[..., 1], 0.0, 1.0)  # shape_index is 1 on the (only) mesh, 0 on a miss
+    coverage = np.clip(aov[..., 1], 0.0, 1.0)  # the (only) mesh's share of samples (scaled by _render)
     hit = coverage > 1e-6
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_t = np.where(hit, aov[..., 0] / np.where(hit, coverage, 1.0), np.nan)
@@ -734,7 +753,8 @@ def _render_view(mesh, left_linear: np.ndarray, calib: Calibration, optics: Wate
               for name, scene in scenes.items() if name != "aov"}
     timings[f"render_{view}"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    range_m, coverage, uv = _decode_aov(_render(scenes["aov"], aov_spp, timings), view_calibration(calib, view))
+    aov = _render(scenes["aov"], aov_spp, timings, shape_index=1)
+    range_m, coverage, uv = _decode_aov(aov, view_calibration(calib, view))
     timings["aov"] = timings.get("aov", 0.0) + time.perf_counter() - t0
     return {"passes": passes, "range": range_m, "coverage": coverage, "uv": uv}
 
