@@ -66,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="versions, Mitsuba variant, LLVM, weights found")
     p.add_argument("--checkpoint", default=None, help="describe a matcher checkpoint (architecture, parameters, training)")
+    # the presets are written out: importing the model code here would cost every command 3 s of start-up
     p.add_argument("--model", default=None, help="parameter count of a freshly built variant or preset "
-                                                  "(igev, small, resnet+dinov2, vgg19+dinov2, aquastereo, aquastereo-vitb)")
+                                                  "(igev, small, resnet+dinov2, vgg19+dinov2, aquastereo, "
+                                                  "aquastereo-vitb, aquastereo-reference, aquastereo-reference-vitb, "
+                                                  "psmnet, stereobase)")
     p.set_defaults(func=_run_info)
 
 

@@ -226,3 +226,11 @@ def test_training_parts_load_as_the_authors_do(tmp_path):
         fl, fr = enc(left, left.flip(-1))
     assert stem.shape[-2:] == (64, 96)  # REF-STRIDE: the stem keeps full resolution
     assert [tuple(f.shape[1:]) for f in fl] == [(48, 16, 24), (64, 8, 12), (192, 4, 6), (160, 2, 3)]
+
+
+def test_info_help_names_every_preset():
+    from aquastereo.stereo.models.config import PRESETS
+
+    r = subprocess.run(CLI + ["info", "--help"], capture_output=True, text=True, env=ENV)
+    text = "".join(r.stdout.split())  # argparse wraps lines, also at hyphens
+    assert r.returncode == 0 and all(name in text for name in PRESETS), r.stdout
