@@ -83,7 +83,8 @@ def load_weights_into(model: nn.Module, path: str | Path) -> None:
     from .models.weights import load_strict, read_state_dict
 
     from .models.official import convert_official, looks_official
-    from .models.reference import convert_reference, describe_mismatch, looks_paper_preset, looks_reference
+    from .models.reference import (USE_REFERENCE, convert_reference, describe_mismatch, looks_paper_preset,
+                                   looks_reference)
 
     state = read_state_dict(path, "an AquaStereo matcher checkpoint")
     variant = getattr(getattr(model, "module", model), "config", None)
@@ -91,8 +92,7 @@ def load_weights_into(model: nn.Module, path: str | Path) -> None:
     if looks_reference(state):  # the authors' AquaStereo release: rename, drop what their forward never uses
         if variant != "aquastereo-reference":
             raise InputError(f"{path} is the AquaStereo authors' release (their encoder), but the model config is "
-                             f"the {variant} variant: use preset aquastereo-reference (ViT-S) or "
-                             "aquastereo-reference-vitb")
+                             f"the {variant} variant: {USE_REFERENCE}")
         state = convert_reference(state, path)[0]
     elif variant == "aquastereo-reference" and looks_paper_preset(state):
         raise InputError(describe_mismatch(state, path, "aquastereo-reference"))

@@ -118,11 +118,11 @@ def import_official_igev(src: str | Path, out: str | Path) -> dict[str, object]:
 
     src = Path(src)
     state = read_state_dict(src, "official IGEV++ weights (e.g. sceneflow.pth from gangweix/IGEV-plusplus)")
-    from .reference import looks_reference
+    from .reference import USE_REFERENCE, looks_reference
 
     if looks_reference(state):
-        raise InputError(f"{src} is the AquaStereo authors' release, not official IGEV++: use import-weights "
-                         "aquastereo-reference (ViT-S) or aquastereo-reference-vitb")
+        raise InputError(f"{src} is the AquaStereo authors' release, not official IGEV++: "
+                         f"{USE_REFERENCE}")
     if not looks_official(state):
         raise InputError(f"{src} is not an official IGEV++ state dict: none of {', '.join(SIGNATURE)} is in it "
                          f"(first keys: {', '.join(sorted(state)[:3])})")

@@ -67,6 +67,8 @@ _THEIRS = ("encoder.", "conv1x1_layers.", "down_convs.")
 #: Keys their forward never uses (REF-UNUSED): dropped on import.
 _UNUSED = re.compile(r"^encoder\.(x3d\.blocks\.5\.|fc\.0\.|dvt_vitb14\.0\.mask_token$)")
 SIGNATURE = ("encoder.dvt_vitb14.0.cls_token", "conv1x1_layers.0.weight")
+#: What to do with an authors' release file given where something else was expected.
+USE_REFERENCE = "use aquastereo-reference (ViT-S) or aquastereo-reference-vitb (each a preset and an import-weights kind)"
 #: DINOv2 embedding width -> our dino kind and the matching preset.
 _VIT_BY_WIDTH = {384: ("vits14", "aquastereo-reference"), 768: ("vitb14", "aquastereo-reference-vitb")}
 
