@@ -92,15 +92,21 @@ def test_coverage_and_range_of_half_covered_pixels(variant):
     tex = np.full((h, w, 3), 0.5, np.float32)
     d = np.full((h, w), cal.fx * cal.baseline / 2.0, np.float32)
     keep = [mi.load_dict({"type": "scene", "r": {"type": "rectangle"}}) for _ in range(3)]  # registry ids move on
-    runs = [render_pair(tex, d, cal, optics(), lights="sun", spp=4, aov_spp=256, denoise=False) for _ in range(2)]
+    # the AOV pass (spp < aov_spp), then (vectorised variants) the surface pass's own camera rays
+    for spp, aov_spp in ((4, 256), (256, 256)):
+        runs = [render_pair(tex, d, cal, optics(), lights="sun", spp=spp, aov_spp=aov_spp, denoise=False)
+                for _ in range(2)]
+        r = 2.0 * ray_norm(h, w, cal).astype(np.float64)
+        for out in runs:
+            edge = out.left_coverage[1:-1, 0]
+            assert np.all(np.abs(out.left_coverage[1:-1, 1:-1] - 1.0) < 1e-6)
+            assert np.all((edge > 0.35) & (edge < 0.65)), edge
+            np.testing.assert_allclose(out.left_range[1:-1, 0], r[1:-1, 0], rtol=0.01)
+            np.testing.assert_allclose(out.left_range[1:-1, 1:-1], r[1:-1, 1:-1], rtol=0.003)
+        np.testing.assert_array_equal(runs[0].left_coverage, runs[1].left_coverage)
+        assert runs[0].settings["aov"] == ("surface pass camera rays" if spp >= aov_spp and variant != "scalar_rgb"
+                                           else "aov pass")
     del keep
-    r = 2.0 * ray_norm(h, w, cal).astype(np.float64)
-    for out in runs:
-        edge = out.left_coverage[1:-1, 0]
-        assert np.all(np.abs(out.left_coverage[1:-1, 1:-1] - 1.0) < 1e-6)
-        assert np.all((edge > 0.35) & (edge < 0.65)), edge
-        np.testing.assert_allclose(out.left_range[1:-1, 0], r[1:-1, 0], rtol=0.01)
-    np.testing.assert_array_equal(runs[0].left_coverage, runs[1].left_coverage)
 
 
 def test_texture_and_principal_point_alignment():

@@ -99,7 +99,7 @@ def _llvm_variant():
 @pytest.mark.skipif(_llvm_variant() is None, reason="no LLVM variant (the surface estimator runs vectorised only)")
 def test_surface_estimator_has_volpaths_expectation():
     """The surface pass's own estimator (no NEE, exact unscattered term) against Mitsuba's volpath, same scene."""
-    from aquastereo.render.mitsuba_render import render_surface_pass
+    from aquastereo.render.mitsuba_render import _decode_aov, _render, render_surface_pass, view_calibration
 
     select_variant(_llvm_variant())
     h, w = 24, 32
@@ -114,8 +114,16 @@ def test_surface_estimator_has_volpaths_expectation():
     for view in ("left", "right"):
         scene = lambda: build_view_scenes(disparity_to_mesh(d, cal), tex, cal, h, w, optics, view, "sun",  # noqa: E731
                                           30.0, 1.0, 2048)["surface"]
-        ours = render_surface_pass(scene(), cal, view, h, w, optics, 2048, 7, 16)
+        out = render_surface_pass(scene(), cal, view, h, w, optics, 2048, 7, 16, first_hits=True)
+        ours = out.radiance
         theirs = np.nan_to_num(np.array(mi.render(mi.load_dict(scene()), spp=2048)))[..., :3]
+        # its camera rays' first hits: the AOV pass's range, coverage and texture coordinates
+        aov = _render(build_view_scenes(disparity_to_mesh(d, cal), tex, cal, h, w, optics, view, "sun", 30.0, 1.0,
+                                        16, aov_spp=256)["aov"], 256, shape_index=1)
+        range_m, coverage, uv = _decode_aov(aov, view_calibration(cal, view))
+        np.testing.assert_allclose(out.range_m[inner], range_m[inner], rtol=4e-3)  # ~0.1 px of the slant
+        np.testing.assert_allclose(out.coverage[inner], 1.0, atol=2e-3)  # a ray may slip through an edge (1 in 2048)
+        np.testing.assert_allclose(out.uv[inner], uv[inner], atol=0.1 / w)  # 0.1 px; the AOV at 256 spp: ~5 sigma
         np.testing.assert_allclose(ours[inner].mean((0, 1)) / theirs[inner].mean((0, 1)), 1.0, atol=0.015)
         # block by block too: same camera, same texture alignment, same forward-scattered blur
         np.testing.assert_allclose(blocks(ours), blocks(theirs), rtol=0.06)

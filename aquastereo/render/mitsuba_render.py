@@ -114,7 +114,7 @@ from ..sample import Calibration
 from ..stage import report
 from .denoise import denoise_pass
 from .mesh import disparity_to_mesh
-from .surface_light import render_surface_light, vectorised_variant
+from .surface_light import SurfaceLight, render_surface_light, vectorised_variant
 from .variant import select_variant
 
 LIGHTS = ("sun", "sun+spot", "spot")
@@ -456,30 +456,48 @@ def surface_estimator() -> str:
 _LAST_SURFACE_SCENE: list = []
 
 
-def render_surface_pass(scene_dict: dict[str, Any], calib: Calibration, view: str, height: int, width: int,
+def render_surface_pass(scene: dict[str, Any] | Any, calib: Calibration, view: str, height: int, width: int,
                         optics: WaterOptics, spp: int, seed: int, max_depth: int,
-                        timings: dict[str, float] | None = None) -> np.ndarray:
-    """The surface pass of one view (H x W x 3): :mod:`.surface_light` in vectorised variants, else volpath.
+                        timings: dict[str, float] | None = None, first_hits: bool = False) -> SurfaceLight:
+    """The surface pass of one view: :mod:`.surface_light` in vectorised variants, else volpath.
 
     Both solve the transfer of the surface's emitted light through the medium
     :func:`medium_dict` describes (sigma_t = c, albedo clipped to [0, 1], HG g);
     ``seed`` is the pass's sampler seed as :func:`build_view_scenes` set it.
+    ``scene``: the pass's scene dict, or the scene :func:`load_surface_scene`
+    loaded from either view's dict (the estimator makes its own camera rays,
+    so both views of a pair can share one). ``first_hits``: also the range,
+    coverage and texture coordinates of the camera rays' first hits
+    (vectorised variants only; elsewhere they stay None and the AOV pass
+    gives them).
     """
-    import mitsuba as mi
-
     if not vectorised_variant():
-        return _render(scene_dict, spp, timings)[..., :3]
-    scene = mi.load_dict(scene_dict)
-    _LAST_SURFACE_SCENE[:] = [scene]
+        scene_dict = scene if isinstance(scene, dict) else None
+        if scene_dict is None:
+            raise InputError("scalar variants render the surface pass from its scene dict")
+        return SurfaceLight(_render(scene_dict, spp, timings)[..., :3])
+    if isinstance(scene, dict):
+        scene = load_surface_scene(scene)
     cam = view_calibration(calib, view)
     c = [float(v) for v in optics.c]
     b = [ci * a for ci, a in zip(c, _albedo(optics))]  # the medium medium_dict describes
     t0 = time.perf_counter()
-    image = render_surface_light(scene, 0.0 if view == "left" else float(calib.baseline), cam.fx, cam.fy, cam.cx,
-                                 cam.cy, height, width, spp, seed, c, b, float(optics.g), max_depth)
+    out = render_surface_light(scene, 0.0 if view == "left" else float(calib.baseline), cam.fx, cam.fy, cam.cx,
+                               cam.cy, height, width, spp, seed, c, b, float(optics.g), max_depth,
+                               first_hits=first_hits)
     if timings is not None:
         timings["mi_render"] = timings.get("mi_render", 0.0) + time.perf_counter() - t0
-    return _fill_non_finite(image)
+    out.radiance = _fill_non_finite(out.radiance)
+    return out
+
+
+def load_surface_scene(scene_dict: dict[str, Any]):
+    """Load a surface pass's scene dict, kept alive until the next one replaces it (:data:`_LAST_SURFACE_SCENE`)."""
+    import mitsuba as mi
+
+    scene = mi.load_dict(scene_dict)
+    _LAST_SURFACE_SCENE[:] = [scene]
+    return scene
 
 
 def _render(scene_dict: dict[str, Any], spp: int, timings: dict[str, float] | None = None,
@@ -585,11 +603,16 @@ def table_veil(light: InWaterLight, calib: Calibration, view: str, range_m: np.n
     dirs = ray_directions(h, w, view_calibration(calib, view))
     r = np.where(np.isfinite(range_m), range_m, np.inf)
     near = light.veil(dirs, r, blocker_range(r))
-    cov = np.clip(np.nan_to_num(coverage, nan=0.0), 0.0, 1.0)[..., None]
-    if np.all(cov >= 1.0):
-        return near.astype(np.float32)
-    far = light.veil(dirs, np.full((h, w), np.inf))
-    return (cov * near + (1.0 - cov) * far).astype(np.float32)
+    cov = np.clip(np.nan_to_num(coverage, nan=0.0), 0.0, 1.0)
+    mixed = cov < 1.0
+    out = near.astype(np.float32)
+    if mixed.any():  # the open water beyond, where some of the pixel sees past the scene
+        # read from the whole view's table (its block of directions is also the scene's extent)
+        ss, ms = light.veil_parts(dirs[mixed], np.full(int(mixed.sum()), np.inf), table=light.table_for(dirs))
+        far = ss + ms
+        c = cov[mixed][:, None]
+        out[mixed] = (c * near[mixed] + (1.0 - c) * far).astype(np.float32)
+    return out
 
 
 def render_pair(
@@ -627,7 +650,9 @@ def render_pair(
         seed: base seed of the samplers.
         denoise: denoise the path-traced passes (``denoiser``; the surface and spot passes with the
             view's texture as guide, a path-traced veil without).
-        aov_spp: samples per pixel of the range/coverage pass.
+        aov_spp: samples per pixel of the range/coverage pass; in vectorised variants with the sun
+            and ``spp >= aov_spp`` the surface pass's own ``spp`` camera rays give them instead
+            (:func:`first_hits_give_aov`).
         max_depth: volpath's longest path.
         mesh_ratio, mesh_grazing_deg: the mesh cuts (see :func:`disparity_to_mesh`).
         depth_m: the cameras' depth below the sea surface (m).
@@ -663,8 +688,10 @@ def render_pair(
 
     scene_args = dict(lights=lights, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power, spp=spp, seed=seed,
                       max_depth=max_depth, aov_spp=aov_spp, depth_m=depth_m, veil=veil, light=light)
-    views = {view: _render_view(mesh, left_linear, calib, optics, view, scene_args, timings)
+    shared: dict[str, Any] = {}  # the surface scene, loaded once for both views
+    views = {view: _render_view(mesh, left_linear, calib, optics, view, scene_args, timings, shared)
              for view in ("left", "right")}
+    del shared
     right_disp, right_valid = _right_view_check(views["right"], calib, rendered_disp)
 
     t0 = time.perf_counter()
@@ -681,7 +708,8 @@ def render_pair(
         "renderer": "mitsuba",
         "variant": info.variant,
         "spp": int(spp),
-        "aov_spp": int(aov_spp),
+        "aov_spp": int(spp if first_hits_give_aov(lights, spp, aov_spp) else aov_spp),
+        "aov": "surface pass camera rays" if first_hits_give_aov(lights, spp, aov_spp) else "aov pass",
         "max_depth": int(max_depth),
         "seed": int(seed),
         "lights": lights,
@@ -738,25 +766,54 @@ def _checked_pair(left_linear, disparity, calib: Calibration, lights: str, veil:
 
 
 def _render_view(mesh, left_linear: np.ndarray, calib: Calibration, optics: WaterOptics, view: str,
-                 scene_args: dict[str, Any], timings: dict[str, float]) -> dict[str, Any]:
-    """One view's radiance passes (raw) and its decoded range / coverage / texture-coordinate pass."""
+                 scene_args: dict[str, Any], timings: dict[str, float], shared: dict[str, Any]) -> dict[str, Any]:
+    """One view's radiance passes (raw) and its range / coverage / texture coordinates.
+
+    In vectorised variants the surface pass's camera rays give the range,
+    coverage and texture coordinates (:func:`first_hits_give_aov`), and the
+    surface scene loaded for the first view is used for the second
+    (``shared``); otherwise the AOV pass renders them.
+    """
     h, w = left_linear.shape[:2]
     spp, aov_spp, max_depth = scene_args["spp"], scene_args["aov_spp"], scene_args["max_depth"]
     t0 = time.perf_counter()
     scenes = build_view_scenes(mesh, left_linear, calib, h, w, optics, view, **scene_args)
     timings["scene_build"] = timings.get("scene_build", 0.0) + time.perf_counter() - t0
     t0 = time.perf_counter()
-    surface_seed = scenes["surface"]["sensor"]["sampler"]["seed"] if "surface" in scenes else 0
     report(f"{view} view: Mitsuba {', '.join(n for n in scenes if n != 'aov')} ({spp} spp)")
-    passes = {name: render_surface_pass(scene, calib, view, h, w, optics, spp, surface_seed, max_depth, timings)
-              if name == "surface" else _render(scene, spp, timings)[..., :3]
-              for name, scene in scenes.items() if name != "aov"}
+    from_surface = first_hits_give_aov(scene_args["lights"], spp, aov_spp)
+    passes, surface = {}, None
+    for name, scene in scenes.items():
+        if name == "surface":
+            seed = scene["sensor"]["sampler"]["seed"]
+            if vectorised_variant():
+                if "surface" not in shared:
+                    shared["surface"] = load_surface_scene(scene)
+                scene = shared["surface"]
+            surface = render_surface_pass(scene, calib, view, h, w, optics, spp, seed, max_depth, timings,
+                                          first_hits=from_surface)
+            passes[name] = surface.radiance
+        elif name != "aov":
+            passes[name] = _render(scene, spp, timings)[..., :3]
     timings[f"render_{view}"] = time.perf_counter() - t0
+    if from_surface:
+        return {"passes": passes, "range": surface.range_m, "coverage": surface.coverage, "uv": surface.uv}
     t0 = time.perf_counter()
     aov = _render(scenes["aov"], aov_spp, timings, shape_index=1)
     range_m, coverage, uv = _decode_aov(aov, view_calibration(calib, view))
     timings["aov"] = timings.get("aov", 0.0) + time.perf_counter() - t0
     return {"passes": passes, "range": range_m, "coverage": coverage, "uv": uv}
+
+
+def first_hits_give_aov(lights: str, spp: int, aov_spp: int) -> bool:
+    """Whether the surface pass's camera rays stand in for the AOV pass (recorded per sample).
+
+    They do in vectorised variants, with the sun (there is a surface pass),
+    when the pass has at least ``aov_spp`` samples per pixel: its ``spp``
+    box-filtered rays then estimate range, coverage and texture coordinates
+    as the AOV pass would, from more samples, and the AOV pass is not rendered.
+    """
+    return vectorised_variant() and "sun" in lights and spp >= aov_spp
 
 
 def _right_view_check(right: dict[str, Any], calib: Calibration, rendered_disp: np.ndarray):

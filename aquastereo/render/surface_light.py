@@ -21,7 +21,8 @@ This estimator solves the same radiative transfer equation without NEE:
 - a new direction is drawn from the Henyey-Greenstein phase function exactly
   (weight 1), and the walk goes on, up to ``max_depth`` (volpath's meaning: a
   path of k scatterings has k + 1 vertices after the camera's), with Russian
-  roulette from depth ``rr_depth``.
+  roulette on low throughput from depth ``rr_depth`` (:data:`RR_DEPTH`,
+  :data:`RR_THRESHOLD`).
 
 Its expectation is volpath's on the same scene (the test suite compares the
 two); the emitter mesh must carry the scene's only emitter (``area``) and a black BSDF, as
@@ -42,55 +43,115 @@ the pass stays on volpath.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 
+#: Russian roulette: from this path depth on, a path whose throughput (largest band) is below
+#: :data:`RR_THRESHOLD` goes on with probability throughput / threshold, its weight raised to the
+#: threshold; paths above it go on untouched (up to ``max_depth``). Chosen by measured efficiency,
+#: 1 / (seconds x MSE) at 16 spp against a high-spp render of the same estimator (384 x 736, 2 cores),
+#: over volpath's default (roulette from depth 5 with probability min(throughput, 0.95)):
+#: IB 2.9 -> 2.2 s a view at 8.8 -> 9.0 % raw error; II and 3C at equal time, raw error
+#: 22 -> 20 % (II) and 46 -> 38 % (3C, at 192 x 368), because the old roulette cut turbid water's
+#: long, heavy paths short.
+RR_DEPTH = 2
+RR_THRESHOLD = 0.25
+
+
+@dataclass
+class SurfaceLight:
+    """One view's surface pass (``radiance``, H x W x 3) and, when asked, what its camera rays met first.
+
+    ``range_m`` (H x W, NaN where no sample met the scene), ``coverage`` (the
+    share of samples that met the scene, 0 .. 1) and ``uv`` (H x W x 2, the
+    scene's mean texture coordinate, NaN where none): the range / coverage /
+    texture-coordinate pass, from the same box-filtered camera rays.
+    """
+
+    radiance: np.ndarray
+    range_m: np.ndarray | None = None
+    coverage: np.ndarray | None = None
+    uv: np.ndarray | None = None
+
+
 def render_surface_light(scene, origin_x: float, fx: float, fy: float, cx: float, cy: float, height: int, width: int,
                          spp: int, seed: int, c: Sequence[float], b: Sequence[float], g: float,
-                         max_depth: int = 16, rr_depth: int = 5) -> np.ndarray:
-    """The surface pass of one view, ``height x width x 3`` (linear radiance), from a loaded Mitsuba scene.
+                         max_depth: int = 16, rr_depth: int = RR_DEPTH, rr_threshold: float = RR_THRESHOLD,
+                         first_hits: bool = False) -> SurfaceLight:
+    """The surface pass of one view from a loaded Mitsuba scene (see :class:`SurfaceLight`).
 
     The camera sits at ``(origin_x, 0, 0)`` looking along +z (x right, y down),
     pinhole ``fx, fy, cx, cy`` (pixel centres at integer coordinates). ``c`` and
     ``b`` are the water's attenuation and scattering per band (1/m), ``g`` the
-    HG asymmetry; ``max_depth`` as volpath's (-1: unbounded).
+    HG asymmetry; ``max_depth`` as volpath's (-1: unbounded). ``first_hits``:
+    also return the range, coverage and texture coordinates of the camera
+    rays' first hits on the emitting scene (the other shapes, e.g. a sea
+    surface, do not count as covered).
     """
     return _render(scene, float(origin_x), float(fx), float(fy), float(cx), float(cy), int(height), int(width),
                    int(spp), int(seed), [float(v) for v in c], [float(v) for v in b], float(g),
-                   int(max_depth) if max_depth >= 0 else 2**31 - 1, int(rr_depth))
+                   int(max_depth) if max_depth >= 0 else 2**31 - 1, int(rr_depth), float(rr_threshold),
+                   bool(first_hits))
 
 
-def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, depth_limit, rr_depth):
+def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, depth_limit, rr_depth, rr_threshold,
+            first_hits):
     import drjit as dr
     import mitsuba as mi
 
-    if not scene.emitters():  # nothing glows: the pass is black
-        return np.zeros((height, width, 3), np.float32)
+    if not scene.emitters():  # nothing glows: the pass is black, and nothing is covered
+        black = SurfaceLight(np.zeros((height, width, 3), np.float32))
+        if first_hits:
+            black.range_m = np.full((height, width), np.nan, np.float32)
+            black.coverage = np.zeros((height, width), np.float32)
+            black.uv = np.full((height, width, 2), np.nan, np.float32)
+        return black
     emitter = scene.emitters()[0]
     n = height * width * spp
     index = dr.arange(mi.UInt32, n)
-    pixel = index % (height * width)
+    pixel = index // spp  # a pixel's samples side by side: coherent rays, and summed per pixel in the kernel
     rng = mi.PCG32(size=n, initstate=mi.UInt64(seed) * 0x9E3779B97F4A7C15 + 1, initseq=mi.UInt64(index))
     # box filter: a uniform position inside the pixel; pixel (row, col) is centred on image coordinates (col, row)
     x = mi.Float(pixel % width) - 0.5 + rng.next_float32()
     y = mi.Float(pixel // width) - 0.5 + rng.next_float32()
     d = dr.normalize(mi.Vector3f((x - cx) / fx, (y - cy) / fy, 1.0))
     ray = mi.Ray3f(mi.Point3f(origin_x, 0.0, 0.0), d)
-    radiance = _walk(scene, emitter, ray, rng, mi.Color3f(c), mi.Color3f(b), max(min(c), 1e-6), g, depth_limit,
-                     rr_depth)
-    out = np.array(radiance, dtype=np.float64)  # 3 x n
-    return out.reshape(3, spp, height, width).mean(axis=1).transpose(1, 2, 0).astype(np.float32)
+    radiance, first = _walk(scene, emitter, ray, rng, mi.Color3f(c), mi.Color3f(b), max(min(c), 1e-6), g,
+                            depth_limit, rr_depth, rr_threshold)
+    # per-pixel sums (each channel a full-width array: block_sum leaves literals unsummed)
+    sums = [dr.block_sum(radiance[k], spp) for k in range(3)]
+    if first_hits:
+        glows, t, uv = first
+        sums += [dr.block_sum(glows, spp), dr.block_sum(t, spp), dr.block_sum(uv[0], spp), dr.block_sum(uv[1], spp)]
+    dr.eval(*sums)
+    planes = [np.array(a, dtype=np.float64).reshape(height, width) for a in sums]
+    result = SurfaceLight((np.stack(planes[:3], axis=2) / spp).astype(np.float32))
+    if first_hits:
+        hits = planes[3]
+        per_hit = np.where(hits > 0, 1.0 / np.maximum(hits, 1), np.nan)
+        result.range_m = (planes[4] * per_hit).astype(np.float32)
+        result.coverage = (hits / spp).astype(np.float32)
+        result.uv = (np.stack(planes[5:7], axis=2) * per_hit[..., None]).astype(np.float32)
+    return result
 
 
-def _walk(scene, emitter, ray, rng, sigma_t, sigma_s, c_s, g, depth_limit, rr_depth):
-    """One symbolic loop over every path: exact unscattered light per segment, forced scattering, HG."""
+def _walk(scene, emitter, ray, rng, sigma_t, sigma_s, c_s, g, depth_limit, rr_depth, rr_threshold):
+    """One symbolic loop over every path: exact unscattered light per segment, forced scattering, HG.
+
+    The camera rays' first intersection is made before the loop, so that
+    what they meet (emitting or not, distance, texture coordinates) comes
+    back too: ``(radiance, (glows, t, uv))``.
+    """
     import drjit as dr
     import mitsuba as mi
 
     def step(ray, result, beta, depth, active, rng):
-        si = scene.ray_intersect(ray, active)
+        return shade(scene.ray_intersect(ray, active), ray, result, beta, depth, active, rng)
+
+    def shade(si, ray, result, beta, depth, active, rng):
         hit = active & si.is_valid()
         # the segment ends at any surface: the scene (the emitter, black) or the sea surface, if any
         # (light crossing it leaves the water for good); only the scene emits
@@ -115,19 +176,23 @@ def _walk(scene, emitter, ray, rng, sigma_t, sigma_s, c_s, g, depth_limit, rr_de
         s, co = dr.sincos(dr.two_pi * u2)
         wo = mi.Frame3f(ray.d).to_world(mi.Vector3f(sin_t * co, sin_t * s, cos_t))
         ray = mi.Ray3f(ray(t), wo)
-        # Russian roulette on the throughput
-        q = dr.minimum(dr.max(beta), 0.95)
-        roulette = active & (depth >= rr_depth)
+        # Russian roulette on low throughput (RR_DEPTH, RR_THRESHOLD)
+        q = dr.minimum(dr.max(beta) / rr_threshold, 1.0)
+        roulette = active & (depth >= rr_depth) & (q < 1.0)
         active = active & (~roulette | (rng.next_float32() < q))
         beta = dr.select(roulette, beta / q, beta)
         return ray, result, beta, depth, active, rng
 
-    state = (ray, mi.Color3f(0.0), mi.Color3f(1.0), mi.UInt32(0), mi.Bool(True), rng)
+    si = scene.ray_intersect(ray)
+    glows = si.is_valid() & (si.emitter(scene, si.is_valid()) != None)  # noqa: E711
+    first = (dr.select(glows, mi.Float(1.0), mi.Float(0.0)), dr.select(glows, si.t, mi.Float(0.0)),
+             dr.select(glows, si.uv, mi.Point2f(0.0)))
+    state = shade(si, ray, mi.Color3f(0.0), mi.Color3f(1.0), mi.UInt32(0), mi.Bool(True), rng)
     state = dr.while_loop(state, lambda ray, result, beta, depth, active, rng: active, step)
     result = state[1]
-    dr.eval(result)
+    dr.eval(result, first)
     dr.sync_thread()  # finished before the caller may let the scene go
-    return result
+    return result, first
 
 
 def vectorised_variant() -> bool:
