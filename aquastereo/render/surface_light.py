@@ -113,7 +113,9 @@ def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, 
     n = height * width * spp
     index = dr.arange(mi.UInt32, n)
     pixel = index // spp  # a pixel's samples side by side: coherent rays, and summed per pixel in the kernel
-    rng = mi.PCG32(size=n, initstate=mi.UInt64(seed) * 0x9E3779B97F4A7C15 + 1, initseq=mi.UInt64(index))
+    # each sample's own stream, its state hashed from (seed, index) as Mitsuba's independent sampler does:
+    # PCG32 streams that share a state are correlated, and neighbouring indices are one pixel's samples
+    rng = mi.PCG32(size=n, initstate=mi.sample_tea_64(mi.UInt32(seed), index), initseq=mi.UInt64(index))
     # box filter: a uniform position inside the pixel; pixel (row, col) is centred on image coordinates (col, row)
     x = mi.Float(pixel % width) - 0.5 + rng.next_float32()
     y = mi.Float(pixel // width) - 0.5 + rng.next_float32()
