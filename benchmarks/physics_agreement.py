@@ -10,7 +10,9 @@ Motorcycle pair is rendered by
 and compared over the left pixels where both see the same surface (full
 pixel coverage, ranges within 1 %): channel means of the direct part, the
 veil and the total, and the median per-pixel relative difference of the
-total after a 7 x 7 box filter. Then:
+total after a 7 x 7 box filter, beside the Mitsuba image's own noise there
+(its two independent halves' difference: a witness is only as good as it is
+converged). Then:
 
 - the data path (``veil="table"``, 16 spp, denoised): relative RMSE of the
   total against the same path at high spp (its noise), and Break px;
@@ -21,7 +23,7 @@ total after a 7 x 7 box filter. Then:
   (1958, Lake Pend Oreille) c and diffuse attenuation, from both renderers,
   against Tyler's measurement.
 
-    python benchmarks/physics_agreement.py [--scale 0.25] [--spp 512] [--types I,IB,II,1C,3C]
+    python benchmarks/physics_agreement.py [--scale 0.25] [--spp N] [--types I,IB,II,1C,3C]
 
 Prints a Markdown table; writes JSON, Markdown and a PNG plot to benchmarks/results/.
 """
@@ -60,6 +62,13 @@ def _pair(scale: float):
     return src, srgb_to_linear(src.left), srgb_to_linear(src.right)
 
 
+#: Mitsuba samples per pixel of each water type's witness, as two independent halves (seeds 1 and 2):
+#: enough that its own noise (the halves' difference) sits well under the 5 % the 7 x 7 median is
+#: held to. At 512 spp in 3C that noise alone was 5-6.5 % (two seeds: 7-9 % apart), the whole of
+#: the 6.1-7.5 % "disagreement" measured before; the veil, 53-78 % of 3C's image, is the noisy pass.
+SPP = {"I": 512, "IB": 512, "II": 1024, "1C": 1024, "3C": 2048}
+
+
 def compare(water: str, scale: float, spp: int) -> dict:
     from aquastereo.geometry import fill_disparity_holes
     from aquastereo.media import WaterCondition, resolve_optics
@@ -72,25 +81,33 @@ def compare(water: str, scale: float, spp: int) -> dict:
     optics = resolve_optics(cond)
     light = in_water_light(cond, optics)
     t0 = time.perf_counter()
-    m = render_pair(left, fill_disparity_holes(src.disparity), src.calibration, optics, spp=spp, denoise=False,
-                    veil="volumetric", depth_m=cond.depth_m, max_depth=-1, aov_spp=64, keep_passes=True,
-                    light=light, seed=1)
+    halves = [render_pair(left, fill_disparity_holes(src.disparity), src.calibration, optics, spp=spp // 2,
+                          denoise=False, veil="volumetric", depth_m=cond.depth_m, max_depth=-1, aov_spp=64,
+                          keep_passes=True, light=light, seed=seed) for seed in (1, 2)]
     t_m = time.perf_counter() - t0
     t0 = time.perf_counter()
     a = render_pair_analytic(left, right, src.disparity, src.calibration, optics, depth_m=cond.depth_m, light=light)
     t_a = time.perf_counter() - t0
-    same = (m.left_coverage > 0.99) & (np.abs(m.left_range - a.left_range) < 0.01 * a.left_range)
-    p = m.settings["passes"]["left"]
-    md, mv = p["surface"].astype(np.float64), p["veil"].astype(np.float64)
+    m = halves[0]
+    same = ((m.left_coverage > 0.99) & (halves[1].left_coverage > 0.99)
+            & (np.abs(m.left_range - a.left_range) < 0.01 * a.left_range))
+    passes = [h.settings["passes"]["left"] for h in halves]
+    md = sum(p["surface"].astype(np.float64) for p in passes) / 2
+    mv = sum(p["veil"].astype(np.float64) for p in passes) / 2
     ad, av = a.direct[0].astype(np.float64), a.veil[0].astype(np.float64)
     mean = lambda x: x[same].mean(axis=0)  # noqa: E731
     mt, at = md + mv, ad + av
     bm, ba = _box(mt, same), _box(at, same)
     rel = np.abs(bm - ba) / np.maximum(ba, 1e-12)
+    # the witness's own noise after the box: half its halves' difference (the mean of two has 1/sqrt 2 of
+    # one half's error, and the halves differ by sqrt 2 of it)
+    b1, b2 = (_box(p["surface"].astype(np.float64) + p["veil"], same) for p in passes)
+    noise = np.abs(b1 - b2) / np.maximum(2.0 * bm, 1e-12)
     return {
         "water": water, "size": list(left.shape[:2]), "spp": spp, "pixels_compared": float(same.mean()),
         "direct_ratio": (mean(md) / mean(ad)).tolist(), "veil_ratio": (mean(mv) / mean(av)).tolist(),
         "total_ratio": (mean(mt) / mean(at)).tolist(), "median_rel_diff_7x7": np.median(rel[same], axis=0).tolist(),
+        "witness_noise_7x7": np.median(noise[same], axis=0).tolist(),
         "mitsuba_total_mean": mean(mt).tolist(), "analytic_total_mean": mean(at).tolist(),
         "veil_share": (mean(av) / mean(at)).tolist(), "seconds_mitsuba": t_m, "seconds_analytic": t_a,
         "light": light.to_record(),
@@ -183,7 +200,7 @@ def tyler_check(spp: int = 1024) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", type=float, default=0.25)
-    p.add_argument("--spp", type=int, default=512)
+    p.add_argument("--spp", type=int, default=None, help="Mitsuba spp of every water type (default: SPP per type)")
     p.add_argument("--types", default="I,IB,II,1C,3C")
     p.add_argument("--ref-spp", type=int, default=1024)
     p.add_argument("--threads", type=int, default=2)
@@ -196,7 +213,7 @@ def main() -> None:
     variant = select_variant().variant
     result = {"variant": variant, "cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg()[0], "rows": []}
     for wt in args.types.split(","):
-        row = compare(wt, args.scale, args.spp)
+        row = compare(wt, args.scale, args.spp or SPP.get(wt, 1024))
         result["rows"].append(row)
         print(f"  {wt}: total {np.round(row['total_ratio'], 3)} direct {np.round(row['direct_ratio'], 3)} "
               f"veil {np.round(row['veil_ratio'], 3)} ({row['seconds_mitsuba']:.0f} s)", file=sys.stderr, flush=True)
@@ -211,13 +228,16 @@ def main() -> None:
 
     f3 = lambda v: " / ".join(f"{x:.3f}" for x in v)  # noqa: E731
     lines = [f"# Analytic vs path-traced Mitsuba (Motorcycle, scale {args.scale}, sun, 5 m, turbidity 1, g 0.9)", "",
-             f"Mitsuba {variant}, {args.spp} spp, unbounded paths, raw; ratios Mitsuba / analytic per channel "
-             "(R / G / B) over the left pixels where both see the same surface.", "",
-             "| water | pixels | total | direct | veil | median rel. diff, 7x7 box | veil share of total |",
-             "|---|---|---|---|---|---|---|"]
+             f"Mitsuba {variant}, unbounded paths, raw, spp per row (two independent halves); ratios Mitsuba / "
+             "analytic per channel (R / G / B) over the left pixels where both see the same surface. "
+             "Witness noise: the Mitsuba image's own 7x7 median error, from its halves.", "",
+             "| water | spp | pixels | total | direct | veil | median rel. diff, 7x7 box | witness noise, 7x7 | "
+             "veil share of total |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        lines.append(f"| {r['water']} | {r['pixels_compared']:.0%} | {f3(r['total_ratio'])} | {f3(r['direct_ratio'])} | "
-                     f"{f3(r['veil_ratio'])} | {f3(r['median_rel_diff_7x7'])} | {f3(r['veil_share'])} |")
+        lines.append(f"| {r['water']} | {r['spp']} | {r['pixels_compared']:.0%} | {f3(r['total_ratio'])} | "
+                     f"{f3(r['direct_ratio'])} | {f3(r['veil_ratio'])} | {f3(r['median_rel_diff_7x7'])} | "
+                     f"{f3(r['witness_noise_7x7'])} | {f3(r['veil_share'])} |")
     lines += ["", f"Data path (table veil, 16 spp, denoised) vs itself raw at {args.ref_spp} spp, scale {small}:", "",
               "| water | turbidity | rel. RMSE | Break px | s / pair |", "|---|---|---|---|---|"]
     for d in result["data_path"]:
