@@ -51,12 +51,12 @@ import numpy as np
 
 #: Russian roulette: from this path depth on, a path whose throughput (largest band) is below
 #: :data:`RR_THRESHOLD` goes on with probability throughput / threshold, its weight raised to the
-#: threshold; paths above it go on untouched (up to ``max_depth``). Chosen by measured efficiency,
-#: 1 / (seconds x MSE) at 16 spp against a high-spp render of the same estimator (384 x 736, 2 cores),
-#: over volpath's default (roulette from depth 5 with probability min(throughput, 0.95)):
-#: IB 2.9 -> 2.2 s a view at 8.8 -> 9.0 % raw error; II and 3C at equal time, raw error
-#: 22 -> 20 % (II) and 46 -> 38 % (3C, at 192 x 368), because the old roulette cut turbid water's
-#: long, heavy paths short.
+#: threshold; paths above it go on untouched (up to ``max_depth``). Measured at 16 spp against a
+#: 256-spp render of the same estimator (2 cores), over volpath's default (roulette from depth 5 with
+#: probability min(throughput, 0.95)): IB at 384 x 736, 3.7 -> 2.9 s a view at 6.2 -> 6.6 % raw error;
+#: II, raw error 22 -> 20 % for about the same time per unit of error (1 / (s x MSE) 4.3 -> 4.0 at
+#: 384 x 736, 31 -> 40 at 192 x 368); 3C at 192 x 368, 46 -> 38 % at 1.3x the time (4.7 -> 5.1): the
+#: old roulette cut turbid water's long, heavy paths short, and spent clear water's time on light ones.
 RR_DEPTH = 2
 RR_THRESHOLD = 0.25
 
