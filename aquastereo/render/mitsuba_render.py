@@ -704,12 +704,13 @@ def render_pair(
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
+    from_surface = first_hits_give_aov(lights, spp, aov_spp)
     settings = {
         "renderer": "mitsuba",
         "variant": info.variant,
         "spp": int(spp),
-        "aov_spp": int(spp if first_hits_give_aov(lights, spp, aov_spp) else aov_spp),
-        "aov": "surface pass camera rays" if first_hits_give_aov(lights, spp, aov_spp) else "aov pass",
+        "aov_spp": int(spp if from_surface else aov_spp),
+        "aov": "surface pass camera rays" if from_surface else "aov pass",
         "max_depth": int(max_depth),
         "seed": int(seed),
         "lights": lights,
