@@ -155,6 +155,9 @@ def _add_generate(sub) -> None:
                    help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "
                         "through the sea surface at --depth-m (the slow witness)")
     p.add_argument("--exposure", default="auto", help="'auto' or a linear gain for the 8-bit images")
+    p.add_argument("--device", default=None,
+                   help="cpu (default) or cuda[:N]: where the analytic renderer's light and the diffusion refiner run "
+                        "(Mitsuba picks its own variant)")
     d = p.add_argument_group("diffusion refiner (SD 1.5 + ControlNet-depth; pip install -e '.[diffusion]')")
     d.add_argument("--refine", choices=["diffusion"], default=None, help="refine the pairs with latent diffusion")
     d.add_argument("--sd", default=None, metavar="SD_PATH", help="Stable Diffusion 1.5: a diffusers folder or one file")
@@ -170,7 +173,6 @@ def _add_generate(sub) -> None:
                    help="shared (default): the right view's noise is the left's warped by the disparity")
     d.add_argument("--lr-module", choices=["on", "off"], default=None, help="the LR-consistency module (default on)")
     d.add_argument("--cross-view", choices=["on", "off"], default=None, help="cross-view attention (default on)")
-    d.add_argument("--device", default=None, help="cpu (default) or cuda[:N]")
     d.add_argument("--max-break-px", type=float, default=None, metavar="X",
                    help="refine again with a new seed while the pair's Break px is above X (the attempts are recorded)")
     d.add_argument("--max-attempts", type=int, default=None, help="with --max-break-px: tries per sample (default 3)")

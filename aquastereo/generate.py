@@ -120,6 +120,7 @@ class GenerateConfig:
             if name != "sgbm" and not Path(self.pseudo_gt).expanduser().is_file():
                 raise InputError(f"--pseudo-gt: checkpoint not found: {self.pseudo_gt} (give a matcher checkpoint "
                                  "file, e.g. one made by 'aquastereo import-weights', or sgbm)")
+        self._validate_device()
         self._validate_refine()
         if self.executor not in EXECUTORS:
             raise InputError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
@@ -167,6 +168,8 @@ class GenerateConfig:
 
         self.refine_settings().validate()
         check_paths(self.sd, self.controlnet, self.sd_config, self.controlnet_config)
+
+    def _validate_device(self) -> None:
         if self.device.startswith("cuda"):
             import torch
 
@@ -351,7 +354,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
 
         r = render_pair_analytic(left_lin, right_lin, src.disparity, src.calibration, optics, cond.lights,
                                  cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg,
-                                 keep_parts=False)
+                                 keep_parts=False, device=config.device)
         timings = {"render_s": time.perf_counter() - t1}
         settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
         settings.update(r.settings)

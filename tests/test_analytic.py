@@ -69,3 +69,63 @@ def test_motorcycle_pair_stays_lr_consistent():
     lr = lr_consistency(linear_to_srgb(r.left_linear * gain), linear_to_srgb(r.right_linear * gain), s.disparity)
     assert lr.break_px <= 1.0
     assert lr.n > 0.8 * s.disparity.size
+
+
+def _spread_by_direct_sum(signal, range_m, cal, light):
+    """The forward-scattered light as an explicit sum over source pixels (no FFT), full resolution."""
+    from aquastereo.media.light import SPREAD_RANGES_M
+    from aquastereo.render.analytic import spread_kernels
+
+    h, w = range_m.shape
+    kernel = spread_kernels(light, cal.fx, cal.fy, h, w, 1)
+    levels = SPREAD_RANGES_M
+    out = np.zeros((h, w, 3))
+    for y, x in zip(*np.nonzero(np.isfinite(range_m))):
+        r = range_m[y, x]
+        j = int(np.searchsorted(levels, r, side="right") - 1)
+        t = (np.log(r) - np.log(levels[j])) / (np.log(levels[j + 1]) - np.log(levels[j]))
+        for level, wt in ((j, 1.0 - t), (j + 1, t)):
+            k = kernel(level)[:, h - 1 - y: 2 * h - 1 - y, w - 1 - x: 2 * w - 1 - x]  # offsets of every pixel
+            out += wt * signal[y, x] * k.transpose(1, 2, 0)
+    return out * np.isfinite(range_m)[..., None]
+
+
+def test_forward_spread_equals_the_direct_sum_and_views_do_not_mix():
+    """The FFT convolution (on a 2n-1 grid: no wrap-around) equals summing each pixel's spread kernel,
+    including a bright pixel in a corner, and two views batched together stay apart."""
+    import torch
+
+    from aquastereo.render.analytic import scattered_light
+
+    cal = Calibration(fx=20.0, fy=20.0, cx=10.5, cy=7.5, baseline=0.1)
+    cond = WaterCondition(water_type="1C", depth_m=3.0)
+    light = in_water_light(cond)
+    rng = np.random.default_rng(3)
+    sig = rng.uniform(0.0, 1.0, (2, 16, 22, 3))
+    sig[0, 0, 0] = 50.0  # a corner light: any wrap-around would show on the far side
+    rng_m = rng.uniform(0.4, 9.0, (2, 16, 22))
+    rng_m[1, 3:6, 4:9] = np.inf  # open water: no surface there
+    got = scattered_light(torch.tensor(sig), torch.tensor(rng_m), cal, light).numpy()
+    for v in range(2):
+        want = _spread_by_direct_sum(sig[v], rng_m[v], cal, light)
+        np.testing.assert_allclose(got[v], want, rtol=1e-9, atol=1e-12 * want.max())
+        alone = scattered_light(torch.tensor(sig[v: v + 1]), torch.tensor(rng_m[v: v + 1]), cal, light).numpy()
+        np.testing.assert_allclose(got[v], alone[0], rtol=1e-9, atol=1e-14)
+    assert np.all(got[1, 3:6, 4:9] == 0) and got[0].max() > 0
+
+
+def test_float32_torch_render_equals_the_float64_light_model():
+    """The renderer (torch, float32) against the light model evaluated in float64 NumPy, on Motorcycle."""
+    from aquastereo.media.light import blocker_range
+    from aquastereo.sources.base import resize_sample
+
+    s = resize_sample(load_motorcycle(), 0.25)
+    cond = WaterCondition(water_type="II", depth_m=5.0)
+    optics = resolve_optics(cond)
+    light = in_water_light(cond, optics)
+    r = render_pair_analytic(srgb_to_linear(s.left), srgb_to_linear(s.right), s.disparity, s.calibration, optics,
+                             light=light, direct="beam")
+    dirs = ray_directions(*s.disparity.shape, s.calibration)
+    veil = light.veil(dirs, r.left_range, blocker_range(r.left_range))
+    assert r.veil.dtype == np.float32
+    np.testing.assert_allclose(r.veil[0], veil, rtol=2e-5, atol=1e-6 * veil.max())

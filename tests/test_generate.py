@@ -155,6 +155,7 @@ BAD = [
     (["--sweep", "sun_zenith_deg=95"], "sun_zenith_deg"),
     (["--g", "-1"], "g must"),
     (["--veil", "volumetric"], "--renderer mitsuba"),
+    (["--device", "tpu"], "--device must be cpu or cuda"),
     (["--renderer", "mitsuba", "--veil", "volumetric", "--water", "IB", "--depth-m", "0.2", "--lights", "sun"],
      "sea surface"),
 ]

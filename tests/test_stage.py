@@ -14,6 +14,7 @@ def test_steps_within_a_sample_are_reported_to_a_listener():
     with listening(steps.append):
         render_sample(cfg, item, open_source(cfg.source, 0).get(item.source_index))
     assert steps[0] == f"{item.id}: rendering (analytic)"
+    assert f"{item.id}: both views: direct light" in steps
     for view in ("left", "right"):
-        assert f"{item.id}: {view} view: direct light" in steps and f"{item.id}: {view} view: veil" in steps
+        assert f"{item.id}: {view} view: veil" in steps
     assert steps[-1] == f"{item.id}: encoding and checksums"

@@ -10,12 +10,19 @@ import OpenEXR
 from ..errors import InputError
 
 
+#: Scene-linear float32 radiance is mostly mantissa noise to a lossless coder: at 384 x 736 ZIP gave
+#: 3154 KiB in 50 ms a view against 3318 KiB in 4 ms uncompressed (ZSTD and HTJ2K do better, 2285 and
+#: 1841 KiB in 23-28 ms, but need OpenEXR >= 3.4 to read). So views are written uncompressed:
+#: lossless, readable by every EXR reader, 5 % larger.
+EXR_COMPRESSION = OpenEXR.NO_COMPRESSION
+
+
 def write_exr(path: str | Path, rgb: np.ndarray) -> None:
-    """Write an H x W x 3 float32 image to ``path``."""
+    """Write an H x W x 3 float32 image to ``path`` (uncompressed: :data:`EXR_COMPRESSION`)."""
     rgb = np.ascontiguousarray(rgb, dtype=np.float32)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"write_exr expects H x W x 3, got {rgb.shape}")
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": EXR_COMPRESSION, "type": OpenEXR.scanlineimage}
     with OpenEXR.File(header, {"RGB": rgb}) as f:
         f.write(str(path))
 

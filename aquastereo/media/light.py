@@ -68,6 +68,7 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
+import torch
 
 from aquastereo.errors import InputError
 from aquastereo.media.condition import WaterCondition
@@ -99,7 +100,7 @@ def sun_direction(sun_zenith_deg: float) -> np.ndarray:
 
 def hg_phase(cos_theta: np.ndarray, g: float) -> np.ndarray:
     """Henyey-Greenstein phase function, 1/sr; ``cos_theta`` between travel directions before and after."""
-    return (1.0 - g * g) / (4.0 * math.pi * np.power(1.0 + g * g - 2.0 * g * cos_theta, 1.5))
+    return (1.0 - g * g) / (4.0 * math.pi * (1.0 + g * g - 2.0 * g * cos_theta) ** 1.5)
 
 
 def sample_hg_cos(g: float, xi: np.ndarray) -> np.ndarray:
@@ -517,64 +518,80 @@ class VeilTable:
     ``values[i, j, k, band]``: direction ``(tan_x[j], tan_y[i])`` (``tan_x`` is
     ``|x| / z``, the scene being symmetric in x), range ``ranges[k]`` (the last
     entry inf: open water).
+
+    Read with :meth:`lookup` (torch tensors, any dtype and device) or by
+    calling it (NumPy, float64): bilinear in direction, linear in range from
+    ``V(0) = 0`` up to the last finite range, then linear in ``1/r`` out to
+    open water. One trilinear ``grid_sample`` does it, on the table with a
+    zero column for ``r = 0`` put in front and the range turned into a
+    fractional column.
     """
 
     tan_x: np.ndarray
     tan_y: np.ndarray
     ranges: np.ndarray
     values: np.ndarray
+    _volumes: dict = field(default_factory=dict, repr=False)
 
-    def __call__(self, dirs: np.ndarray, ranges: np.ndarray, corners: tuple | None = None) -> np.ndarray:
-        """Bilinear in direction, linear in range (in 1/r past the last finite one). (..., 3) -> (..., 3).
+    def __call__(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """The veil for view directions (..., 3) and ranges (...), NumPy in and out (float64)."""
+        dirs_t = torch.as_tensor(np.asarray(dirs, dtype=np.float64))
+        return self.lookup(dirs_t, torch.as_tensor(np.asarray(ranges, dtype=np.float64)))[0].numpy()
 
-        ``corners``: :meth:`corners` of the same ``dirs``, to look several ranges up along one set of rays.
+    def lookup(self, dirs: torch.Tensor, *ranges: torch.Tensor) -> list[torch.Tensor]:
+        """The veil along view directions ``dirs`` (..., 3) at each of ``ranges`` (...), each (..., 3).
+
+        Several ranges along the same rays share one lookup. Non-finite or
+        negative ranges read open water.
         """
-        bases, weights = corners if corners is not None else self.corners(dirs)
-        # Range: V(0) = 0, linear in r up to the last finite range, then linear in 1/r out to open water.
-        r = np.asarray(ranges, dtype=np.float64)
-        r = np.where(np.isfinite(r) & (r >= 0), r, np.inf)
+        shape = dirs.shape[:-1]
+        d = dirs.reshape(-1, 3)
+        volume = self._volume(dirs.dtype, dirs.device)
+        n_cols = volume.shape[2]
+        gx = _normalised(_grid_index(self.tan_x, d[:, 0].abs() / d[:, 2]), len(self.tan_x))
+        gy = _normalised(_grid_index(self.tan_y, d[:, 1] / d[:, 2]), len(self.tan_y))
+        gz = torch.stack([_normalised(self._column(torch.broadcast_to(r, shape).reshape(-1)), n_cols) for r in ranges])
+        grid = torch.stack(torch.broadcast_tensors(gx[None], gy[None], gz), dim=-1)  # (R, P, 3): x, y, z
+        out = torch.nn.functional.grid_sample(volume, grid[None, :, :, None, :], mode="bilinear",
+                                              padding_mode="border", align_corners=True)  # (1, 3, R, P, 1)
+        return [v.T.reshape(*shape, 3) for v in out[0, :, :, :, 0].permute(1, 0, 2)]
+
+    def _column(self, r: torch.Tensor) -> torch.Tensor:
+        """Fractional column of ranges in the table with the zero column in front (0: r = 0; last: inf)."""
         finite = self.ranges[:-1]
         n = len(finite)
-        grid = np.concatenate([[0.0], finite])
-        hi = np.clip(np.searchsorted(grid, r, side="right"), 1, n)  # upper neighbour in [0, r_1 .. r_n]
-        inside = r <= finite[-1]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            frac = np.where(inside, (r - grid[hi - 1]) / (grid[hi] - grid[hi - 1]), 1.0 - finite[-1] / r)
-        frac = np.clip(np.nan_to_num(frac, nan=1.0), 0.0, 1.0)[..., None]
-        # Table columns: 0 .. n-1 the finite ranges, n open water; "column -1" is V(0) = 0.
-        col_lo = np.where(inside, hi - 2, n - 1)
-        col_hi = np.where(inside, hi - 1, n)
-        flat = self.values.reshape(-1, self.values.shape[-1])
-        lo_col, zero = np.maximum(col_lo, 0), (col_lo < 0)[..., None]
-        lo = sum(wt * np.take(flat, base + lo_col, axis=0) for base, wt in zip(bases, weights))
-        up = sum(wt * np.take(flat, base + col_hi, axis=0) for base, wt in zip(bases, weights))
-        lo = np.where(zero, 0.0, lo)
-        return lo + frac * (up - lo)
+        r = torch.where(torch.isfinite(r) & (r >= 0), r, torch.inf)
+        inside = r <= float(finite[-1])
+        near = _grid_index(np.concatenate([[0.0], finite]), torch.where(inside, r, 0.0))
+        far = n + 1.0 - float(finite[-1]) / torch.where(inside, float(finite[-1]), r)
+        return torch.where(inside, near, far)
 
-    def corners(self, dirs: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """The four table directions around each ray: flat row offsets into ``values`` and bilinear weights."""
-        tx = np.abs(dirs[..., 0]) / dirs[..., 2]
-        ty = dirs[..., 1] / dirs[..., 2]
-        fx, fy = _fraction(self.tan_x, tx), _fraction(self.tan_y, ty)
-        nx, cols = len(self.tan_x), self.values.shape[2]
-        x0 = np.minimum(np.floor(fx).astype(np.int64), max(nx - 2, 0))
-        y0 = np.minimum(np.floor(fy).astype(np.int64), max(len(self.tan_y) - 2, 0))
-        x1, y1 = np.minimum(x0 + 1, nx - 1), np.minimum(y0 + 1, len(self.tan_y) - 1)
-        wx, wy = (fx - x0)[..., None], (fy - y0)[..., None]
-        bases = [(yi * nx + xi) * cols for yi, xi in ((y0, x0), (y0, x1), (y1, x0), (y1, x1))]
-        weights = [(1 - wy) * (1 - wx), (1 - wy) * wx, wy * (1 - wx), wy * wx]
-        return bases, weights
+    def _volume(self, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """The table as a (1, 3, columns, ny, nx) tensor, the zero column first (cached per dtype and device)."""
+        key = (dtype, str(device))
+        if key not in self._volumes:
+            v = np.concatenate([np.zeros_like(self.values[:, :, :1]), self.values], axis=2)
+            self._volumes[key] = torch.as_tensor(v, dtype=dtype, device=device).permute(3, 2, 0, 1)[None].contiguous()
+        return self._volumes[key]
 
 
-def _fraction(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _grid_index(grid: np.ndarray, x: torch.Tensor) -> torch.Tensor:
     """Fractional index of ``x`` in the ascending ``grid``, clamped to its ends."""
     if len(grid) == 1:
-        return np.zeros_like(x)
-    return np.interp(x, grid, np.arange(len(grid), dtype=np.float64))
+        return torch.zeros_like(x)
+    g = torch.as_tensor(grid, dtype=x.dtype, device=x.device)
+    i = (torch.searchsorted(g, x.contiguous(), right=True) - 1).clamp(0, len(grid) - 2)
+    lo, hi = g[i], g[i + 1]
+    return i + ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
+
+
+def _normalised(index: torch.Tensor, size: int) -> torch.Tensor:
+    """A fractional index on an axis of ``size`` points as ``grid_sample``'s coordinate (align_corners)."""
+    return index * (2.0 / (size - 1)) - 1.0 if size > 1 else torch.zeros_like(index)
 
 
 #: :meth:`InWaterLight.veil` works on images in row bands of about this many pixels.
-VEIL_BAND_PIXELS = 1 << 17
+VEIL_BAND_PIXELS = 1 << 18
 
 
 @dataclass(frozen=True, eq=False)
@@ -638,45 +655,44 @@ class InWaterLight:
             self._tables[key] = VeilTable(tan_x, tan_y, np.concatenate([VEIL_RANGES_M, [np.inf]]), values)
         return self._tables[key]
 
-    def table_for(self, dirs: np.ndarray) -> VeilTable:
+    def table_for(self, dirs: np.ndarray | torch.Tensor) -> VeilTable:
         """The veil table covering the view directions ``dirs`` (..., 3), all looking forward (z > 0).
 
         The block of directions is also taken as the extent of the scene
         (a surface lifted from the picture ends with it): ask with a whole
         view's rays, not one.
         """
-        dirs = np.asarray(dirs, dtype=np.float64)
-        if not np.all(dirs[..., 2] > 1e-6):
+        if not bool((dirs[..., 2] > 1e-6).all()):
             raise InputError("the veil is tabulated for forward-looking cameras (every ray with z > 0)")
-        tx = np.abs(dirs[..., 0]) / dirs[..., 2]
+        tx = abs(dirs[..., 0]) / dirs[..., 2]
         ty = dirs[..., 1] / dirs[..., 2]
         return self.veil_table(float(tx.max()), float(ty.min()), float(ty.max()))
 
     def single_scattering(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
-        """The sun's beam scattered once into each view ray, exactly, (..., 3).
+        """The sun's beam scattered once into each view ray, exactly, (..., 3) (NumPy; see :meth:`veil_tensor`).
 
         A ray that ends on a surface is taken to end on a plane normal to it
         (as the table's rays do): when the sun lies on that plane's far side
         the plane shadows the beam along the ray.
         """
-        dirs = np.asarray(dirs, dtype=np.float64)
-        r = np.asarray(ranges, dtype=np.float64)
-        closed = np.isfinite(r) & (r >= 0)
-        r = np.where(closed, r, np.inf)
+        return self._single_scattering(*_tensors(dirs, ranges)).numpy()
+
+    def _single_scattering(self, dirs: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        closed = torch.isfinite(r) & (r >= 0)
+        r = torch.where(closed, r, torch.inf)
         vy = dirs[..., 1]
-        with np.errstate(divide="ignore"):
-            t_surf = np.where(vy < 0, self.depth_m / np.maximum(-vy, 1e-12), np.inf)
-        c = self.c
+        t_surf = torch.where(vy < 0, self.depth_m / (-vy).clamp(min=1e-12), torch.inf)
+        c = _like(self.c, dirs)
         mu_s = float(self.sun_direction[1])
-        shadowed = (closed & (dirs @ -self.sun_direction > 0.0))[..., None]
-        j_ss = (self.b * self.beam_irradiance * np.exp(-c * self.depth_m / mu_s)) * \
-            hg_phase(dirs @ -self.sun_direction, self.g)[..., None]
-        path = _path_integral(c * (1.0 + vy[..., None] / mu_s), np.minimum(r, t_surf)[..., None])
-        return np.where(shadowed, 0.0, j_ss * path)
+        cos = dirs @ _like(-self.sun_direction, dirs)
+        j_ss = _like(self.b * self.beam_irradiance * np.exp(-self.c * self.depth_m / mu_s), dirs) * \
+            hg_phase(cos, self.g)[..., None]
+        path = _path_integral(c * (1.0 + vy[..., None] / mu_s), torch.minimum(r, t_surf)[..., None])
+        return torch.where((closed & (cos > 0.0))[..., None], 0.0, j_ss * path)
 
     def veil_parts(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None,
                    table: VeilTable | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Single- and multiple-scattering path radiance along view rays, each (..., 3).
+        """Single- and multiple-scattering path radiance along view rays, each (..., 3) (NumPy, float64).
 
         Args:
             dirs: (..., 3) unit view directions, camera frame, looking forward (z > 0).
@@ -693,41 +709,47 @@ class InWaterLight:
 
         ``table``: the multiple-scattering table to read (default: :meth:`table_for` these ``dirs``).
         """
-        dirs = np.asarray(dirs, dtype=np.float64)
-        ss = self.single_scattering(dirs, ranges)
+        dirs_t, r_t, blocker_t = _tensors(dirs, ranges, blocker_ranges)
         table = table if table is not None else self.table_for(dirs)
-        if blocker_ranges is None:
-            return ss, table(dirs, ranges)
-        r = np.asarray(ranges, dtype=np.float64)
-        big = np.maximum(np.asarray(blocker_ranges, dtype=np.float64), np.where(np.isfinite(r), r, np.inf))
-        closed = np.isfinite(r)
-        rest = np.where(closed, big - np.where(closed, r, 0.0), np.inf)
-        rest = np.where(np.isfinite(rest), rest, np.inf)
-        corners = table.corners(dirs)
-        ms = table(dirs, big, corners) - np.where(
-            closed[..., None], np.exp(-self.c * np.where(closed, r, 0.0)[..., None])
-            * table(dirs, np.where(closed, rest, 0.0), corners), 0.0)
-        return ss, np.maximum(ms, 0.0)
+        ss, ms = self._veil_parts(dirs_t, r_t, blocker_t, table)
+        return ss.numpy(), ms.numpy()
+
+    def _veil_parts(self, dirs: torch.Tensor, r: torch.Tensor, blocker: torch.Tensor | None,
+                    table: VeilTable) -> tuple[torch.Tensor, torch.Tensor]:
+        ss = self._single_scattering(dirs, r)
+        if blocker is None:
+            return ss, table.lookup(dirs, r)[0]
+        closed = torch.isfinite(r)
+        r0 = torch.where(closed, r, 0.0)
+        big = torch.maximum(blocker, torch.where(closed, r, torch.inf))
+        rest = torch.where(closed, big - r0, torch.inf)
+        rest = torch.where(torch.isfinite(rest), rest, torch.inf)
+        v_big, v_rest = table.lookup(dirs, big, torch.where(closed, rest, 0.0))
+        ms = v_big - torch.where(closed[..., None], torch.exp(-_like(self.c, dirs) * r0[..., None]) * v_rest, 0.0)
+        return ss, ms.clamp(min=0.0)
 
     def veil(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None) -> np.ndarray:
-        """Path radiance (the veil) along view rays, (..., 3), image units (see :meth:`veil_parts`).
+        """Path radiance (the veil) along view rays, (..., 3), image units (NumPy, float64; see :meth:`veil_parts`)."""
+        return self.veil_tensor(*_tensors(dirs, ranges, blocker_ranges)).numpy()
+
+    def veil_tensor(self, dirs: torch.Tensor, ranges: torch.Tensor,
+                    blocker_ranges: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`veil` on tensors, in their dtype and on their device.
 
         An image (H x W x 3 ``dirs``) is evaluated in row bands of about
         :data:`VEIL_BAND_PIXELS` pixels, all reading the whole view's table,
         so that the temporaries scale with the band, not the image.
         """
-        dirs = np.asarray(dirs, dtype=np.float64)
-        if dirs.ndim != 3 or dirs.shape[0] * dirs.shape[1] <= VEIL_BAND_PIXELS:
-            ss, ms = self.veil_parts(dirs, ranges, blocker_ranges)
-            return ss + ms
         table = self.table_for(dirs)
-        ranges = np.asarray(ranges, dtype=np.float64)
-        blocker = None if blocker_ranges is None else np.asarray(blocker_ranges, dtype=np.float64)
-        out = np.empty(dirs.shape)
+        if dirs.ndim != 3 or dirs.shape[0] * dirs.shape[1] <= VEIL_BAND_PIXELS:
+            ss, ms = self._veil_parts(dirs, ranges, blocker_ranges, table)
+            return ss + ms
+        out = torch.empty(dirs.shape, dtype=dirs.dtype, device=dirs.device)
         rows = max(1, VEIL_BAND_PIXELS // dirs.shape[1])
         for y in range(0, dirs.shape[0], rows):
             band = slice(y, y + rows)
-            ss, ms = self.veil_parts(dirs[band], ranges[band], None if blocker is None else blocker[band], table)
+            ss, ms = self._veil_parts(dirs[band], ranges[band], None if blocker_ranges is None else blocker_ranges[band],
+                                      table)
             out[band] = ss + ms
         return out
 
@@ -921,16 +943,31 @@ def tyler1958_field(depth_m: float = 4.24) -> dict[str, float]:
             "sun_altitude_deg": float(t.sun_altitude_deg)}
 
 
-def _path_integral(k: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """int_0^r exp(-k t) dt, elementwise, stable at k -> 0 and r = inf (k > 0 there)."""
-    k, r = np.broadcast_arrays(np.asarray(k, dtype=np.float64), np.asarray(r, dtype=np.float64))
-    small = np.abs(k) < 1e-9
-    ks = np.where(small, 1.0, k)
-    finite = np.isfinite(r)
-    rf = np.where(finite, r, 0.0)
+def _path_integral(k, r):
+    """int_0^r exp(-k t) dt, elementwise, stable at k -> 0 and r = inf (k > 0 there); NumPy or torch."""
+    if isinstance(k, torch.Tensor) or isinstance(r, torch.Tensor):
+        xp = torch
+        k, r = torch.broadcast_tensors(*(x if isinstance(x, torch.Tensor) else torch.as_tensor(x) for x in (k, r)))
+    else:
+        xp = np
+        k, r = np.broadcast_arrays(np.asarray(k, dtype=np.float64), np.asarray(r, dtype=np.float64))
+    small = xp.abs(k) < 1e-9
+    ks = xp.where(small, 1.0, k)
+    finite = xp.isfinite(r)
+    rf = xp.where(finite, r, 0.0)
     with np.errstate(over="ignore", invalid="ignore"):
-        val = np.where(finite, -np.expm1(-ks * rf) / ks, np.where(ks > 0, 1.0 / ks, np.inf))
-    return np.where(small, np.where(finite, rf, np.inf), val)
+        val = xp.where(finite, -xp.expm1(-ks * rf) / ks, xp.where(ks > 0, 1.0 / ks, xp.inf))
+    return xp.where(small, xp.where(finite, rf, xp.inf), val)
+
+
+def _tensors(*arrays) -> list:
+    """NumPy inputs as float64 CPU tensors (None stays None)."""
+    return [None if a is None else torch.as_tensor(np.asarray(a, dtype=np.float64)) for a in arrays]
+
+
+def _like(values: np.ndarray, ref: torch.Tensor) -> torch.Tensor:
+    """Constants as a tensor of ``ref``'s dtype and device."""
+    return torch.as_tensor(values, dtype=ref.dtype, device=ref.device)
 
 
 def _seed_of(*key: Any) -> int:

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import torch
 
 from ..errors import InputError
 from ..geometry import depth_to_range, disparity_to_depth, fill_disparity_holes, ray_directions, right_view_disparity
@@ -65,10 +66,13 @@ def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, ori
 
 #: The forward-scattered light is spread at a resolution whose longer side is at most this (px).
 SPREAD_MAX_SIDE = 192
+#: Range layers transformed per batched FFT call of the spread (bounds its temporaries).
+SPREAD_LAYER_CHUNK = 8
 
 
-def scattered_light(signal: np.ndarray, range_m: np.ndarray, calib: Calibration, light: InWaterLight) -> np.ndarray:
-    """The forward-scattered part of the surfaces' light at the camera, H x W x 3.
+def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibration,
+                    light: InWaterLight) -> torch.Tensor:
+    """The forward-scattered part of the surfaces' light at the camera, V x H x W x 3, for V views at once.
 
     The light a surface sends towards the camera is spread by the water
     around its line of sight by the light model's point-spread function in
@@ -81,61 +85,79 @@ def scattered_light(signal: np.ndarray, range_m: np.ndarray, calib: Calibration,
     the unscattered part is not included.
 
     The convolutions are done at once in the frequency domain (a sum of
-    convolutions is one inverse transform of the summed products); the
-    kernels' transforms depend only on the light, the focal lengths and the
-    reduced size, and are kept for the next call (:func:`_spread_spectra`).
+    convolutions is one inverse transform of the summed products), on a
+    grid of ``2 n - 1`` per side: the kernel spans ``2 n - 1`` pixels, so
+    the wrap-around of the circular convolution falls outside the ``n``
+    pixels kept. The kernels' transforms depend only on the light, the
+    focal lengths and the reduced size (not on ``cx``: the views of a pair
+    share them), and are kept for the next call (:func:`_spread_spectra`).
 
     Args:
-        signal: H x W x 3 surface radiance (before the camera-side water).
-        range_m: H x W range (m; non-finite: no surface).
+        signal: V x H x W x 3 surface radiance (before the camera-side water), one calibration's views.
+        range_m: V x H x W range (m; non-finite: no surface).
     """
-    from scipy import fft
-
-    h, w = range_m.shape
-    finite = np.isfinite(range_m) & (range_m > 0)
-    if not finite.any():
-        return np.zeros((h, w, 3))
+    v, h, w = range_m.shape
+    finite = torch.isfinite(range_m) & (range_m > 0)
+    if not bool(finite.any()):
+        return torch.zeros(signal.shape, dtype=signal.dtype, device=signal.device)
     f = max(1, int(np.ceil(max(h, w) / SPREAD_MAX_SIDE)))
     hs, ws = -(-h // f), -(-w // f)
-    levels = SPREAD_RANGES_M
-    n_levels = len(levels)
-    # Each pixel's weight on the two tabulated ranges around its own (log range).
-    r = np.clip(range_m[finite], levels[1], levels[-1])
-    idx = np.clip(np.searchsorted(levels, r, side="right") - 1, 1, n_levels - 2)
-    t = (np.log(r) - np.log(levels[idx])) / (np.log(levels[idx + 1]) - np.log(levels[idx]))
+    levels = torch.as_tensor(SPREAD_RANGES_M, dtype=range_m.dtype, device=range_m.device)
+    n_levels = len(SPREAD_RANGES_M)
+    # Each pixel's weight on the two tabulated ranges around its own (log range); pixels without a
+    # surface add nothing.
+    r = torch.where(finite, range_m, 1.0).clamp(float(levels[1]), float(levels[-1]))
+    idx = (torch.searchsorted(levels, r, right=True) - 1).clamp(1, n_levels - 2)
+    log_lo = torch.log(levels[idx])
+    t = ((torch.log(r) - log_lo) / (torch.log(levels[idx + 1]) - log_lo)).reshape(-1, 1)
     # Block means at the reduced size, per range layer, in one pass: each pixel adds its radiance,
     # weighted, to its block's two layers (blocks past the picture's edge count as dark).
-    cell = ((np.arange(h)[:, None] // f) * ws + np.arange(w)[None, :] // f)[finite] * n_levels + idx
-    used = np.bincount(idx, minlength=n_levels) > 0
-    active = np.flatnonzero(used | np.roll(used, 1))  # the layers below and above each pixel's range
-    layers = np.zeros((3, hs * ws * n_levels))
-    for k in range(3):
-        s = signal[..., k][finite]
-        layers[k] = (np.bincount(cell, weights=s * (1.0 - t), minlength=hs * ws * n_levels)
-                     + np.bincount(cell + 1, weights=s * t, minlength=hs * ws * n_levels))
-    layers = layers.reshape(3, hs, ws, n_levels)[..., active].transpose(3, 0, 1, 2) / (f * f)  # (A, 3, hs, ws)
-    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f)
-    total = np.zeros((3, shape[0], shape[1] // 2 + 1), dtype=np.complex128)
-    for a, j in enumerate(active):
-        total += fft.rfft2(layers[a], s=shape, workers=-1) * spectra(int(j))
-    low = fft.irfft2(total, s=shape, workers=-1)[:, hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1]  # "same" part
-    low = np.clip(low, 0.0, None).transpose(1, 2, 0)
-    out = low[(np.arange(h) // f)[:, None], (np.arange(w) // f)[None, :]]  # each pixel takes its block's value
-    out[~finite] = 0.0
-    return out
+    ar = lambda n: torch.arange(n, device=range_m.device)  # noqa: E731
+    block = ((ar(v)[:, None, None] * hs + ar(h)[None, :, None] // f) * ws + ar(w)[None, None, :] // f) * n_levels
+    cell = (block + idx).reshape(-1)
+    used = torch.bincount(idx[finite], minlength=n_levels) > 0
+    active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
+    s = torch.where(finite[..., None], signal, 0.0).reshape(-1, 3)
+    layers = torch.zeros((v * hs * ws * n_levels, 3), dtype=signal.dtype, device=signal.device)
+    layers.index_add_(0, cell, s * (1.0 - t)).index_add_(0, cell + 1, s * t)
+    layers = layers.view(v, hs, ws, n_levels, 3).permute(3, 0, 4, 1, 2) / (f * f)  # (levels, V, 3, hs, ws)
+    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, signal.device)
+    total = None
+    for a in range(0, len(active), SPREAD_LAYER_CHUNK):
+        chunk = active[a: a + SPREAD_LAYER_CHUNK]
+        part = (torch.fft.rfft2(layers[chunk], s=shape) * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
+        total = part if total is None else total + part
+    low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
+    low = low.permute(0, 2, 3, 1)[:, ar(h) // f][:, :, ar(w) // f]  # each pixel takes its block's value
+    return low * finite[..., None]
 
 
-@lru_cache(maxsize=2)  # both views of a pair share an entry; a sweep moves on to the next
-def _spread_spectra(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int):
-    """The transform size and, per range layer (computed when first asked), the 3 kernels' transforms.
-
-    A kernel is the layer's spread in angle laid on the reduced pixel grid:
-    each angle bin's share divided evenly among the pixels whose centre
-    falls in it; bins narrower than a pixel fall on the centre pixel, those
-    past the picture's edge are lost.
-    """
+@lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
+def _spread_spectra(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int,
+                    dtype: torch.dtype, device: torch.device):
+    """The transform size and, per range layer (computed when first asked), the 3 kernels' transforms."""
     from scipy import fft
 
+    shape = (fft.next_fast_len(2 * hs - 1, real=True), fft.next_fast_len(2 * ws - 1, real=True))
+    kernel = spread_kernels(light, fx, fy, hs, ws, f)
+    cache: dict[int, torch.Tensor] = {}
+
+    def spectra(j: int) -> torch.Tensor:
+        if j not in cache:
+            cache[j] = torch.fft.rfft2(torch.as_tensor(kernel(j), dtype=dtype, device=device), s=shape)
+        return cache[j]
+
+    return shape, spectra
+
+
+def spread_kernels(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int):
+    """A function of the range layer ``j`` giving its 3 kernels, (3, 2 hs - 1, 2 ws - 1), centre in the middle.
+
+    A kernel is the layer's spread in angle laid on the reduced pixel grid
+    (pixels ``f`` times the image's): each angle bin's share divided evenly
+    among the pixels whose centre falls in it; bins narrower than a pixel
+    fall on the centre pixel, those past the picture's edge are lost.
+    """
     dy = np.arange(-(hs - 1), hs)[:, None] * (f / fy)
     dx = np.arange(-(ws - 1), ws)[None, :] * (f / fx)
     angle = np.degrees(np.arctan(np.hypot(dx, dy)))
@@ -144,18 +166,14 @@ def _spread_spectra(light: InWaterLight, fx: float, fy: float, hs: int, ws: int,
     counts = np.bincount(bins.ravel(), minlength=n_bins)
     sub_pixel = (counts == 0) & (SPREAD_EDGES_DEG[1:] <= angle.max())
     share = np.where(counts[bins] > 0, 1.0 / np.maximum(counts[bins], 1), 0.0)
-    shape = (fft.next_fast_len(3 * hs - 2, real=True), fft.next_fast_len(3 * ws - 2, real=True))
-    cache: dict[int, np.ndarray] = {}
 
-    def spectra(j: int) -> np.ndarray:
-        if j not in cache:
-            per_bin = light.spread[j]  # (n_bins, 3)
-            kernels = per_bin[bins].transpose(2, 0, 1) * share
-            kernels[:, hs - 1, ws - 1] += per_bin[sub_pixel].sum(axis=0)
-            cache[j] = fft.rfft2(kernels, s=shape, workers=-1)
-        return cache[j]
+    def kernel(j: int) -> np.ndarray:
+        per_bin = light.spread[j]  # (n_bins, 3)
+        k = per_bin[bins].transpose(2, 0, 1) * share
+        k[:, hs - 1, ws - 1] += per_bin[sub_pixel].sum(axis=0)
+        return k
 
-    return shape, spectra
+    return kernel
 
 
 @dataclass
@@ -180,7 +198,7 @@ def render_pair_analytic(
     left_linear: np.ndarray, right_linear: np.ndarray, disparity: np.ndarray, calib: Calibration,
     optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0, *,
     depth_m: float = 5.0, sun_zenith_deg: float = 30.0, direct: str = "forward",
-    light: InWaterLight | None = None, keep_parts: bool = True,
+    light: InWaterLight | None = None, keep_parts: bool = True, device: str | torch.device = "cpu",
 ) -> AnalyticRender:
     """Render a pair through the water with the revised model and the shared light model.
 
@@ -192,6 +210,8 @@ def render_pair_analytic(
         direct: "forward" (the light model's forward-scattering transmission) or "beam" (exp(-c r)).
         light: the light model (:func:`aquastereo.media.light.light_for`), made when omitted.
         keep_parts: keep each view's direct signal and veil (``direct``, ``veil``; None without).
+        device: where the light is computed (torch, float32: "cpu", "cuda", ...). The geometry (the right
+            view's disparity and ranges) is computed on the CPU; the images come back as NumPy arrays.
     """
     if direct not in DIRECT_MODELS:
         raise InputError(f"direct must be one of {', '.join(DIRECT_MODELS)}, got {direct!r}")
@@ -218,33 +238,38 @@ def render_pair_analytic(
     if light is None and ("sun" in lights or direct == "forward"):
         report("light model")
         light = light_for(optics, depth_m, sun_zenith_deg)
+    dev = torch.device(device)
+    tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
+    report("both views: direct light")
+    # Both views at once: V x H x W x 3 (float32, on the device).
+    ranges = torch.stack([tensor(r_left), tensor(r_right)])
+    cals = (calib, right_calib)
+    origins = (np.zeros(3), np.array([calib.baseline, 0.0, 0.0]))
+    sig = (torch.stack([tensor(left_linear), tensor(tex_right)]) * tensor(optics.sun_at_depth) if "sun" in lights
+           else torch.zeros((2, h, w, 3), device=dev))
+    if "spot" in lights:
+        for k, (albedo, range_m) in enumerate(((left_linear, r_left), (tex_right, r_right))):
+            sig[k] += tensor(spot_radiance(np.asarray(albedo, dtype=np.float64), range_m,
+                                           ray_directions(h, w, cals[k]), origins[k], calib.baseline, optics, spot_power))
+    direct_img = torch.exp(-tensor(optics.c) * ranges[..., None]) * sig
+    if direct == "forward":
+        # One spread for both views: it depends on the focal lengths, not on cx.
+        direct_img += scattered_light(sig, ranges, calib, light)
+    del sig
     outs, directs, veils = [], [], []
-    views = ((left_linear, r_left, calib, np.zeros(3)), (tex_right, r_right, right_calib, np.array([calib.baseline, 0, 0])))
-    for name, (albedo, range_m, cal, origin) in zip(("left", "right"), views):
-        report(f"{name} view: direct light")
-        dirs = ray_directions(h, w, cal)
-        # In place where it can be: at 4000 x 3000 each H x W x 3 float64 temporary is 288 MB.
-        sun = np.asarray(optics.sun_at_depth, dtype=np.float64)[None, None, :]
-        sig = albedo * sun if "sun" in lights else np.zeros((h, w, 3))
-        if "spot" in lights:
-            sig += spot_radiance(np.asarray(albedo, dtype=np.float64), range_m, dirs, origin, calib.baseline,
-                                 optics, spot_power)
-        direct_img = np.exp(-np.asarray(optics.c)[None, None, :] * range_m[..., None])
-        direct_img *= sig
-        if direct == "forward":
-            direct_img += scattered_light(sig, range_m, cal, light)
-        del sig
+    for k, (name, range_m) in enumerate(zip(("left", "right"), (r_left, r_right))):
         report(f"{name} view: veil")
-        veil_img = light.veil(dirs, range_m, blocker_range(range_m)) if "sun" in lights else np.zeros((h, w, 3))
+        dirs = ray_directions(h, w, cals[k])
+        veil_img = (light.veil_tensor(tensor(dirs), ranges[k], tensor(blocker_range(range_m))) if "sun" in lights
+                    else torch.zeros((h, w, 3), device=dev))
         if "spot" in lights:
-            veil_img += spot_veil(dirs, range_m, origin, calib.baseline, spot_power, np.asarray(optics.c),
-                                  np.asarray(optics.b), optics.g)
+            veil_img += tensor(spot_veil(dirs, range_m, origins[k], calib.baseline, spot_power, np.asarray(optics.c),
+                                         np.asarray(optics.b), optics.g))
         if keep_parts:
-            directs.append(direct_img.astype(np.float32))
-            veils.append(veil_img.astype(np.float32))
-        direct_img += veil_img
-        outs.append(direct_img.astype(np.float32))
-        del direct_img, veil_img, dirs
+            directs.append(direct_img[k].cpu().numpy())
+            veils.append(veil_img.cpu().numpy())
+        outs.append((direct_img[k] + veil_img).cpu().numpy())
+        del veil_img, dirs
     settings = {"direct": direct, "light": light.to_record() if light is not None else None,
                 "spot_backscatter": "single scattering (quadrature)" if "spot" in lights else None}
     return AnalyticRender(outs[0], outs[1], r_left, r_right, right_valid,
