@@ -409,7 +409,8 @@ def multiple_scattering_veil(
     return np.maximum(acc.reshape(n_dirs, n_cols) / paths, 0.0)
 
 
-#: Planes (m) at which the forward-scattering spread of a surface's light is tallied.
+#: Planes (m) at which the forward-scattering spread of a surface's light is tallied: 0, then geometric
+#: (the analytic renderer finds a range's two planes from that).
 SPREAD_RANGES_M = np.concatenate([[0.0], np.geomspace(0.05, 200.0, 40)])
 #: Angular bins (degrees off the pixel's ray) of that spread.
 SPREAD_EDGES_DEG = np.concatenate([[0.0], np.geomspace(0.05, 90.0, 48)])
@@ -533,6 +534,12 @@ class VeilTable:
     values: np.ndarray
     _volumes: dict = field(default_factory=dict, repr=False)
 
+    def __post_init__(self):
+        for name in ("tan_x", "tan_y"):
+            grid = getattr(self, name)
+            if len(grid) > 2 and not np.allclose(np.diff(grid), grid[1] - grid[0], rtol=1e-9, atol=0.0):
+                raise ValueError(f"VeilTable.{name} must be evenly spaced")
+
     def __call__(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
         """The veil for view directions (..., 3) and ranges (...), NumPy in and out (float64)."""
         dirs_t = torch.as_tensor(np.asarray(dirs, dtype=np.float64))
@@ -548,8 +555,8 @@ class VeilTable:
         d = dirs.reshape(-1, 3)
         volume = self._volume(dirs.dtype, dirs.device)
         n_cols = volume.shape[2]
-        gx = _normalised(_grid_index(self.tan_x, d[:, 0].abs() / d[:, 2]), len(self.tan_x))
-        gy = _normalised(_grid_index(self.tan_y, d[:, 1] / d[:, 2]), len(self.tan_y))
+        gx = _uniform_coordinate(self.tan_x, d[:, 0].abs() / d[:, 2])
+        gy = _uniform_coordinate(self.tan_y, d[:, 1] / d[:, 2])
         gz = torch.stack([_normalised(self._column(torch.broadcast_to(r, shape).reshape(-1)), n_cols) for r in ranges])
         grid = torch.stack(torch.broadcast_tensors(gx[None], gy[None], gz), dim=-1)  # (R, P, 3): x, y, z
         out = torch.nn.functional.grid_sample(volume, grid[None, :, :, None, :], mode="bilinear",
@@ -585,13 +592,20 @@ def _grid_index(grid: np.ndarray, x: torch.Tensor) -> torch.Tensor:
     return i + ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
 
 
+def _uniform_coordinate(grid: np.ndarray, x: torch.Tensor) -> torch.Tensor:
+    """``x`` on the evenly spaced ``grid`` as ``grid_sample``'s coordinate (align_corners), clamped to its ends."""
+    if len(grid) == 1:
+        return torch.zeros_like(x)
+    return ((x - float(grid[0])) * (2.0 / float(grid[-1] - grid[0])) - 1.0).clamp(-1.0, 1.0)
+
+
 def _normalised(index: torch.Tensor, size: int) -> torch.Tensor:
     """A fractional index on an axis of ``size`` points as ``grid_sample``'s coordinate (align_corners)."""
     return index * (2.0 / (size - 1)) - 1.0 if size > 1 else torch.zeros_like(index)
 
 
 #: :meth:`InWaterLight.veil` works on images in row bands of about this many pixels.
-VEIL_BAND_PIXELS = 1 << 18
+VEIL_BAND_PIXELS = 1 << 19
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,6 +33,7 @@ colour at the farther neighbouring range, and are flagged in ``right_valid``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -102,19 +103,18 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         return torch.zeros(signal.shape, dtype=signal.dtype, device=signal.device)
     f = max(1, int(np.ceil(max(h, w) / SPREAD_MAX_SIDE)))
     hs, ws = -(-h // f), -(-w // f)
-    levels = torch.as_tensor(SPREAD_RANGES_M, dtype=range_m.dtype, device=range_m.device)
     n_levels = len(SPREAD_RANGES_M)
-    # Each pixel's weight on the two tabulated ranges around its own (log range); pixels without a
-    # surface add nothing.
-    r = torch.where(finite, range_m, 1.0).clamp(float(levels[1]), float(levels[-1]))
-    idx = (torch.searchsorted(levels, r, right=True) - 1).clamp(1, n_levels - 2)
-    log_lo = torch.log(levels[idx])
-    t = ((torch.log(r) - log_lo) / (torch.log(levels[idx + 1]) - log_lo)).reshape(-1, 1)
+    # Each pixel's weight on the two tabulated ranges around its own, linear in log range (the ranges
+    # after the first, 0, are geometric); pixels without a surface add nothing.
+    first, step = math.log(SPREAD_RANGES_M[1]), math.log(SPREAD_RANGES_M[2] / SPREAD_RANGES_M[1])
+    u = (torch.log(torch.where(finite, range_m, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
+         - first) / step
+    below = u.floor().clamp(0, n_levels - 3)
+    t = (u - below).reshape(-1, 1)
+    idx = below.long() + 1
     # Block means at the reduced size, per range layer, in one pass: each pixel adds its radiance,
     # weighted, to its block's two layers (blocks past the picture's edge count as dark).
-    ar = lambda n: torch.arange(n, device=range_m.device)  # noqa: E731
-    block = ((ar(v)[:, None, None] * hs + ar(h)[None, :, None] // f) * ws + ar(w)[None, None, :] // f) * n_levels
-    cell = (block + idx).reshape(-1)
+    cell = (_blocks(v, h, w, f, n_levels, range_m.device) + idx).reshape(-1)
     used = torch.bincount(idx[finite], minlength=n_levels) > 0
     active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
     s = torch.where(finite[..., None], signal, 0.0).reshape(-1, 3)
@@ -128,8 +128,17 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         part = (torch.fft.rfft2(layers[chunk], s=shape) * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
         total = part if total is None else total + part
     low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
-    low = low.permute(0, 2, 3, 1)[:, ar(h) // f][:, :, ar(w) // f]  # each pixel takes its block's value
-    return low * finite[..., None]
+    if f > 1:  # each pixel takes its block's value
+        low = torch.nn.functional.interpolate(low, scale_factor=f, mode="nearest")[..., :h, :w]
+    return low.permute(0, 2, 3, 1) * finite[..., None]
+
+
+@lru_cache(maxsize=4)
+def _blocks(v: int, h: int, w: int, f: int, n_levels: int, device: torch.device) -> torch.Tensor:
+    """Each pixel's first layer cell at the reduced size, V x H x W: ``((view, y // f, x // f) flat) * n_levels``."""
+    hs, ws = -(-h // f), -(-w // f)
+    ar = lambda n: torch.arange(n, device=device)  # noqa: E731
+    return ((ar(v)[:, None, None] * hs + ar(h)[None, :, None] // f) * ws + ar(w)[None, None, :] // f) * n_levels
 
 
 @lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
