@@ -67,22 +67,23 @@ def _render_and_commit(store, cfg, item, pair) -> dict:
     return store.commit(claim, files, meta, {"timings": timings})
 
 
-def bench_analytic(height: int, width: int, num: int = 4) -> dict:
-    """Pairs per second of the analytic path (source pair already in memory)."""
+def bench_analytic(height: int, width: int, num: int = 4, device: str = "cpu") -> dict:
+    """Pairs per second of the analytic path (source pair already in memory), and where a pair's time goes."""
     from aquastereo.generate import plan, render_sample
     from aquastereo.io.store import DatasetStore
     from aquastereo.sources import open_source
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = _config(tmp, height, width, "analytic", 1, num)
+        cfg.device = device
+        cfg.validate()
         source = open_source(cfg.source, 0)
         items = plan(cfg, None)
         pairs = [source.get(it.source_index) for it in items]
         store = DatasetStore.open(tmp, cfg.identity(), {})
         render_sample(cfg, items[0], pairs[0])  # warm-up
         t = time.perf_counter()
-        for it, p in zip(items, pairs):
-            _render_and_commit(store, cfg, it, p)
+        timings = [_render_and_commit(store, cfg, it, p)["timings"] for it, p in zip(items, pairs)]
         dt = time.perf_counter() - t
     # The renderer alone, on the same pair (disparity to ranges, right view, revised model).
     from aquastereo.io import srgb_to_linear
@@ -92,12 +93,16 @@ def bench_analytic(height: int, width: int, num: int = 4) -> dict:
     p = pairs[0]
     left, right = srgb_to_linear(p.left), srgb_to_linear(p.right)
     optics = resolve_optics(items[0].condition)
-    render_pair_analytic(left, right, p.disparity, p.calibration, optics)
+    render_pair_analytic(left, right, p.disparity, p.calibration, optics, device=device)
     t = time.perf_counter()
     for _ in range(num):
-        render_pair_analytic(left, right, p.disparity, p.calibration, optics)
+        render_pair_analytic(left, right, p.disparity, p.calibration, optics, device=device)
     dr = time.perf_counter() - t
-    return {"pairs_per_s": num / dt, "s_per_pair": dt / num, "render_only_pairs_per_s": num / dr}
+    render_s = float(np.mean([tm["render_s"] for tm in timings]))
+    sample_s = float(np.mean([tm["total_s"] for tm in timings]))
+    return {"device": device, "pairs_per_s": num / dt, "s_per_pair": dt / num, "render_only_pairs_per_s": num / dr,
+            "in_generate_render_s": render_s, "in_generate_rest_s": sample_s - render_s,
+            "commit_s": dt / num - sample_s}
 
 
 def reference_view_seconds(height: int, width: int, spp: int) -> float:
@@ -235,6 +240,7 @@ def main() -> None:
     p.add_argument("--ref-spp", type=int, default=1024)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--analytic-only", action="store_true", help="only the analytic renderer")
+    p.add_argument("--device", default="cpu", help="the analytic renderer's torch device (cpu, cuda)")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     import torch
@@ -251,7 +257,7 @@ def main() -> None:
 
     result = {"size": [args.height, args.width], "condition": CONDITION, "cpu_count": os.cpu_count(),
               "load_avg_start": os.getloadavg()[0]}
-    result["analytic"] = bench_analytic(args.height, args.width)
+    result["analytic"] = bench_analytic(args.height, args.width, device=args.device)
     print(f"  analytic: {result['analytic']}", file=sys.stderr, flush=True)
     if args.analytic_only:
         print(json.dumps(result["analytic"]))
@@ -268,7 +274,10 @@ def main() -> None:
     lines = [f"# Rendering at {args.height} x {args.width} (procedural scene, water {CONDITION})", "",
              f"analytic: **{result['analytic']['pairs_per_s']:.2f} pairs/s** written to the store "
              f"({result['analytic']['s_per_pair']:.3f} s/pair: render, encode PNG/EXR/PFM, LR check, checksums); "
-             f"the renderer alone {result['analytic']['render_only_pairs_per_s']:.2f} pairs/s",
+             f"the renderer alone {result['analytic']['render_only_pairs_per_s']:.2f} pairs/s "
+             f"(device {result['analytic']['device']}; a sample in generate: render "
+             f"{result['analytic']['in_generate_render_s']:.3f} s, sRGB, LR check and encoding "
+             f"{result['analytic']['in_generate_rest_s']:.3f} s, commit {result['analytic']['commit_s']:.3f} s)",
              "", "| variant | spp | s / pair (generate) | bare mi.render s | overhead ratio | light model s | "
              "reference view s | pair / 2 reference views | Break px |",
              "|---|---|---|---|---|---|---|---|---|"]
