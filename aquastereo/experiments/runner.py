@@ -29,7 +29,7 @@ from typing import Any
 from ..errors import InputError
 from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, refs
 
-CODE_VERSION = 3  # bump when a step's meaning changes, so old caches are not reused (2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays)
+CODE_VERSION = 4  # bump when a step's meaning changes, so old caches are not reused (2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile)
 
 
 def stable_hash(obj: Any) -> str:

@@ -17,7 +17,7 @@ What is computed, once per condition (:func:`light_for`, cached):
   weights, Russian roulette) gives the downwelling irradiance ``E_d`` at the
   camera (beam plus the diffuse light the water makes of it), and the
   diffuse radiance per direction bin from a track-length estimator, whence
-  the source of scattering orders >= 2, ``J_ms``, and its decay with depth.
+  the source of scattering orders >= 2, ``J_ms``, per depth (each zenith row's own depth profile).
 - **Single scattering, exactly.** The unscattered beam at depth ``d`` has
   irradiance ``E_perp exp(-c d / mu_s)`` on a plane normal to it; scattered
   once into a view ray it gives the source ``b p(cos) E_perp exp(-c d / mu_s)``,
@@ -62,6 +62,7 @@ the surface's Fresnel loss (folded into ``sun_at_depth``'s normalisation).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -137,9 +138,13 @@ def _roulette(w: np.ndarray, w0: float, rng: np.random.Generator) -> np.ndarray:
 #: from the sun's (the field is symmetric about the sun's vertical plane), degrees.
 SOURCE_ZENITH_DEG = np.arange(0.0, 180.0 + 1e-9, 7.5)
 SOURCE_AZIMUTH_DEG = np.arange(0.0, 180.0 + 1e-9, 15.0)
-#: Half-height of the depth window where the source is tallied (m, clipped), and its bins.
+#: Half-height of the depth window around the camera whose bins give the radiance there (m, clipped).
 WINDOW_M = (0.25, 4.0)
-WINDOW_BINS = 4
+#: Depth bins of the field's tally, in optical depth (c x depth), from the surface down to FIELD_TAU_BELOW
+#: optical depths below the camera; each zenith row's depth profile is smoothed over FIELD_SMOOTH_BINS bins.
+FIELD_TAU_STEP, FIELD_TAU_BELOW, FIELD_SMOOTH_BINS = 0.1, 8.0, 1.0
+#: Quadrature nodes of the tabulated radiance of orders >= 2 along each grid direction.
+FIELD_QUAD = 24
 
 
 def _travel_grid() -> np.ndarray:
@@ -150,13 +155,16 @@ def _travel_grid() -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class OpenWaterField:
-    """The open-water light field of one band around the camera depth, for unit irradiance at the surface.
+    """The open-water light field of one band, for unit irradiance at the surface.
 
-    ``source[i, j]``: the source function of scattering orders >= 2,
+    ``source[n, i, j]``: the source function of scattering orders >= 2,
     ``J_ms = b int p L_diffuse dw'`` (radiance per metre), for light leaving
     along travel direction (zenith ``SOURCE_ZENITH_DEG[i]``, azimuth
-    ``SOURCE_AZIMUTH_DEG[j]``) at the camera depth; it falls with depth as
-    ``exp(-k (d - depth_m))``. The single-scattered beam is exact.
+    ``SOURCE_AZIMUTH_DEG[j]``) at depth ``depths[n]``; ``radiance_ms`` the
+    radiance of orders >= 2 it makes there (``int e^{-cs} J_ms ds`` back
+    along the direction). Interpolated in depth (held above the first
+    depth, falling as ``exp(-k_deep d)`` past the last). The single-scattered
+    beam is exact.
     """
 
     c: float
@@ -164,11 +172,13 @@ class OpenWaterField:
     g: float
     sun: np.ndarray
     depth_m: float
+    depths: np.ndarray
     source: np.ndarray
-    k: float
+    radiance_ms: np.ndarray
+    k_deep: float
 
-    def ms(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """J_ms for travel directions (N x 3) at depths (N,), bilinear on the grid."""
+    def _lookup(self, table: np.ndarray, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """``table`` (depth, zenith, azimuth) for travel directions (N x 3) at depths (N,), trilinear."""
         zen = np.degrees(np.arccos(np.clip(travel[:, 1], -1.0, 1.0)))
         azi = np.degrees(np.arctan2(np.abs(travel[:, 0]), travel[:, 2]))
         fz = np.clip(zen / (SOURCE_ZENITH_DEG[1] - SOURCE_ZENITH_DEG[0]), 0, len(SOURCE_ZENITH_DEG) - 1)
@@ -176,10 +186,20 @@ class OpenWaterField:
         z0 = np.minimum(np.floor(fz).astype(np.int64), len(SOURCE_ZENITH_DEG) - 2)
         a0 = np.minimum(np.floor(fa).astype(np.int64), len(SOURCE_AZIMUTH_DEG) - 2)
         tz, ta = fz - z0, fa - a0
-        t = self.source
-        val = ((1 - tz) * (1 - ta) * t[z0, a0] + (1 - tz) * ta * t[z0, a0 + 1]
-               + tz * (1 - ta) * t[z0 + 1, a0] + tz * ta * t[z0 + 1, a0 + 1])
-        return val * np.exp(-self.k * (depth - self.depth_m))
+        depth = np.broadcast_to(np.asarray(depth, dtype=np.float64), zen.shape)
+        fd = np.interp(depth, self.depths, np.arange(len(self.depths), dtype=np.float64))
+        d0 = np.minimum(np.floor(fd).astype(np.int64), len(self.depths) - 2)
+        td = fd - d0
+        val = 0.0
+        for dd, wd in ((d0, 1 - td), (d0 + 1, td)):
+            val = val + wd * ((1 - tz) * (1 - ta) * table[dd, z0, a0] + (1 - tz) * ta * table[dd, z0, a0 + 1]
+                              + tz * (1 - ta) * table[dd, z0 + 1, a0] + tz * ta * table[dd, z0 + 1, a0 + 1])
+        last = self.depths[-1]
+        return np.where(depth > last, val * np.exp(-self.k_deep * (depth - last)), val)
+
+    def ms(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """J_ms for travel directions (N x 3) at depths (N,)."""
+        return self._lookup(self.source, travel, depth)
 
     def ss(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """The single-scattered beam's source for travel directions at depths, exact."""
@@ -190,28 +210,49 @@ class OpenWaterField:
         """Diffuse (scattered) radiance arriving along travel directions at depths, (N,).
 
         ``L = int_0^s e^{-c s'} J(d - s' w_y) ds'`` back along the ray, up to
-        the sea surface for light travelling down.
+        the sea surface for light travelling down: orders >= 2 from the
+        table, the single-scattered beam exactly.
         """
         wy = travel[:, 1]
         with np.errstate(divide="ignore"):
             s_max = np.where(wy > 1e-9, depth / np.maximum(wy, 1e-9), np.inf)
         mu_s = float(self.sun[1])
-        ms = self.ms(travel, depth) * _path_integral(self.c - self.k * wy, s_max)
         ss = self.ss(travel, depth) * _path_integral(self.c - self.c * wy / mu_s, s_max)
-        return ms + ss
+        return self._lookup(self.radiance_ms, travel, depth) + ss
+
+
+def _radiance_ms_table(f: OpenWaterField) -> np.ndarray:
+    """``int_0^s_max e^{-cs} J_ms(w, d - s w_y) ds`` on the grid directions and ``f.depths``, by the
+    midpoint rule in ``u = 1 - e^{-cs}`` (FIELD_QUAD nodes)."""
+    grid = _travel_grid().reshape(-1, 3)
+    n_d = len(f.depths)
+    travel = np.repeat(grid, n_d, axis=0)
+    depth = np.tile(f.depths, len(grid))
+    wy = travel[:, 1]
+    with np.errstate(divide="ignore"):
+        s_max = np.where(wy > 1e-9, depth / np.maximum(wy, 1e-9), np.inf)
+    u_max = -np.expm1(-f.c * np.where(np.isfinite(s_max), s_max, 1e30))
+    acc = np.zeros(len(depth))
+    for q in range(FIELD_QUAD):
+        s = -np.log1p(-u_max * (q + 0.5) / FIELD_QUAD) / f.c
+        acc += f.ms(travel, np.maximum(depth - s * wy, 0.0))
+    out = (acc * u_max / (FIELD_QUAD * f.c)).reshape(len(grid), n_d).T
+    return out.reshape((n_d,) + _travel_grid().shape[:2])
 
 
 #: Histogram bins of the diffuse radiance (travel zenith, azimuth from the sun's, folded), degrees.
-RADIANCE_ZENITH_EDGES = np.arange(0.0, 180.0 + 1e-9, 7.5)
-RADIANCE_AZIMUTH_EDGES = np.arange(0.0, 180.0 + 1e-9, 15.0)
+RADIANCE_BIN_DEG = (7.5, 15.0)
+RADIANCE_ZENITH_EDGES = np.arange(0.0, 180.0 + 1e-9, RADIANCE_BIN_DEG[0])
+RADIANCE_AZIMUTH_EDGES = np.arange(0.0, 180.0 + 1e-9, RADIANCE_BIN_DEG[1])
 
 
 def _bin_index(travel: np.ndarray) -> np.ndarray:
     zen = np.degrees(np.arccos(np.clip(travel[:, 1], -1.0, 1.0)))
     azi = np.degrees(np.arctan2(np.abs(travel[:, 0]), travel[:, 2]))
     nz, na = len(RADIANCE_ZENITH_EDGES) - 1, len(RADIANCE_AZIMUTH_EDGES) - 1
-    i = np.clip(np.searchsorted(RADIANCE_ZENITH_EDGES, zen, side="right") - 1, 0, nz - 1)
-    j = np.clip(np.searchsorted(RADIANCE_AZIMUTH_EDGES, azi, side="right") - 1, 0, na - 1)
+    # The bins are even: a division, not a search.
+    i = np.clip((zen * (1.0 / RADIANCE_BIN_DEG[0])).astype(np.int64), 0, nz - 1)
+    j = np.clip((azi * (1.0 / RADIANCE_BIN_DEG[1])).astype(np.int64), 0, na - 1)
     return i * na + j
 
 
@@ -249,53 +290,63 @@ def open_water_field(
     reach the surface going up leave the water. Every crossing of the camera
     depth going down adds the photon's weight to ``E_d``. The flights of
     photons that have already scattered add ``weight x length`` inside each
-    depth bin of a window around the camera to their direction bin: a
-    track-length estimator of the diffuse radiance per direction bin
-    (``L = sum w l / (dz dOmega)``), whose depth bins give its decay with
-    depth. The source of orders >= 2 follows as
-    ``J_ms(w) = b sum_bins L_bin int_bin p(w' . w) dw'``, the phase function
-    integrated over each bin: no single flight can spike it, as a pointwise
-    phase function at g = 0.9 would.
+    depth bin (FIELD_TAU_STEP optical depths, from the surface to
+    FIELD_TAU_BELOW below the camera) to their direction bin: a track-length
+    estimator of the diffuse radiance per direction bin
+    (``L = sum w l / (dz dOmega)``). Its depth dependence is each zenith
+    row's own profile (summed over azimuth, smoothed in depth), not one
+    exponential: in clear water the diffuse light still builds up at the
+    camera's depth and falls off only far below it, which no single
+    ``exp(-k d)`` fitted near the camera follows. The radiance at the camera
+    depth is the window's bins each divided by its row's profile there; the
+    source of orders >= 2 at depth ``d`` is
+    ``J_ms(w, d) = b sum_bins L_bin(d) int_bin p(w' . w) dw'``, the phase
+    function integrated over each bin: no single flight can spike it, as a
+    pointwise phase function at g = 0.9 would.
     """
+    from scipy.ndimage import gaussian_filter1d
+
     mu_s = float(sun_dir[1])
     beam = math.exp(-c * depth_m / mu_s) if c > 0 else 1.0
     grid = _travel_grid()
     b = c * albedo
     if c <= 0 or albedo <= 0:
-        return beam, 0.0, OpenWaterField(c, b, g, sun_dir, depth_m, np.zeros(grid.shape[:2]), 0.0)
-    half = float(np.clip(1.0 / c, *WINDOW_M))
-    lo, hi = max(0.0, depth_m - half), depth_m + half
-    dz = (hi - lo) / WINDOW_BINS
-    n_bins = (len(RADIANCE_ZENITH_EDGES) - 1) * (len(RADIANCE_AZIMUTH_EDGES) - 1)
+        zero = np.zeros((2,) + grid.shape[:2])
+        return beam, 0.0, OpenWaterField(c, b, g, sun_dir, depth_m, np.array([0.0, 1.0]), zero, zero, 0.0)
+    nz, na = len(RADIANCE_ZENITH_EDGES) - 1, len(RADIANCE_AZIMUTH_EDGES) - 1
+    n_bins = nz * na
+    dz = FIELD_TAU_STEP / c
+    n_d = int(math.ceil((c * depth_m + FIELD_TAU_BELOW) / FIELD_TAU_STEP))
     d = rng.exponential(1.0 / c, photons) * mu_s
     w = np.full(photons, albedo / photons)
     dirs = _rotate(np.repeat(sun_dir[None, :], photons, axis=0), sample_hg_cos(g, rng.random(photons)),
                    2 * math.pi * rng.random(photons))
     down = 0.0
-    hist = np.zeros(WINDOW_BINS * n_bins)
-    bin_lo = lo + dz * np.arange(WINDOW_BINS)
+    # Track length per (depth bin, direction bin): partial bins directly, the whole bins a flight
+    # crosses as a difference array along depth (row n_d: below the table, dropped).
+    part = np.zeros((n_d + 1) * n_bins)
+    steps = np.zeros((n_d + 2) * n_bins)
     for _ in range(MAX_STEPS):
         if len(d) == 0:
             break
         t = rng.exponential(1.0 / c, len(d))
         d_new = d + dirs[:, 1] * t
         down += float(w[(d < depth_m) & (d_new >= depth_m)].sum())
-        # Track length in each depth bin (the flight's weight is constant along it).
-        top, bottom = np.minimum(d, d_new), np.maximum(d, d_new)
-        touch = (bottom >= lo) & (top < hi)
-        if touch.any():
-            tt, bb = top[touch], bottom[touch]
-            span = np.maximum(bb - tt, 1e-12)
-            length = t[touch]
-            direction = _bin_index(dirs[touch])
-            for zi in range(WINDOW_BINS):
-                overlap = np.clip(np.minimum(bb, bin_lo[zi] + dz) - np.maximum(tt, bin_lo[zi]), 0.0, None)
-                flat = (bb - tt) < 1e-9  # horizontal flight: all in the bin it lies in
-                share = np.where(flat, ((tt >= bin_lo[zi]) & (tt < bin_lo[zi] + dz)).astype(float), overlap / span)
-                sel = share > 0
-                if sel.any():
-                    hist += np.bincount(zi * n_bins + direction[sel], weights=(w[touch] * length * share)[sel],
-                                        minlength=WINDOW_BINS * n_bins)
+        top, bottom = np.maximum(np.minimum(d, d_new), 0.0), np.maximum(d, d_new)
+        direction = _bin_index(dirs)
+        i_top = np.minimum((top / dz).astype(np.int64), n_d)
+        i_bot = np.minimum((bottom / dz).astype(np.int64), n_d)
+        wl = w * t
+        one = (i_top == i_bot) | (bottom - top < 1e-9 * np.maximum(t, 1e-30))  # within one bin (or flat)
+        m = ~one
+        rate = wl[m] / (bottom[m] - top[m])  # weight x length per metre of depth
+        it, ib, dm = i_top[m], i_bot[m], direction[m]
+        # Partial bins: a one-bin flight whole, else its first and last bins; whole bins: +/- at the ends.
+        part += np.bincount(np.concatenate([i_top[one] * n_bins + direction[one], it * n_bins + dm, ib * n_bins + dm]),
+                            weights=np.concatenate([wl[one], rate * ((it + 1) * dz - top[m]), rate * (bottom[m] - ib * dz)]),
+                            minlength=len(part))
+        steps += np.bincount(np.concatenate([(it + 1) * n_bins + dm, ib * n_bins + dm]),
+                             weights=np.concatenate([rate * dz, -rate * dz]), minlength=len(steps))
         keep = d_new >= 0.0
         d, w, dirs = d_new[keep], w[keep], dirs[keep]
         w = w * albedo
@@ -303,18 +354,26 @@ def open_water_field(
         w = _roulette(w, 1.0 / photons, rng)
         keep = w > 0
         d, w, dirs = d[keep], w[keep], dirs[keep]
+    tally = (np.cumsum(steps.reshape(n_d + 2, n_bins), axis=0)[: n_d + 1] + part.reshape(n_d + 1, n_bins))[:n_d]
     phase, solid = _bin_phase(round(float(g), 6))
-    # Track-length estimator: fluence per depth bin and direction = sum of w * length / dz.
-    radiance = hist.reshape(WINDOW_BINS, n_bins) / (dz * solid[None, :])
-    centres = lo + dz * (np.arange(WINDOW_BINS) + 0.5)
-    total = radiance.sum(axis=1)
-    k = 0.0
-    ok = total > 0
-    if ok.sum() >= 3:
-        k = float(np.clip(-np.polyfit(centres[ok] - depth_m, np.log(total[ok]), 1, w=np.sqrt(total[ok]))[0], -c, c))
-    at_camera = (radiance * np.exp(k * (centres - depth_m))[:, None]).mean(axis=0)
-    source = (b * at_camera @ phase).reshape(grid.shape[:2])
-    return beam + down, down, OpenWaterField(c, b, g, sun_dir, depth_m, source, k)
+    depths = dz * (np.arange(n_d) + 0.5)
+    # Each zenith row's depth profile (all azimuths, smoothed), relative to the camera depth.
+    rows = gaussian_filter1d(tally.reshape(n_d, nz, na).sum(axis=2), FIELD_SMOOTH_BINS, axis=0, mode="nearest")
+    at_camera = np.array([np.interp(depth_m, depths, rows[:, i]) for i in range(nz)])
+    profile = np.repeat(np.divide(rows, at_camera, out=np.zeros_like(rows), where=at_camera > 0), na, axis=1)
+    # The radiance per direction bin at the camera depth, from the window around it.
+    half = float(np.clip(1.0 / c, *WINDOW_M))
+    window = np.abs(depths - depth_m) <= max(half, dz)
+    radiance = tally / (dz * solid[None, :])
+    den = profile[window].sum(axis=0)
+    l_camera = np.divide(radiance[window].sum(axis=0), den, out=np.zeros(n_bins), where=den > 0)
+    source = (b * (l_camera[None, :] * profile) @ phase).reshape((n_d,) + grid.shape[:2])
+    # Past the table: the decay of the deepest quarter (the asymptotic field).
+    total, deep = rows.sum(axis=1), slice(3 * n_d // 4, n_d)
+    ok = total[deep] > 0
+    k_deep = max(float(-np.polyfit(depths[deep][ok], np.log(total[deep][ok]), 1)[0]), 0.0) if ok.sum() >= 3 else 0.0
+    field_ = OpenWaterField(c, b, g, sun_dir, depth_m, depths, source, np.zeros_like(source), k_deep)
+    return beam + down, down, dataclasses.replace(field_, radiance_ms=_radiance_ms_table(field_))
 
 
 def _hits_rectangle(origin: np.ndarray, direction: np.ndarray, z: np.ndarray, half_x: np.ndarray,
