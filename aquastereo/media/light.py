@@ -145,6 +145,10 @@ WINDOW_M = (0.25, 4.0)
 FIELD_TAU_STEP, FIELD_TAU_BELOW, FIELD_SMOOTH_BINS = 0.1, 8.0, 1.0
 #: Quadrature nodes of the tabulated radiance of orders >= 2 along each grid direction.
 FIELD_QUAD = 24
+#: The open-water walk runs batches of ``photons`` while their flights stay within this many per photon
+#: of the condition's photon count (at most FIELD_MAX_BATCHES): clear water, whose photons leave after a
+#: few flights and whose field is the noisiest, gets more photons for the same time.
+FIELD_FLIGHTS_PER_PHOTON, FIELD_MAX_BATCHES = 40, 4
 
 
 def _travel_grid() -> np.ndarray:
@@ -317,43 +321,57 @@ def open_water_field(
     n_bins = nz * na
     dz = FIELD_TAU_STEP / c
     n_d = int(math.ceil((c * depth_m + FIELD_TAU_BELOW) / FIELD_TAU_STEP))
-    d = rng.exponential(1.0 / c, photons) * mu_s
-    w = np.full(photons, albedo / photons)
-    dirs = _rotate(np.repeat(sun_dir[None, :], photons, axis=0), sample_hg_cos(g, rng.random(photons)),
-                   2 * math.pi * rng.random(photons))
-    down = 0.0
+
+    def walk(part: np.ndarray, steps: np.ndarray) -> tuple[float, int]:
+        """One batch of ``photons``: adds its track lengths to ``part`` and ``steps``; (E_d crossing weight, flights)."""
+        d = rng.exponential(1.0 / c, photons) * mu_s
+        w = np.full(photons, albedo / photons)
+        dirs = _rotate(np.repeat(sun_dir[None, :], photons, axis=0), sample_hg_cos(g, rng.random(photons)),
+                       2 * math.pi * rng.random(photons))
+        down, flights = 0.0, 0
+        for _ in range(MAX_STEPS):
+            if len(d) == 0:
+                break
+            t = rng.exponential(1.0 / c, len(d))
+            flights += len(d)
+            d_new = d + dirs[:, 1] * t
+            down += float(w[(d < depth_m) & (d_new >= depth_m)].sum())
+            top, bottom = np.maximum(np.minimum(d, d_new), 0.0), np.maximum(d, d_new)
+            direction = _bin_index(dirs)
+            i_top = np.minimum((top / dz).astype(np.int64), n_d)
+            i_bot = np.minimum((bottom / dz).astype(np.int64), n_d)
+            wl = w * t
+            one = (i_top == i_bot) | (bottom - top < 1e-9 * np.maximum(t, 1e-30))  # within one bin (or flat)
+            m = ~one
+            rate = wl[m] / (bottom[m] - top[m])  # weight x length per metre of depth
+            it, ib, dm = i_top[m], i_bot[m], direction[m]
+            # Partial bins: a one-bin flight whole, else its first and last bins; whole bins: +/- at the ends.
+            part += np.bincount(np.concatenate([i_top[one] * n_bins + direction[one], it * n_bins + dm, ib * n_bins + dm]),
+                                weights=np.concatenate([wl[one], rate * ((it + 1) * dz - top[m]), rate * (bottom[m] - ib * dz)]),
+                                minlength=len(part))
+            steps += np.bincount(np.concatenate([(it + 1) * n_bins + dm, ib * n_bins + dm]),
+                                 weights=np.concatenate([rate * dz, -rate * dz]), minlength=len(steps))
+            keep = d_new >= 0.0
+            d, w, dirs = d_new[keep], w[keep], dirs[keep]
+            w = w * albedo
+            dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(d))), 2 * math.pi * rng.random(len(d)))
+            w = _roulette(w, 1.0 / photons, rng)
+            keep = w > 0
+            d, w, dirs = d[keep], w[keep], dirs[keep]
+        return down, flights
+
     # Track length per (depth bin, direction bin): partial bins directly, the whole bins a flight
     # crosses as a difference array along depth (row n_d: below the table, dropped).
     part = np.zeros((n_d + 1) * n_bins)
     steps = np.zeros((n_d + 2) * n_bins)
-    for _ in range(MAX_STEPS):
-        if len(d) == 0:
-            break
-        t = rng.exponential(1.0 / c, len(d))
-        d_new = d + dirs[:, 1] * t
-        down += float(w[(d < depth_m) & (d_new >= depth_m)].sum())
-        top, bottom = np.maximum(np.minimum(d, d_new), 0.0), np.maximum(d, d_new)
-        direction = _bin_index(dirs)
-        i_top = np.minimum((top / dz).astype(np.int64), n_d)
-        i_bot = np.minimum((bottom / dz).astype(np.int64), n_d)
-        wl = w * t
-        one = (i_top == i_bot) | (bottom - top < 1e-9 * np.maximum(t, 1e-30))  # within one bin (or flat)
-        m = ~one
-        rate = wl[m] / (bottom[m] - top[m])  # weight x length per metre of depth
-        it, ib, dm = i_top[m], i_bot[m], direction[m]
-        # Partial bins: a one-bin flight whole, else its first and last bins; whole bins: +/- at the ends.
-        part += np.bincount(np.concatenate([i_top[one] * n_bins + direction[one], it * n_bins + dm, ib * n_bins + dm]),
-                            weights=np.concatenate([wl[one], rate * ((it + 1) * dz - top[m]), rate * (bottom[m] - ib * dz)]),
-                            minlength=len(part))
-        steps += np.bincount(np.concatenate([(it + 1) * n_bins + dm, ib * n_bins + dm]),
-                             weights=np.concatenate([rate * dz, -rate * dz]), minlength=len(steps))
-        keep = d_new >= 0.0
-        d, w, dirs = d_new[keep], w[keep], dirs[keep]
-        w = w * albedo
-        dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(d))), 2 * math.pi * rng.random(len(d)))
-        w = _roulette(w, 1.0 / photons, rng)
-        keep = w > 0
-        d, w, dirs = d[keep], w[keep], dirs[keep]
+    down, flights = walk(part, steps)
+    # Clear water costs few flights per photon but leaves the field noisy: more batches, up to a budget.
+    batches = int(np.clip(FIELD_FLIGHTS_PER_PHOTON * photons // max(flights, 1), 1, FIELD_MAX_BATCHES))
+    for _ in range(batches - 1):
+        down += walk(part, steps)[0]
+    down /= batches
+    part /= batches
+    steps /= batches
     tally = (np.cumsum(steps.reshape(n_d + 2, n_bins), axis=0)[: n_d + 1] + part.reshape(n_d + 1, n_bins))[:n_d]
     phase, solid = _bin_phase(round(float(g), 6))
     depths = dz * (np.arange(n_d) + 0.5)
