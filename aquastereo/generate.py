@@ -409,13 +409,19 @@ def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
     """Each file's bytes: ``{name: (writer, array)}`` written through a private temporary folder."""
     import tempfile
 
-    files: dict[str, bytes] = {}
+    from concurrent.futures import ThreadPoolExecutor
+
     with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
-        for name, (write, array) in images.items():
+        def encode(item):
+            name, (write, array) = item
             path = Path(tmp) / name
             write(path, array)
-            files[name] = path.read_bytes()
-    return files
+            return name, path.read_bytes()
+
+        # zlib (Pillow's PNG encoder) releases the GIL: on 2 cores the files take 0.55-0.75 of the time
+        # they take one after the other; the bytes are the same.
+        with ThreadPoolExecutor(max_workers=max(1, min(len(images), os.cpu_count() or 1))) as pool:
+            return dict(pool.map(encode, images.items()))
 
 
 def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
