@@ -115,14 +115,18 @@ def sample_hg_cos(g: float, xi: np.ndarray) -> np.ndarray:
 def _rotate(d: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Directions at angle acos(cos_t) from the unit vectors ``d`` (N x 3), azimuth ``phi`` about them."""
     sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
-    # An orthonormal basis (t1, t2) perpendicular to each d (Frisvad / Duff et al. 2017).
-    sign = np.where(d[:, 2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + d[:, 2])
-    b = d[:, 0] * d[:, 1] * a
-    t1 = np.stack([1.0 + sign * d[:, 0] ** 2 * a, sign * b, -sign * d[:, 0]], axis=1)
-    t2 = np.stack([b, sign + d[:, 1] ** 2 * a, -d[:, 1]], axis=1)
-    out = (cos_t[:, None] * d + (sin_t * np.cos(phi))[:, None] * t1 + (sin_t * np.sin(phi))[:, None] * t2)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    # An orthonormal basis (t1, t2) perpendicular to each d (Frisvad / Duff et al. 2017), by component.
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    sign = np.where(dz >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + dz)
+    b = dx * dy * a
+    u, v = sin_t * np.cos(phi), sin_t * np.sin(phi)
+    out = np.empty_like(d)
+    out[:, 0] = cos_t * dx + u * (1.0 + sign * dx * dx * a) + v * b          # t1 = (1 + s x^2 a, s b, -s x)
+    out[:, 1] = cos_t * dy + u * (sign * b) + v * (sign + dy * dy * a)       # t2 = (b, s + y^2 a, -y)
+    out[:, 2] = cos_t * dz - u * (sign * dx) - v * dy
+    out /= np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+    return out
 
 
 def _roulette(w: np.ndarray, w0: float, rng: np.random.Generator) -> np.ndarray:
