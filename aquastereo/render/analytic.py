@@ -32,8 +32,8 @@ colour at the farther neighbouring range, and are flagged in ``right_valid``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
