@@ -409,19 +409,16 @@ def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
     """Each file's bytes: ``{name: (writer, array)}`` written through a private temporary folder."""
     import tempfile
 
-    from concurrent.futures import ThreadPoolExecutor
-
+    files: dict[str, bytes] = {}
     with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
-        def encode(item):
-            name, (write, array) = item
+        # One after the other. Encoding them in threads was 1.4-1.8x faster, but with it
+        # tests/test_reliability.py saw a resumed sample's bytes differ from a plain run's and a
+        # Ctrl-C go unnoticed (cause not found; a thread test of the EXR writer alone was clean).
+        for name, (write, array) in images.items():
             path = Path(tmp) / name
             write(path, array)
-            return name, path.read_bytes()
-
-        # zlib (Pillow's PNG encoder) releases the GIL: on 2 cores the files take 0.55-0.75 of the time
-        # they take one after the other; the bytes are the same.
-        with ThreadPoolExecutor(max_workers=max(1, min(len(images), os.cpu_count() or 1))) as pool:
-            return dict(pool.map(encode, images.items()))
+            files[name] = path.read_bytes()
+    return files
 
 
 def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
