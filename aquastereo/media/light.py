@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -624,7 +625,8 @@ class VeilTable:
     def __call__(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
         """The veil for view directions (..., 3) and ranges (...), NumPy in and out (float64)."""
         dirs_t = torch.as_tensor(np.asarray(dirs, dtype=np.float64))
-        return self.lookup(dirs_t, torch.as_tensor(np.asarray(ranges, dtype=np.float64)))[0].numpy()
+        with one_cpu_thread():
+            return self.lookup(dirs_t, torch.as_tensor(np.asarray(ranges, dtype=np.float64)))[0].numpy()
 
     def lookup(self, dirs: torch.Tensor, *ranges: torch.Tensor) -> list[torch.Tensor]:
         """The veil along view directions ``dirs`` (..., 3) at each of ``ranges`` (...), each (..., 3).
@@ -770,7 +772,8 @@ class InWaterLight:
         (as the table's rays do): when the sun lies on that plane's far side
         the plane shadows the beam along the ray.
         """
-        return self._single_scattering(*_tensors(dirs, ranges)).numpy()
+        with one_cpu_thread():
+            return self._single_scattering(*_tensors(dirs, ranges)).numpy()
 
     def _single_scattering(self, dirs: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
         closed = torch.isfinite(r) & (r >= 0)
@@ -806,7 +809,8 @@ class InWaterLight:
         """
         dirs_t, r_t, blocker_t = _tensors(dirs, ranges, blocker_ranges)
         table = table if table is not None else self.table_for(dirs)
-        ss, ms = self._veil_parts(dirs_t, r_t, blocker_t, table)
+        with one_cpu_thread():
+            ss, ms = self._veil_parts(dirs_t, r_t, blocker_t, table)
         return ss.numpy(), ms.numpy()
 
     def _veil_parts(self, dirs: torch.Tensor, r: torch.Tensor, blocker: torch.Tensor | None,
@@ -825,7 +829,8 @@ class InWaterLight:
 
     def veil(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None) -> np.ndarray:
         """Path radiance (the veil) along view rays, (..., 3), image units (NumPy, float64; see :meth:`veil_parts`)."""
-        return self.veil_tensor(*_tensors(dirs, ranges, blocker_ranges)).numpy()
+        with one_cpu_thread():
+            return self.veil_tensor(*_tensors(dirs, ranges, blocker_ranges)).numpy()
 
     def veil_tensor(self, dirs: torch.Tensor, ranges: torch.Tensor,
                     blocker_ranges: torch.Tensor | None = None) -> torch.Tensor:
@@ -1053,6 +1058,25 @@ def _path_integral(k, r):
     with np.errstate(over="ignore", invalid="ignore"):
         val = xp.where(finite, -xp.expm1(-ks * rf) / ks, xp.where(ks > 0, 1.0 / ks, xp.inf))
     return xp.where(small, xp.where(finite, rf, xp.inf), val)
+
+
+@contextmanager
+def one_cpu_thread(device: torch.device | str = "cpu"):
+    """Run torch's CPU work inside on one thread (restored after): the same bits in every process.
+
+    On this project's machines torch 2.13's ``log`` gave results up to 1500 ulps apart for the part of
+    a tensor a second intra-op thread computed, in some processes and not others; on one thread it
+    is the same, and accurate to 1.2e-7, every time.
+    """
+    if torch.device(device).type != "cpu":
+        yield
+        return
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 
 def _tensors(*arrays) -> list:

@@ -42,7 +42,8 @@ import torch
 from ..errors import InputError
 from ..geometry import depth_to_range, disparity_to_depth, fill_disparity_holes, ray_directions, right_view_disparity
 from ..media.light import (
-    DIRECT_MODELS, SPREAD_EDGES_DEG, SPREAD_RANGES_M, InWaterLight, blocker_range, light_for, spot_irradiance, spot_veil,
+    DIRECT_MODELS, SPREAD_EDGES_DEG, SPREAD_RANGES_M, InWaterLight, blocker_range, light_for, one_cpu_thread,
+    spot_irradiance, spot_veil,
 )
 from ..media.optics import WaterOptics
 from ..sample import Calibration
@@ -110,35 +111,34 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     u = (torch.log(torch.where(finite, range_m, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
          - first) / step
     below = u.floor().clamp(0, n_levels - 3)
-    t = (u - below).reshape(-1, 1)
+    t = u - below
     idx = below.long() + 1
     # Block means at the reduced size, per range layer, in one pass: each pixel adds its radiance,
     # weighted, to its block's two layers (blocks past the picture's edge count as dark).
-    cell = (_blocks(v, h, w, f, n_levels, range_m.device) + idx).reshape(-1)
+    # (A scatter-add into the cells gave results that changed from process to process on the CPU:
+    # each layer is a masked product and a block sum instead, in a fixed order.)
     used = torch.bincount(idx[finite], minlength=n_levels) > 0
     active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
-    s = torch.where(finite[..., None], signal, 0.0).reshape(-1, 3)
-    layers = torch.zeros((v * hs * ws * n_levels, 3), dtype=signal.dtype, device=signal.device)
-    layers.index_add_(0, cell, s * (1.0 - t)).index_add_(0, cell + 1, s * t)
-    layers = layers.view(v, hs, ws, n_levels, 3).permute(3, 0, 4, 1, 2) / (f * f)  # (levels, V, 3, hs, ws)
+    s = torch.where(finite[..., None], signal, 0.0).permute(0, 3, 1, 2)  # (V, 3, H, W)
+    t = t.reshape(v, 1, h, w)
+    idx = idx.reshape(v, 1, h, w)
+    pad = (0, ws * f - w, 0, hs * f - h)
+
+    def layer(j: int) -> torch.Tensor:
+        weight = torch.where(idx == j, 1.0 - t, 0.0) + torch.where(idx + 1 == j, t, 0.0)
+        x = torch.nn.functional.pad(s * weight, pad) if f > 1 else s * weight
+        return x.reshape(v, 3, hs, f, ws, f).sum(dim=(3, 5)) / (f * f) if f > 1 else x
     shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, signal.device)
     total = None
     for a in range(0, len(active), SPREAD_LAYER_CHUNK):
         chunk = active[a: a + SPREAD_LAYER_CHUNK]
-        part = (torch.fft.rfft2(layers[chunk], s=shape) * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
+        layers = torch.stack([layer(j) for j in chunk])  # (chunk, V, 3, hs, ws)
+        part = (torch.fft.rfft2(layers, s=shape) * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
         total = part if total is None else total + part
     low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
     if f > 1:  # each pixel takes its block's value
         low = torch.nn.functional.interpolate(low, scale_factor=f, mode="nearest")[..., :h, :w]
     return low.permute(0, 2, 3, 1) * finite[..., None]
-
-
-@lru_cache(maxsize=4)
-def _blocks(v: int, h: int, w: int, f: int, n_levels: int, device: torch.device) -> torch.Tensor:
-    """Each pixel's first layer cell at the reduced size, V x H x W: ``((view, y // f, x // f) flat) * n_levels``."""
-    hs, ws = -(-h // f), -(-w // f)
-    ar = lambda n: torch.arange(n, device=device)  # noqa: E731
-    return ((ar(v)[:, None, None] * hs + ar(h)[None, :, None] // f) * ws + ar(w)[None, None, :] // f) * n_levels
 
 
 @lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
@@ -248,6 +248,15 @@ def render_pair_analytic(
         report("light model")
         light = light_for(optics, depth_m, sun_zenith_deg)
     dev = torch.device(device)
+    with one_cpu_thread(dev):
+        return _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib,
+                             optics, lights, spot_power, direct, light, keep_parts, dev)
+
+
+def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib, optics,
+                  lights, spot_power, direct, light, keep_parts, dev) -> AnalyticRender:
+    """The light of both views on ``dev`` (torch, float32), from the geometry :func:`render_pair_analytic` made."""
+    h, w = r_left.shape
     tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
     report("both views: direct light")
     # Both views at once: V x H x W x 3 (float32, on the device).
