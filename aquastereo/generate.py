@@ -411,9 +411,8 @@ def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
 
     files: dict[str, bytes] = {}
     with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
-        # One after the other. Encoding them in threads was 1.4-1.8x faster, but with it
-        # tests/test_reliability.py saw a resumed sample's bytes differ from a plain run's and a
-        # Ctrl-C go unnoticed (cause not found; a thread test of the EXR writer alone was clean).
+        # One after the other. Encoding them in threads was 1.4-1.8x faster; it was taken out while
+        # chasing differing bytes that came from torch's log instead (media.light.one_cpu_thread).
         for name, (write, array) in images.items():
             path = Path(tmp) / name
             write(path, array)

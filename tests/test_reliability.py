@@ -104,14 +104,17 @@ def test_growing_the_plan_keeps_check_passing(tmp_path, reference):
 def test_ctrl_c_stops_workers_quickly_and_keeps_what_finished(tmp_path):
     out = tmp_path / "ds"
     args = ["generate", "--out", str(out), "--num", "40", "--workers", "2", *FAST]
-    proc = popen(args, start_new_session=True)  # its own process group, as a terminal's foreground job
+    # Its own process group with Ctrl-C's default disposition, as a terminal's foreground job has:
+    # a child inherits an ignored SIGINT, and Python then never raises KeyboardInterrupt.
+    inherited = signal.getsignal(signal.SIGINT)
+    proc = popen(args, start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert wait_for(lambda: len(read_manifest(out)) >= 1, 180), proc.stderr.read()
     workers = children(proc.pid)
     t0 = time.time()
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the driver and its workers
     _, err = proc.communicate(timeout=60)
     took = time.time() - t0
-    assert proc.returncode == 130 and took < 10, (proc.returncode, took, err)
+    assert proc.returncode == 130 and took < 10, (proc.returncode, took, inherited, err)
     assert "\naquastereo generate: interrupted" in err and "Traceback" not in err, err
     assert wait_for(lambda: not any(alive(p) for p in workers), 10), "workers outlived the driver"
     done = len(read_manifest(out))
