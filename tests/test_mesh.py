@@ -53,6 +53,39 @@ def test_depth_step_is_cut():
     assert len(mesh.faces) > 2 * 5 * 5 + 100
 
 
+def _projected(mesh, faces):
+    """The faces' vertices projected into the left image, (F, 3, 2) as (x, y)."""
+    v = np.asarray(mesh.vertices)[faces]
+    return np.stack([CAL.fx * v[..., 0] / v[..., 2] + CAL.cx, CAL.fy * v[..., 1] / v[..., 2] + CAL.cy], axis=-1)
+
+
+def test_skirt_fills_the_cuts_at_the_background_depth():
+    h, w = 12, 16
+    d = np.full((h, w), 4.0, np.float32)
+    d[3:9, 5:11] = 8.0  # a box twice as near
+    z_far = CAL.fx * CAL.baseline / 4.0
+    cut = disparity_to_mesh(d, CAL)
+    mesh = disparity_to_mesh(d, CAL, skirt=True)
+    n_cut = 2 * (h - 1) * (w - 1) - len(cut.faces)
+    assert n_cut > 0 and mesh.metadata["skirt_faces"] == n_cut
+    assert len(mesh.faces) == 2 * (h - 1) * (w - 1)  # every cell of the pixel grid is covered again
+    back = np.asarray(mesh.faces)[len(cut.faces):]
+    # the faces put back lie at the background's depth and project where the cut ones did
+    np.testing.assert_allclose(np.asarray(mesh.vertices)[back][..., 2], z_far, rtol=1e-12)
+    cut_faces = set(map(tuple, np.sort(np.asarray(cut.faces), axis=1).tolist()))
+    all_faces = disparity_to_mesh(d, CAL, ratio=1e9, grazing_deg=90.0)
+    removed = np.array([f for f in np.asarray(all_faces.faces) if tuple(sorted(f)) not in cut_faces])
+    np.testing.assert_allclose(np.sort(_projected(mesh, back).reshape(-1, 6), axis=0),
+                               np.sort(_projected(all_faces, removed).reshape(-1, 6), axis=0), atol=1e-9)
+    assert (mesh.face_normals[:, 2] < -0.999).all()  # still facing the camera
+    # textured from the background: the pushed copies carry a far pixel's coordinates
+    uv = np.asarray(mesh.visual.uv)[back].reshape(-1, 2)
+    cols = np.round(uv[:, 0] * w - 0.5).astype(int)
+    rows = np.round((1.0 - uv[:, 1]) * h - 0.5).astype(int)
+    assert (d[rows, cols] == 4.0).all()
+    assert len(mesh.metadata["pixel_yx"]) == len(mesh.vertices)
+
+
 def test_grazing_faces_are_cut():
     h, w = 8, 40
     # A plane almost along the rays: disparity rising fast across the image.

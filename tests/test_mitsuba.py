@@ -188,7 +188,17 @@ def test_right_view_disocclusion_is_invalid():
     assert not out.right_valid[rows, 55:].any()
     assert out.right_valid[rows, 15:32].all()  # the box itself
     assert out.right_valid[rows, 3:11].all()  # background left of the box
-    assert np.isnan(out.right_range[rows, 34:37]).all()  # seen through the mesh's cut
+    # The skirt (the cut faces pushed back to the background's depth, left x 45..46 at d = 8.3 + 0.03 y)
+    # fills the left view's crack only: from the right camera it is a strip at right x ~36.7..37.7, and
+    # the rest of the disocclusion still opens onto water the left camera never saw.
+    assert np.isnan(out.right_range[rows, 34:36]).all()
+    ys = np.arange(h, dtype=np.float64)[rows]
+    z_skirt = cal.fx * cal.baseline / (6.0 + 0.05 * 46 + 0.03 * ys)
+    np.testing.assert_allclose(out.right_range[rows, 36], z_skirt * ray_norm(h, w, cal)[rows, 36], rtol=0.02)
+    bare = render_pair(np.full((h, w, 3), 0.5, np.float32), d, cal, optics(), spp=2, aov_spp=16, denoise=False,
+                       mesh_skirt=False)
+    assert not bare.right_valid[rows, 34:37].any()
+    assert np.isnan(bare.right_range[rows, 34:37]).all()  # without the skirt: seen through the mesh's cut
 
 
 def test_sun_backscatter_and_spot_lights_render():

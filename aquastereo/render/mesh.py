@@ -16,6 +16,23 @@ object is not bridged). A triangle is cut (left out) when
   stretched over many depth samples and are usually discontinuities that the
   ratio test missed).
 
+With ``skirt=True`` each cut face is put back behind the gap it leaves,
+with its nearer vertices pushed along their own rays to the depth of its
+farthest vertex (and textured from it): the background continued under the
+foreground's edge, as the analytic renderer's filled ranges have it. From
+the left camera the skirt fills exactly the gaps (a rendered pixel at an
+edge then sees the foreground or the background, never open water through
+a crack: with the crack, the Middlebury Motorcycle at 185 x 125 px showed
+open water in 12 % of its pixels' area, and the surface light scattered
+towards the camera was 5 % short). From the right camera the skirt is a strip
+one left pixel wide at the background's depth: the rest of a disocclusion
+still opens onto water, as nothing the left camera saw lies there. (A back layer,
+the background continued behind the foreground out to 10 degrees off its
+edges, was tried and left out: in Jerlov II it raised the surface light
+reaching the camera by 1.5 % but darkened the path-traced veil by 7 % in
+green, away from the light model, whose veil assumes a closed surface at the
+range seen.)
+
 Faces are wound so that their normals point towards the camera (Mitsuba's
 area emitters emit on the front side only). UVs map each vertex to its own
 pixel centre in the left image, in trimesh's (OpenGL) convention:
@@ -37,6 +54,7 @@ def disparity_to_mesh(
     calib: Calibration,
     ratio: float = 1.1,
     grazing_deg: float = 85.0,
+    skirt: bool = False,
 ) -> trimesh.Trimesh:
     """A triangle mesh of the surface seen by the left camera.
 
@@ -46,13 +64,15 @@ def disparity_to_mesh(
         ratio: cut triangles whose ``max z / min z`` exceeds this (> 1).
         grazing_deg: cut triangles seen at more than this angle from their
             normal (degrees, in (0, 90]).
+        skirt: put the cut faces back, pushed to their farthest depth (see the module docstring).
 
     Returns:
         ``trimesh.Trimesh`` (not processed: vertices are never merged or
         reordered) with one vertex per valid pixel in row-major order,
         ``mesh.visual.uv`` (N x 2, see the module docstring) and
         ``mesh.metadata["pixel_yx"]`` (N x 2 int, each vertex's pixel) and
-        ``mesh.metadata["image_size"]`` ((H, W)).
+        ``mesh.metadata["image_size"]`` ((H, W)). With ``skirt`` the pushed copies of vertices follow
+        (their pixel is the vertex's own) and ``mesh.metadata["skirt_faces"]`` counts the faces put back.
     """
     if not ratio > 1.0:
         raise InputError(f"mesh cut ratio must be > 1, got {ratio}")
@@ -70,7 +90,15 @@ def disparity_to_mesh(
     uv = np.stack([(xs + 0.5) / w, 1.0 - (ys + 0.5) / h], axis=1)
 
     faces = _grid_faces(index, points[..., 2])
-    faces = _cut(faces, vertices, ratio, grazing_deg)
+    keep = _kept(faces, vertices, ratio, grazing_deg)
+    pixel_yx = np.stack([ys, xs], axis=1)
+    n_skirt = 0
+    if skirt and not keep.all():
+        vertices, uv, pixel_yx, back = _skirt(faces[~keep], vertices, uv, pixel_yx)
+        n_skirt = len(back)
+        faces = np.concatenate([faces[keep], back])
+    else:
+        faces = faces[keep]
     mesh = trimesh.Trimesh(
         vertices=vertices,
         faces=faces,
@@ -78,8 +106,10 @@ def disparity_to_mesh(
         process=False,
         validate=False,
     )
-    mesh.metadata["pixel_yx"] = np.stack([ys, xs], axis=1)
+    mesh.metadata["pixel_yx"] = pixel_yx
     mesh.metadata["image_size"] = (h, w)
+    if skirt:
+        mesh.metadata["skirt_faces"] = n_skirt
     return mesh
 
 
@@ -104,10 +134,10 @@ def _grid_faces(index: np.ndarray, z: np.ndarray) -> np.ndarray:
     return faces[(faces >= 0).all(axis=1)]
 
 
-def _cut(faces: np.ndarray, vertices: np.ndarray, ratio: float, grazing_deg: float) -> np.ndarray:
-    """Faces that pass the depth-ratio and grazing-angle tests."""
+def _kept(faces: np.ndarray, vertices: np.ndarray, ratio: float, grazing_deg: float) -> np.ndarray:
+    """Which faces pass the depth-ratio and grazing-angle tests (bool per face)."""
     if faces.size == 0:
-        return faces.reshape(0, 3)
+        return np.zeros(0, dtype=bool)
     tri = vertices[faces]  # F x 3 x 3
     z = tri[..., 2]
     keep = z.max(axis=1) <= ratio * z.min(axis=1)
@@ -117,4 +147,31 @@ def _cut(faces: np.ndarray, vertices: np.ndarray, ratio: float, grazing_deg: flo
         np.linalg.norm(normal, axis=1) * np.linalg.norm(ray, axis=1) + 1e-300
     )
     keep &= cos >= np.cos(np.deg2rad(grazing_deg))
-    return faces[keep]
+    return keep
+
+
+def _skirt(cut: np.ndarray, vertices: np.ndarray, uv: np.ndarray, pixel_yx: np.ndarray):
+    """The cut faces put back behind their gaps: (vertices, uv, pixel_yx with the pushed copies, faces).
+
+    A vertex of cut faces lying nearer than the farthest vertex of any of
+    them gets one copy at that depth on its own ray (the camera is at the
+    origin, so the point scales with z; the picture of every face, hence its
+    winding, is unchanged), with that farthest vertex's texture coordinates.
+    Vertices already at that depth are shared, so the skirt joins the
+    background's faces without a crack.
+    """
+    z = vertices[:, 2]
+    fz = z[cut]
+    far_depth = fz.max(axis=1)
+    far_vertex = cut[np.arange(len(cut)), fz.argmax(axis=1)]
+    v, depth, source = cut.ravel(), np.repeat(far_depth, 3), np.repeat(far_vertex, 3)
+    order = np.lexsort((depth, v))  # per vertex, its deepest cut face last
+    v, depth, source = v[order], depth[order], source[order]
+    last = np.append(v[1:] != v[:-1], True)
+    v, depth, source = v[last], depth[last], source[last]
+    pushed = depth > z[v] * (1.0 + 1e-9)
+    v, depth, source = v[pushed], depth[pushed], source[pushed]
+    copy = np.arange(len(vertices))
+    copy[v] = len(vertices) + np.arange(len(v))
+    vertices = np.concatenate([vertices, vertices[v] * (depth / z[v])[:, None]])
+    return (vertices, np.concatenate([uv, uv[source]]), np.concatenate([pixel_yx, pixel_yx[v]]), copy[cut])
