@@ -704,7 +704,8 @@ def _check_sea_surface(first: StereoSample, items: list["PlannedSample"]) -> Non
     from .render.mesh import disparity_to_mesh
     from .render.mitsuba_render import surface_y
 
-    mesh = disparity_to_mesh(fill_disparity_holes(first.disparity), first.calibration)
+    # the mesh render_pair builds (its skirt can reach higher than the bare sheet)
+    mesh = disparity_to_mesh(fill_disparity_holes(first.disparity), first.calibration, skirt=True)
     surface_y(mesh, min(it.condition.depth_m for it in items if it.source_index == 0))
 
 

@@ -630,6 +630,7 @@ def render_pair(
     max_depth: int = 16,
     mesh_ratio: float = 1.1,
     mesh_grazing_deg: float = 85.0,
+    mesh_skirt: bool = True,
     depth_m: float = 5.0,
     veil: str = "table",
     light: InWaterLight | None = None,
@@ -655,6 +656,8 @@ def render_pair(
             (:func:`first_hits_give_aov`).
         max_depth: volpath's longest path.
         mesh_ratio, mesh_grazing_deg: the mesh cuts (see :func:`disparity_to_mesh`).
+        mesh_skirt: put the cut faces back behind their gaps, at the background's depth (no open water
+            seen through the cracks at depth edges; see :func:`disparity_to_mesh`).
         depth_m: the cameras' depth below the sea surface (m).
         veil: "table" (the light model's veil, noise-free) or "volumetric" (path traced).
         light: the light model; made from ``optics``, ``depth_m``, ``sun_zenith_deg`` when omitted.
@@ -671,7 +674,7 @@ def render_pair(
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    mesh = disparity_to_mesh(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg)
+    mesh = disparity_to_mesh(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg, skirt=mesh_skirt)
     if veil == "volumetric" and "sun" in lights:
         surface_y(mesh, depth_m)  # refuses a scene that rises above the sea surface
     top = float(-np.min(mesh.vertices[:, 1])) if len(mesh.vertices) else 0.0
@@ -727,6 +730,7 @@ def render_pair(
         "mesh_faces": int(len(mesh.faces)),
         "mesh_ratio": float(mesh_ratio),
         "mesh_grazing_deg": float(mesh_grazing_deg),
+        "mesh_skirt_faces": int(mesh.metadata.get("skirt_faces", 0)) if mesh_skirt else None,
         "doffs": float(calib.doffs),
     }
     if keep_passes:
