@@ -32,6 +32,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _machine import cpu_line
 
 warnings.filterwarnings("ignore")
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -256,7 +257,7 @@ def main() -> None:
         return
 
     result = {"size": [args.height, args.width], "condition": CONDITION, "cpu_count": os.cpu_count(),
-              "load_avg_start": os.getloadavg()[0]}
+              "load_avg_start": os.getloadavg()[0], "cpu": cpu_line()}
     result["analytic"] = bench_analytic(args.height, args.width, device=args.device)
     print(f"  analytic: {result['analytic']}", file=sys.stderr, flush=True)
     if args.analytic_only:
@@ -300,7 +301,7 @@ def main() -> None:
                   f"| {n['spp']} spp + denoise | {n['rel_rmse_denoised']:.4f} |",
                   f"| {n['equal_time_spp']} spp raw (same time as denoised) | {n['rel_rmse_raw_equal_time']:.4f} |"]
     lines += ["", f"load average {result['load_avg_start']:.2f} at start, {result['load_avg_end']:.2f} at end "
-              f"({result['cpu_count']} cores)"]
+              f"({result['cpu_count']} cores); CPU: {result.get('cpu', 'not recorded')}"]
     table = "\n".join(lines) + "\n"
     (RESULTS / f"{tag}.md").write_text(table)
     _plot(result, RESULTS / f"{tag}.png")

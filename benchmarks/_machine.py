@@ -1,0 +1,24 @@
+"""The CPU a benchmark ran on, in one line: timings from different machines are not comparable."""
+
+from __future__ import annotations
+
+import os
+import platform
+
+
+def cpu_line() -> str:
+    """Model name, the widest vector instruction sets, the cores this process may use."""
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name":
+                    model = value.strip()
+                elif key.strip() == "flags":
+                    flags = set(value.split())
+                    break
+    except OSError:
+        pass
+    isa = [name for name in ("avx512f", "avx512_bf16", "amx_bf16", "avx2", "neon") if name in flags]
+    return f"{model}, {'/'.join(isa) or 'no AVX'}, {len(os.sched_getaffinity(0))} cores"
