@@ -114,6 +114,35 @@ def test_forward_spread_equals_the_direct_sum_and_views_do_not_mix():
     assert np.all(got[1, 3:6, 4:9] == 0) and got[0].max() > 0
 
 
+def test_forward_spread_in_bands_equals_one_band(monkeypatch):
+    """At reduced resolution (3 x 3 blocks, the last block row cut by the picture's edge), summing the
+    layers band by band of block rows gives what one band gives, and every block's pixels share its value."""
+    import torch
+
+    import aquastereo.render.analytic as analytic
+
+    cal = Calibration(fx=20.0, fy=20.0, cx=10.5, cy=7.5, baseline=0.1)
+    light = in_water_light(WaterCondition(water_type="1C", depth_m=3.0))
+    rng = np.random.default_rng(4)
+    sig = torch.tensor(rng.uniform(0.0, 1.0, (2, 16, 22, 3)))
+    rng_m = rng.uniform(0.4, 9.0, (2, 16, 22))
+    rng_m[0, 2:4, 5:7] = np.nan  # no surface: nothing added, nothing received
+    monkeypatch.setattr(analytic, "SPREAD_MAX_SIDE", 8)  # f = 3: blocks of 3 x 3 pixels, 6 x 8 blocks
+    one = analytic.scattered_light(sig, torch.tensor(rng_m), cal, light).numpy()
+    monkeypatch.setattr(analytic, "SPREAD_BAND_PIXELS", 22 * 3)  # one block row per band
+    banded = analytic.scattered_light(sig, torch.tensor(rng_m), cal, light).numpy()
+    np.testing.assert_allclose(banded, one, rtol=1e-12, atol=1e-15)
+    assert np.all(one[0, 2:4, 5:7] == 0) and one.min() >= 0 and one.max() > 0
+    block = one[1, 3:6, 6:9]  # one block, all with a surface
+    np.testing.assert_array_equal(block, np.broadcast_to(block[0, 0], block.shape))
+    # a brighter surface in one view changes nothing in the other
+    sig2 = sig.clone()
+    sig2[0] *= 2.0
+    other = analytic.scattered_light(sig2, torch.tensor(rng_m), cal, light).numpy()
+    np.testing.assert_allclose(other[1], banded[1], rtol=1e-12)
+    np.testing.assert_allclose(other[0], 2.0 * banded[0], rtol=1e-9)
+
+
 def test_float32_torch_render_equals_the_float64_light_model():
     """The renderer (torch, float32) against the light model evaluated in float64 NumPy, on Motorcycle."""
     from aquastereo.media.light import blocker_range

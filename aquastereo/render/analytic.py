@@ -70,10 +70,12 @@ def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, ori
 SPREAD_MAX_SIDE = 192
 #: Range layers transformed per batched FFT call of the spread (bounds its temporaries).
 SPREAD_LAYER_CHUNK = 8
+#: Pixels per band in which the spread's per-pixel work is done (bounds its temporaries).
+SPREAD_BAND_PIXELS = 1 << 19
 
 
 def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibration,
-                    light: InWaterLight) -> torch.Tensor:
+                    light: InWaterLight, out: torch.Tensor | None = None) -> torch.Tensor:
     """The forward-scattered part of the surfaces' light at the camera, V x H x W x 3, for V views at once.
 
     The light a surface sends towards the camera is spread by the water
@@ -86,59 +88,79 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     lifted mesh does). Computed at reduced resolution (the spread is wide);
     the unscattered part is not included.
 
-    The convolutions are done at once in the frequency domain (a sum of
-    convolutions is one inverse transform of the summed products), on a
-    grid of ``2 n - 1`` per side: the kernel spans ``2 n - 1`` pixels, so
-    the wrap-around of the circular convolution falls outside the ``n``
-    pixels kept. The kernels' transforms depend only on the light, the
+    The layers' block means are summed band by band of block rows (about
+    :data:`SPREAD_BAND_PIXELS` pixels each, so the per-pixel temporaries stay
+    small), by weighted bincounts in pixel order: the same bits in every
+    process on the CPU. The convolutions are done at once in the frequency
+    domain (a sum of convolutions is one inverse transform of the summed
+    products), on a grid of ``2 n - 1`` per side: the kernel spans ``2 n - 1``
+    pixels, so the wrap-around of the circular convolution falls outside the
+    ``n`` pixels kept. The kernels' transforms depend only on the light, the
     focal lengths and the reduced size (not on ``cx``: the views of a pair
     share them), and are kept for the next call (:func:`_spread_spectra`).
 
     Args:
         signal: V x H x W x 3 surface radiance (before the camera-side water), one calibration's views.
         range_m: V x H x W range (m; non-finite: no surface).
+        out: V x H x W x 3 to add the scattered light into (returned); a new tensor when omitted.
     """
     v, h, w = range_m.shape
-    finite = torch.isfinite(range_m) & (range_m > 0)
-    if not bool(finite.any()):
-        return torch.zeros(signal.shape, dtype=signal.dtype, device=signal.device)
+    dev = signal.device
+    out = torch.zeros(signal.shape, dtype=signal.dtype, device=dev) if out is None else out
     f = max(1, int(np.ceil(max(h, w) / SPREAD_MAX_SIDE)))
     hs, ws = -(-h // f), -(-w // f)
     n_levels = len(SPREAD_RANGES_M)
-    # Each pixel's weight on the two tabulated ranges around its own, linear in log range (the ranges
-    # after the first, 0, are geometric); pixels without a surface add nothing.
     first, step = math.log(SPREAD_RANGES_M[1]), math.log(SPREAD_RANGES_M[2] / SPREAD_RANGES_M[1])
-    u = (torch.log(torch.where(finite, range_m, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
-         - first) / step
-    below = u.floor().clamp(0, n_levels - 3)
-    t = u - below
-    idx = below.long() + 1
-    # Block means at the reduced size, per range layer, in one pass: each pixel adds its radiance,
-    # weighted, to its block's two layers (blocks past the picture's edge count as dark).
-    # (A scatter-add into the cells gave results that changed from process to process on the CPU:
-    # each layer is a masked product and a block sum instead, in a fixed order.)
-    used = torch.bincount(idx[finite], minlength=n_levels) > 0
+    band = max(1, SPREAD_BAND_PIXELS // (w * f))  # block rows per band
+    cols = torch.arange(w, device=dev) // f
+    cells = torch.zeros((v, hs, ws, n_levels, 3), dtype=signal.dtype, device=dev)
+    used = torch.zeros(n_levels + 1, dtype=torch.long, device=dev)
+    for k in range(v):
+        for b0 in range(0, hs, band):
+            b1 = min(hs, b0 + band)
+            r = range_m[k, b0 * f: b1 * f]
+            finite = torch.isfinite(r) & (r > 0)
+            # Each pixel's weight on the two tabulated ranges around its own, linear in log range (the
+            # ranges after the first, 0, are geometric); pixels without a surface add nothing.
+            u = (torch.log(torch.where(finite, r, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
+                 - first) / step
+            below = u.floor().clamp(0, n_levels - 3)
+            upper = torch.where(finite, u - below, 0.0).flatten()
+            idx = below.long() + 1
+            used += torch.bincount(torch.where(finite, idx, n_levels).flatten(), minlength=n_levels + 1)
+            block = (torch.arange(len(r), device=dev) // f)[:, None] * ws + cols[None, :]
+            key = (block * n_levels + idx).flatten()  # (block, lower layer); the upper layer is key + 1
+            size = (b1 - b0) * ws * n_levels
+            sig = signal[k, b0 * f: b1 * f]
+            for c in range(3):
+                sc = torch.where(finite, sig[..., c], 0.0).flatten()
+                up = sc * upper
+                part = (torch.bincount(key, weights=sc - up, minlength=size)
+                        + torch.bincount(key + 1, weights=up, minlength=size))
+                cells[k, b0:b1, :, :, c] = part.reshape(b1 - b0, ws, n_levels)
+    used = used[:n_levels] > 0
     active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
-    s = torch.where(finite[..., None], signal, 0.0).permute(0, 3, 1, 2)  # (V, 3, H, W)
-    t = t.reshape(v, 1, h, w)
-    idx = idx.reshape(v, 1, h, w)
-    pad = (0, ws * f - w, 0, hs * f - h)
-
-    def layer(j: int) -> torch.Tensor:
-        weight = torch.where(idx == j, 1.0 - t, 0.0) + torch.where(idx + 1 == j, t, 0.0)
-        x = torch.nn.functional.pad(s * weight, pad) if f > 1 else s * weight
-        return x.reshape(v, 3, hs, f, ws, f).sum(dim=(3, 5)) / (f * f) if f > 1 else x
-    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, signal.device)
+    if not active:
+        return out
+    cells = cells[:, :, :, active].permute(3, 0, 4, 1, 2) / (f * f)  # (active layers, V, 3, hs, ws)
+    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, dev)
     total = None
     for a in range(0, len(active), SPREAD_LAYER_CHUNK):
         chunk = active[a: a + SPREAD_LAYER_CHUNK]
-        layers = torch.stack([layer(j) for j in chunk])  # (chunk, V, 3, hs, ws)
-        part = (torch.fft.rfft2(layers, s=shape) * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
+        part = (torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape)
+                * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
         total = part if total is None else total + part
+    del cells
     low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
-    if f > 1:  # each pixel takes its block's value
-        low = torch.nn.functional.interpolate(low, scale_factor=f, mode="nearest")[..., :h, :w]
-    return low.permute(0, 2, 3, 1) * finite[..., None]
+    low = low.permute(0, 2, 3, 1)  # (V, hs, ws, 3)
+    for k in range(v):  # each pixel with a surface takes its block's value
+        for b0 in range(0, hs, band):
+            b1 = min(hs, b0 + band)
+            rows = slice(b0 * f, min(h, b1 * f))
+            r = range_m[k, rows]
+            spread = low[k, b0:b1].repeat_interleave(f, 0).repeat_interleave(f, 1)[: r.shape[0], :w]
+            out[k, rows] += torch.where((torch.isfinite(r) & (r > 0))[..., None], spread, 0.0)
+    return out
 
 
 @lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
@@ -272,7 +294,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
     direct_img = torch.exp(-tensor(optics.c) * ranges[..., None]) * sig
     if direct == "forward":
         # One spread for both views: it depends on the focal lengths, not on cx.
-        direct_img += scattered_light(sig, ranges, calib, light)
+        scattered_light(sig, ranges, calib, light, out=direct_img)
     del sig
     outs, directs, veils = [], [], []
     for k, (name, range_m) in enumerate(zip(("left", "right"), (r_left, r_right))):
