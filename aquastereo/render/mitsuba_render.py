@@ -707,10 +707,37 @@ def render_pair(
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
+    settings = _pair_settings(info.variant, mesh, light, calib, lights=lights, spp=spp, aov_spp=aov_spp,
+                              max_depth=max_depth, seed=seed, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power,
+                              denoise=denoise, denoiser=denoiser, veil=veil, depth_m=depth_m, top=top,
+                              mesh_ratio=mesh_ratio, mesh_grazing_deg=mesh_grazing_deg, mesh_skirt=mesh_skirt)
+    if keep_passes:
+        settings["passes"] = {view: views[view]["passes"] for view in views}
+    return PairRender(
+        left_linear=images["left"],
+        right_linear=images["right"],
+        left_range=views["left"]["range"],
+        right_range=views["right"]["range"],
+        right_valid=right_valid,
+        disparity=rendered_disp,
+        right_disparity=right_disp,
+        left_coverage=views["left"]["coverage"],
+        right_coverage=views["right"]["coverage"],
+        timings=timings,
+        variant=info.variant,
+        settings=settings,
+    )
+
+
+def _pair_settings(variant: str, mesh, light: InWaterLight | None, calib: Calibration, *, lights: str, spp: int,
+                   aov_spp: int, max_depth: int, seed: int, sun_zenith_deg: float, spot_power: float,
+                   denoise: bool, denoiser: str | None, veil: str, depth_m: float, top: float, mesh_ratio: float,
+                   mesh_grazing_deg: float, mesh_skirt: bool) -> dict:
+    """What :func:`render_pair` records of how the pair was made."""
     from_surface = first_hits_give_aov(lights, spp, aov_spp)
-    settings = {
+    return {
         "renderer": "mitsuba",
-        "variant": info.variant,
+        "variant": variant,
         "spp": int(spp),
         "aov_spp": int(spp if from_surface else aov_spp),
         "aov": "surface pass camera rays" if from_surface else "aov pass",
@@ -733,22 +760,6 @@ def render_pair(
         "mesh_skirt_faces": int(mesh.metadata.get("skirt_faces", 0)) if mesh_skirt else None,
         "doffs": float(calib.doffs),
     }
-    if keep_passes:
-        settings["passes"] = {view: views[view]["passes"] for view in views}
-    return PairRender(
-        left_linear=images["left"],
-        right_linear=images["right"],
-        left_range=views["left"]["range"],
-        right_range=views["right"]["range"],
-        right_valid=right_valid,
-        disparity=rendered_disp,
-        right_disparity=right_disp,
-        left_coverage=views["left"]["coverage"],
-        right_coverage=views["right"]["coverage"],
-        timings=timings,
-        variant=info.variant,
-        settings=settings,
-    )
 
 
 def _checked_pair(left_linear, disparity, calib: Calibration, lights: str, veil: str, spp: int):
