@@ -110,8 +110,33 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     f = max(1, int(np.ceil(max(h, w) / SPREAD_MAX_SIDE)))
     hs, ws = -(-h // f), -(-w // f)
     n_levels = len(SPREAD_RANGES_M)
-    first, step = math.log(SPREAD_RANGES_M[1]), math.log(SPREAD_RANGES_M[2] / SPREAD_RANGES_M[1])
     band = max(1, SPREAD_BAND_PIXELS // (w * f))  # block rows per band
+    cells, used = _layer_block_sums(signal, range_m, f, hs, ws, band)
+    used = used[:n_levels] > 0
+    active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
+    if not active:
+        return out
+    cells = cells[:, :, :, active].permute(3, 0, 4, 1, 2) / (f * f)  # (active layers, V, 3, hs, ws)
+    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, dev)
+    total = None
+    for a in range(0, len(active), SPREAD_LAYER_CHUNK):
+        chunk = active[a: a + SPREAD_LAYER_CHUNK]
+        part = (torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape)
+                * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
+        total = part if total is None else total + part
+    del cells
+    low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
+    _add_block_values(out, low.permute(0, 2, 3, 1), range_m, f, band)
+    return out
+
+
+def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, f: int, hs: int, ws: int, band: int):
+    """Per view, block and range layer, the surfaces' radiance summed (V, hs, ws, layers, 3), and the
+    count of pixels per layer (the last entry: pixels without a surface), band by band of block rows."""
+    v, h, w = range_m.shape
+    dev = signal.device
+    n_levels = len(SPREAD_RANGES_M)
+    first, step = math.log(SPREAD_RANGES_M[1]), math.log(SPREAD_RANGES_M[2] / SPREAD_RANGES_M[1])
     cols = torch.arange(w, device=dev) // f
     cells = torch.zeros((v, hs, ws, n_levels, 3), dtype=signal.dtype, device=dev)
     used = torch.zeros(n_levels + 1, dtype=torch.long, device=dev)
@@ -138,29 +163,18 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
                 part = (torch.bincount(key, weights=sc - up, minlength=size)
                         + torch.bincount(key + 1, weights=up, minlength=size))
                 cells[k, b0:b1, :, :, c] = part.reshape(b1 - b0, ws, n_levels)
-    used = used[:n_levels] > 0
-    active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
-    if not active:
-        return out
-    cells = cells[:, :, :, active].permute(3, 0, 4, 1, 2) / (f * f)  # (active layers, V, 3, hs, ws)
-    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, dev)
-    total = None
-    for a in range(0, len(active), SPREAD_LAYER_CHUNK):
-        chunk = active[a: a + SPREAD_LAYER_CHUNK]
-        part = (torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape)
-                * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
-        total = part if total is None else total + part
-    del cells
-    low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
-    low = low.permute(0, 2, 3, 1)  # (V, hs, ws, 3)
-    for k in range(v):  # each pixel with a surface takes its block's value
-        for b0 in range(0, hs, band):
-            b1 = min(hs, b0 + band)
-            rows = slice(b0 * f, min(h, b1 * f))
+    return cells, used
+
+
+def _add_block_values(out: torch.Tensor, low: torch.Tensor, range_m: torch.Tensor, f: int, band: int) -> None:
+    """Add each block's value (``low``: V x hs x ws x 3) to its pixels that have a surface, band by band."""
+    v, h, w = range_m.shape
+    for k in range(v):
+        for b0 in range(0, low.shape[1], band):
+            rows = slice(b0 * f, min(h, (b0 + band) * f))
             r = range_m[k, rows]
-            spread = low[k, b0:b1].repeat_interleave(f, 0).repeat_interleave(f, 1)[: r.shape[0], :w]
+            spread = low[k, b0:b0 + band].repeat_interleave(f, 0).repeat_interleave(f, 1)[: r.shape[0], :w]
             out[k, rows] += torch.where((torch.isfinite(r) & (r > 0))[..., None], spread, 0.0)
-    return out
 
 
 @lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
