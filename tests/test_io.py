@@ -61,6 +61,30 @@ def test_srgb_transfer_matches_the_standard():
     assert np.allclose(linear_to_srgb(srgb_to_linear(x)), x, atol=1e-6)
 
 
+def test_eight_bit_images_decode_by_table_to_the_same_values():
+    """8-bit images (uint8, or float32 k/255 as read from a PNG) take the 256-code table; the values are
+    colour-science's own decoding of each pixel, and anything else still goes through colour-science."""
+    import colour
+
+    def per_pixel(x):
+        return np.asarray(colour.cctf_decoding(np.clip(x, 0.0, 1.0), function="sRGB"), dtype=np.float32)
+
+    codes = np.random.default_rng(5).integers(0, 256, (31, 17, 3)).astype(np.uint8)
+    as_read = codes.astype(np.float32) / np.float32(255)
+    want = per_pixel(as_read)
+    assert np.array_equal(srgb_to_linear(as_read), want)
+    assert np.array_equal(srgb_to_linear(codes), want)
+    assert srgb_to_linear(codes).dtype == np.float32
+    off = as_read + np.float32(1e-3)  # not 8-bit: per pixel, clipped
+    assert np.array_equal(srgb_to_linear(off), per_pixel(off))
+    over = as_read.copy()
+    over[0, 0, 0] = 2.0  # 510 / 255: not a code, so clipped to 1 as before
+    assert srgb_to_linear(over)[0, 0, 0] == np.float32(1.0)
+    bad = as_read.copy()
+    bad[1, 1, 1] = np.nan
+    assert np.array_equal(srgb_to_linear(bad), per_pixel(bad), equal_nan=True)
+
+
 def test_png_and_mask_round_trip(tmp_path):
     img = np.random.default_rng(3).integers(0, 256, (4, 5, 3)).astype(np.float32) / 255
     write_png(tmp_path / "i.png", img)

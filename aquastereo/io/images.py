@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import colour
@@ -12,8 +13,38 @@ from ..errors import InputError
 
 
 def srgb_to_linear(image: np.ndarray) -> np.ndarray:
-    """Display sRGB in [0, 1] to scene-linear (IEC 61966-2-1 EOTF)."""
+    """Display sRGB in [0, 1] to scene-linear (IEC 61966-2-1 EOTF).
+
+    An 8-bit image (uint8, or float32 holding exactly ``k / 255``, as read
+    from a PNG) is looked up in colour-science's decoding of the 256 codes:
+    the same float32 values, about 10x sooner than decoding each pixel.
+    """
+    image = np.asarray(image)
+    codes = _eight_bit_codes(image)
+    if codes is not None:
+        return _decode_table()[codes]
     return np.asarray(colour.cctf_decoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
+
+
+@lru_cache(maxsize=1)
+def _decode_table() -> np.ndarray:
+    table = np.asarray(colour.cctf_decoding(np.arange(256, dtype=np.float32) / np.float32(255), function="sRGB"),
+                       dtype=np.float32)
+    table.flags.writeable = False
+    return table
+
+
+def _eight_bit_codes(image: np.ndarray) -> np.ndarray | None:
+    """The image's 8-bit codes (uint8) if it holds nothing else, else None."""
+    if image.dtype == np.uint8:
+        return image
+    if image.dtype != np.float32 or image.size == 0:
+        return None
+    scaled = np.rint(image * np.float32(255))
+    if not (scaled.min() >= 0 and scaled.max() <= 255):  # also False with NaN
+        return None
+    codes = scaled.astype(np.uint8)
+    return codes if np.array_equal(codes.astype(np.float32) / np.float32(255), image) else None
 
 
 def linear_to_srgb(image: np.ndarray) -> np.ndarray:
