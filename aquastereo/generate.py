@@ -409,15 +409,19 @@ def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
     """Each file's bytes: ``{name: (writer, array)}`` written through a private temporary folder."""
     import tempfile
 
-    files: dict[str, bytes] = {}
+    from concurrent.futures import ThreadPoolExecutor
+
     with tempfile.TemporaryDirectory(prefix="aquastereo-") as tmp:
-        # One after the other. Encoding them in threads was 1.4-1.8x faster; it was taken out while
-        # chasing differing bytes that came from torch's log instead (media.light.one_cpu_thread).
-        for name, (write, array) in images.items():
+        def encoded(name: str) -> bytes:
+            write, array = images[name]
             path = Path(tmp) / name
             write(path, array)
-            files[name] = path.read_bytes()
-    return files
+            return path.read_bytes()
+
+        # In threads (zlib and OpenEXR release the GIL); each file's bytes are those of a serial write.
+        workers = max(1, min(len(images), os.cpu_count() or 1, 4))
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="aquastereo-encode") as pool:
+            return dict(zip(images, pool.map(encoded, images)))
 
 
 def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
