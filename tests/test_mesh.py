@@ -86,6 +86,26 @@ def test_skirt_fills_the_cuts_at_the_background_depth():
     assert len(mesh.metadata["pixel_yx"]) == len(mesh.vertices)
 
 
+def test_skirt_faces_lie_flat_at_their_own_far_depth():
+    """Where a near box meets two background depths, each face put back lies flat (fronto-parallel) at the
+    depth of its own farthest vertex: none is stretched towards a deeper neighbour's depth."""
+    h, w = 12, 18
+    d = np.full((h, w), 4.0, np.float32)
+    d[:, 9:] = 2.0  # the background steps back halfway across
+    d[3:9, 6:12] = 8.0  # a near box over the step
+    cut = disparity_to_mesh(d, CAL)
+    mesh = disparity_to_mesh(d, CAL, skirt=True)
+    original = disparity_to_mesh(d, CAL, ratio=1e9, grazing_deg=90.0)
+    kept = set(map(tuple, np.sort(np.asarray(cut.faces), axis=1).tolist()))
+    removed = np.array([f for f in np.asarray(original.faces) if tuple(sorted(f)) not in kept])
+    back = np.asarray(mesh.faces)[len(cut.faces):]
+    z_back = np.asarray(mesh.vertices)[back][..., 2]  # (F, 3)
+    np.testing.assert_allclose(z_back, z_back[:, :1].repeat(3, axis=1), rtol=1e-12)  # flat
+    want = np.sort(np.asarray(original.vertices)[removed][..., 2].max(axis=1))
+    np.testing.assert_allclose(np.sort(z_back[:, 0]), want, rtol=1e-12)  # at each face's own far depth
+    assert len(np.unique(np.round(z_back[:, 0], 9))) > 1  # both background depths occur
+
+
 def test_grazing_faces_are_cut():
     h, w = 8, 40
     # A plane almost along the rays: disparity rising fast across the image.

@@ -153,25 +153,23 @@ def _kept(faces: np.ndarray, vertices: np.ndarray, ratio: float, grazing_deg: fl
 def _skirt(cut: np.ndarray, vertices: np.ndarray, uv: np.ndarray, pixel_yx: np.ndarray):
     """The cut faces put back behind their gaps: (vertices, uv, pixel_yx with the pushed copies, faces).
 
-    A vertex of cut faces lying nearer than the farthest vertex of any of
-    them gets one copy at that depth on its own ray (the camera is at the
-    origin, so the point scales with z; the picture of every face, hence its
-    winding, is unchanged), with that farthest vertex's texture coordinates.
-    Vertices already at that depth are shared, so the skirt joins the
-    background's faces without a crack.
+    Each cut face's vertices nearer than its farthest vertex get copies of
+    their own at that depth on their own rays (the camera is at the origin,
+    so the point scales with z; the picture of the face, hence its winding,
+    is unchanged), with that farthest vertex's texture coordinates. Copies
+    are not shared between faces: a face is put back flat at its own far
+    depth, never stretched towards a deeper neighbour's (seen from the right
+    camera, a stretched face would smear across the disocclusion). The
+    farthest vertex itself is kept, so each face still joins the background.
     """
     z = vertices[:, 2]
-    fz = z[cut]
+    fz = z[cut]  # (F, 3)
     far_depth = fz.max(axis=1)
     far_vertex = cut[np.arange(len(cut)), fz.argmax(axis=1)]
-    v, depth, source = cut.ravel(), np.repeat(far_depth, 3), np.repeat(far_vertex, 3)
-    order = np.lexsort((depth, v))  # per vertex, its deepest cut face last
-    v, depth, source = v[order], depth[order], source[order]
-    last = np.append(v[1:] != v[:-1], True)
-    v, depth, source = v[last], depth[last], source[last]
-    pushed = depth > z[v] * (1.0 + 1e-9)
-    v, depth, source = v[pushed], depth[pushed], source[pushed]
-    copy = np.arange(len(vertices))
-    copy[v] = len(vertices) + np.arange(len(v))
-    vertices = np.concatenate([vertices, vertices[v] * (depth / z[v])[:, None]])
-    return (vertices, np.concatenate([uv, uv[source]]), np.concatenate([pixel_yx, pixel_yx[v]]), copy[cut])
+    pushed = fz < far_depth[:, None] * (1.0 - 1e-9)  # (F, 3)
+    face, corner = np.nonzero(pushed)
+    v = cut[face, corner]
+    faces = cut.copy()
+    faces[face, corner] = len(vertices) + np.arange(len(v))
+    vertices = np.concatenate([vertices, vertices[v] * (far_depth[face] / z[v])[:, None]])
+    return (vertices, np.concatenate([uv, uv[far_vertex[face]]]), np.concatenate([pixel_yx, pixel_yx[v]]), faces)
