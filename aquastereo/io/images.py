@@ -17,7 +17,7 @@ def srgb_to_linear(image: np.ndarray) -> np.ndarray:
 
     An 8-bit image (uint8, or float32 holding exactly ``k / 255``, as read
     from a PNG) is looked up in colour-science's decoding of the 256 codes:
-    the same float32 values, about 10x sooner than decoding each pixel.
+    the same float32 values, about 5x sooner than decoding each pixel.
     """
     image = np.asarray(image)
     codes = _eight_bit_codes(image)
