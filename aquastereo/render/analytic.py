@@ -111,7 +111,8 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     hs, ws = -(-h // f), -(-w // f)
     n_levels = len(SPREAD_RANGES_M)
     band = max(1, SPREAD_BAND_PIXELS // (w * f))  # block rows per band
-    cells, used = _layer_block_sums(signal, range_m, f, hs, ws, band)
+    surface = torch.isfinite(range_m) & (range_m > 0)  # pixels with a surface: they add and receive light
+    cells, used = _layer_block_sums(signal, range_m, surface, f, hs, ws, band)
     used = used[:n_levels] > 0
     active = [int(j) for j in torch.nonzero(used | torch.roll(used, 1)).flatten()]  # layers below and above
     if not active:
@@ -126,11 +127,12 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         total = part if total is None else total + part
     del cells
     low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
-    _add_block_values(out, low.permute(0, 2, 3, 1), range_m, f, band)
+    _add_block_values(out, low.permute(0, 2, 3, 1), surface, f, band)
     return out
 
 
-def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, f: int, hs: int, ws: int, band: int):
+def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, surface: torch.Tensor, f: int, hs: int, ws: int,
+                      band: int):
     """Per view, block and range layer, the surfaces' radiance summed (V, hs, ws, layers, 3), and the
     count of pixels per layer (the last entry: pixels without a surface), band by band of block rows."""
     v, h, w = range_m.shape
@@ -144,7 +146,7 @@ def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, f: int, hs: i
         for b0 in range(0, hs, band):
             b1 = min(hs, b0 + band)
             r = range_m[k, b0 * f: b1 * f]
-            finite = torch.isfinite(r) & (r > 0)
+            finite = surface[k, b0 * f: b1 * f]
             # Each pixel's weight on the two tabulated ranges around its own, linear in log range (the
             # ranges after the first, 0, are geometric); pixels without a surface add nothing.
             u = (torch.log(torch.where(finite, r, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
@@ -166,15 +168,15 @@ def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, f: int, hs: i
     return cells, used
 
 
-def _add_block_values(out: torch.Tensor, low: torch.Tensor, range_m: torch.Tensor, f: int, band: int) -> None:
+def _add_block_values(out: torch.Tensor, low: torch.Tensor, surface: torch.Tensor, f: int, band: int) -> None:
     """Add each block's value (``low``: V x hs x ws x 3) to its pixels that have a surface, band by band."""
-    v, h, w = range_m.shape
+    v, h, w = surface.shape
     for k in range(v):
         for b0 in range(0, low.shape[1], band):
             rows = slice(b0 * f, min(h, (b0 + band) * f))
-            r = range_m[k, rows]
-            spread = low[k, b0:b0 + band].repeat_interleave(f, 0).repeat_interleave(f, 1)[: r.shape[0], :w]
-            out[k, rows] += torch.where((torch.isfinite(r) & (r > 0))[..., None], spread, 0.0)
+            seen = surface[k, rows]
+            spread = low[k, b0:b0 + band].repeat_interleave(f, 0).repeat_interleave(f, 1)[: seen.shape[0], :w]
+            out[k, rows] += torch.where(seen[..., None], spread, 0.0)
 
 
 @lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
