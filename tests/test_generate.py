@@ -13,10 +13,13 @@ import pytest
 
 from aquastereo.cli import main
 from aquastereo.check import check_dataset
+from clirun import run_in_process
 from aquastereo.io.store import read_manifest
 
 CLI = [sys.executable, "-m", "aquastereo.cli"]
 FAST = ["--renderer", "analytic", "--source", "procedural:48x64"]
+# one fixed water: the light model is built once per process (random conditions build one per sample)
+FIXED = [*FAST, "--water", "IB", "--depth-m", "5"]
 
 
 def run_cli(*args, **kw):
@@ -39,17 +42,24 @@ def test_same_command_twice_gives_identical_files(tmp_path):
     assert (tmp_path / "a" / "contact_sheet.png").read_bytes() == (tmp_path / "b" / "contact_sheet.png").read_bytes()
 
 
-def test_different_seed_gives_different_conditions(tmp_path):
-    main(["generate", "--out", str(tmp_path / "a"), "--num", "2", "--seed", "1", *FAST])
-    main(["generate", "--out", str(tmp_path / "b"), "--num", "2", "--seed", "2", *FAST])
-    ca = [line["condition"] for line in read_manifest(tmp_path / "a")]
-    cb = [line["condition"] for line in read_manifest(tmp_path / "b")]
-    assert ca != cb
+def test_different_seed_gives_different_conditions():
+    """The plan (what the manifest records of each sample) draws other conditions from another seed, the
+    same ones from the same seed (the rendered files of the same plan are compared byte for byte above)."""
+    from aquastereo.generate import GenerateConfig, plan
+
+    def conditions(seed):
+        cfg = GenerateConfig(out="unused", source="procedural:48x64", num=4, seed=seed, renderer="analytic",
+                             prompt="random")
+        return [item.condition for item in plan(cfg, None)]
+
+    assert conditions(1) == conditions(1)
+    assert all(a != b for a, b in zip(conditions(1), conditions(2)))
 
 
 def test_sigkill_then_rerun_completes_without_partials(tmp_path):
     out = tmp_path / "ds"
-    args = ["generate", "--out", str(out), "--num", "8", "--source", "procedural:96x128", "--renderer", "analytic"]
+    args = ["generate", "--out", str(out), "--num", "8", "--source", "procedural:96x128", "--renderer", "analytic",
+            "--water", "IB", "--depth-m", "5"]
     proc = subprocess.Popen(CLI + args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and len(read_manifest(out)) < 2:
@@ -70,7 +80,7 @@ def test_sigkill_then_rerun_completes_without_partials(tmp_path):
 
 def test_check_finds_corruption_and_orphans(tmp_path):
     out = tmp_path / "ds"
-    main(["generate", "--out", str(out), "--num", "2", *FAST])
+    main(["generate", "--out", str(out), "--num", "2", *FIXED])
     assert check_dataset(out).ok
     target = out / "samples" / "000001" / "left.png"
     target.write_bytes(target.read_bytes()[:-10] + b"0123456789")
@@ -78,7 +88,7 @@ def test_check_finds_corruption_and_orphans(tmp_path):
     report = check_dataset(out, recompute_lr=False)
     assert any("checksum mismatch" in p and "000001" in p for p in report.problems)
     assert any("orphan" in p for p in report.problems)
-    assert run_cli("check", str(out)).returncode == 1
+    assert run_in_process("check", str(out)).returncode == 1
 
 
 def test_sweep_keeps_geometry_and_other_parameters(tmp_path):
@@ -164,11 +174,21 @@ BAD = [
 @pytest.mark.parametrize("extra,word", BAD)
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, extra, word):
     out = tmp_path / "never"
-    r = run_cli("generate", "--out", str(out), "--renderer", "analytic", *extra)
+    r = run_in_process("generate", "--out", str(out), "--renderer", "analytic", *extra)
     assert r.returncode == 2, (r.returncode, r.stderr)
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "Traceback" not in r.stderr and word.lower() in lines[0].lower(), r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("extra,word", [BAD[0], BAD[10]])  # an argparse refusal, a refusal of the run
+def test_bad_input_through_the_real_command(tmp_path, extra, word):
+    """The same, through ``python -m aquastereo.cli`` in its own process (the cases above run in this one)."""
+    out = tmp_path / "never"
+    r = run_cli("generate", "--out", str(out), "--renderer", "analytic", *extra)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and word.lower() in lines[0].lower(), r.stderr
+    assert "Traceback" not in r.stderr and not out.exists()
 
 
 def _write_folder(root: Path, left, right, disp, calib_text="cam0=[100 0 20; 0 100 15; 0 0 1]\nbaseline=100\n"):
@@ -207,22 +227,22 @@ def test_bad_folder_sources(tmp_path, case, word):
     if case == "unreadable":
         (src / "left" / "p.png").write_bytes(b"not a png")
     out = tmp_path / "out"
-    r = run_cli("generate", "--out", str(out), "--renderer", "analytic", "--source", f"folder:{src}")
+    r = run_in_process("generate", "--out", str(out), "--renderer", "analytic", "--source", f"folder:{src}")
     assert r.returncode == 2 and word in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()
 
 
 def test_output_folder_guards(tmp_path):
     out = tmp_path / "ds"
-    assert main(["generate", "--out", str(out), "--num", "1", *FAST]) == 0
+    assert main(["generate", "--out", str(out), "--num", "1", *FIXED]) == 0
     before = sample_bytes(out)
-    r = run_cli("generate", "--out", str(out), "--num", "1", "--seed", "99", *FAST)
+    r = run_in_process("generate", "--out", str(out), "--num", "1", "--seed", "99", *FIXED)
     assert r.returncode == 2 and "different dataset" in r.stderr
     assert sample_bytes(out) == before
     other = tmp_path / "mine"
     other.mkdir()
     (other / "notes.txt").write_text("precious")
-    r = run_cli("generate", "--out", str(other), "--num", "1", *FAST)
+    r = run_in_process("generate", "--out", str(other), "--num", "1", *FIXED)
     assert r.returncode == 2 and "not empty" in r.stderr
     assert (other / "notes.txt").read_text() == "precious" and len(list(other.iterdir())) == 1
 
@@ -230,13 +250,13 @@ def test_output_folder_guards(tmp_path):
 def test_unwritable_output(tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("mine")  # a folder cannot be made below a file, even by root
-    r = run_cli("generate", "--out", str(blocker / "ds"), "--num", "1", *FAST)
+    r = run_in_process("generate", "--out", str(blocker / "ds"), "--num", "1", *FIXED)
     assert r.returncode == 2 and "cannot write" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert blocker.read_text() == "mine"
 
 
 def test_workers_write_the_same_bytes(tmp_path):
-    args = ["--num", "3", "--seed", "3", *FAST]
+    args = ["--num", "3", "--seed", "3", *FIXED]
     assert main(["generate", "--out", str(tmp_path / "one"), *args]) == 0
     assert main(["generate", "--out", str(tmp_path / "two"), "--workers", "2", *args]) == 0
     assert sample_bytes(tmp_path / "one") == sample_bytes(tmp_path / "two")
@@ -272,16 +292,16 @@ def test_pseudo_ground_truth_generation_and_its_bad_input(tmp_path):
     out = tmp_path / "ds"
     common = ["--source", f"folder:{pairs}", "--renderer", "analytic", "--scale", "0.25", "--num", "1",
               "--water", "IB", "--depth-m", "5"]
-    r = run_cli("generate", "--out", str(out), *common)
+    r = run_in_process("generate", "--out", str(out), *common)
     assert r.returncode == 2 and "--pseudo-gt" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()
     for extra, word in ((["--pseudo-gt", str(tmp_path / "none.safetensors")], "checkpoint not found"),):
-        r = run_cli("generate", "--out", str(out), *common, *extra)
+        r = run_in_process("generate", "--out", str(out), *common, *extra)
         assert r.returncode == 2 and word in r.stderr, r.stderr
-    r = run_cli("generate", "--out", str(out), "--pseudo-gt", "sgbm", "--source", "procedural:32x32",
+    r = run_in_process("generate", "--out", str(out), "--pseudo-gt", "sgbm", "--source", "procedural:32x32",
                 "--renderer", "analytic")
     assert r.returncode == 2 and "folder:PATH" in r.stderr and not out.exists()
-    r = run_cli("generate", "--out", str(out), *common, "--pseudo-gt", "sgbm")
+    r = run_in_process("generate", "--out", str(out), *common, "--pseudo-gt", "sgbm")
     assert r.returncode == 0, r.stderr
     meta = json.loads((out / "samples/000000/meta.json").read_text())
     assert meta["source"]["pseudo_gt"]["method"] == "sgbm" and 0 < meta["source"]["pseudo_gt"]["masked_share"] < 1

@@ -16,6 +16,7 @@ import pytest
 from aquastereo.cli import main
 from aquastereo.check import check_dataset
 from aquastereo.io.store import DatasetStore, read_manifest
+from clirun import run_in_process
 
 CLI = [sys.executable, "-m", "aquastereo.cli"]
 # one fixed water: the light model is built once per process, so a sample takes well under a second
@@ -201,7 +202,8 @@ def test_bad_source_pairs_are_refused_before_anything_is_written(tmp_path, bad, 
     src = tmp_path / "src"
     _folder_source(src, 3, bad)
     out = tmp_path / "out"
-    r = run_cli("generate", "--out", str(out), "--num", "3", "--renderer", "analytic", "--source", f"folder:{src}")
+    r = run_in_process("generate", "--out", str(out), "--num", "3", "--renderer", "analytic",
+                       "--source", f"folder:{src}")
     assert r.returncode == 2 and word in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()
 
