@@ -72,22 +72,36 @@ def test_motorcycle_pair_stays_lr_consistent():
 
 
 def _spread_by_direct_sum(signal, range_m, cal, light):
-    """The forward-scattered light as an explicit sum over source pixels (no FFT), full resolution."""
+    """The forward-scattered light as an explicit sum over source and receiving pixels (no FFT), full
+    resolution: each source pixel's two range layers, each receiving pixel's two ranges, the kernel of
+    the pair (a layer behind the receiver's surface gives only what was scattered in front of it)."""
     from aquastereo.media.light import SPREAD_RANGES_M
     from aquastereo.render.analytic import spread_kernels
 
     h, w = range_m.shape
     kernel = spread_kernels(light, cal.fx, cal.fy, h, w, 1)
     levels = SPREAD_RANGES_M
-    out = np.zeros((h, w, 3))
-    for y, x in zip(*np.nonzero(np.isfinite(range_m))):
-        r = range_m[y, x]
+
+    def layers(r):
         j = int(np.searchsorted(levels, r, side="right") - 1)
         t = (np.log(r) - np.log(levels[j])) / (np.log(levels[j + 1]) - np.log(levels[j]))
-        for level, wt in ((j, 1.0 - t), (j + 1, t)):
-            k = kernel(level)[:, h - 1 - y: 2 * h - 1 - y, w - 1 - x: 2 * w - 1 - x]  # offsets of every pixel
-            out += wt * signal[y, x] * k.transpose(1, 2, 0)
-    return out * np.isfinite(range_m)[..., None]
+        return ((j, 1.0 - t), (j + 1, t))
+
+    seen = list(zip(*np.nonzero(np.isfinite(range_m))))
+    receiving = sorted({k for y, x in seen for k, _ in layers(range_m[y, x])})
+    kernels = {}
+    got = {k: np.zeros((h, w, 3)) for k in receiving}  # the light received at range k, every pixel
+    for y, x in seen:
+        for j, wj in layers(range_m[y, x]):
+            for k in receiving:
+                if (j, k) not in kernels:
+                    kernels[j, k] = kernel(j, k).transpose(1, 2, 0)
+                got[k] += wj * signal[y, x] * kernels[j, k][h - 1 - y: 2 * h - 1 - y, w - 1 - x: 2 * w - 1 - x]
+    out = np.zeros((h, w, 3))
+    for y, x in seen:
+        for k, wk in layers(range_m[y, x]):
+            out[y, x] += wk * got[k][y, x]
+    return out
 
 
 def test_forward_spread_equals_the_direct_sum_and_views_do_not_mix():
@@ -127,13 +141,14 @@ def test_forward_spread_in_bands_equals_one_band(monkeypatch):
     sig = torch.tensor(rng.uniform(0.0, 1.0, (2, 16, 22, 3)))
     rng_m = rng.uniform(0.4, 9.0, (2, 16, 22))
     rng_m[0, 2:4, 5:7] = np.nan  # no surface: nothing added, nothing received
+    rng_m[1, 3:6, 6:9] = 2.5  # one block at one range
     monkeypatch.setattr(analytic, "SPREAD_MAX_SIDE", 8)  # f = 3: blocks of 3 x 3 pixels, 6 x 8 blocks
     one = analytic.scattered_light(sig, torch.tensor(rng_m), cal, light).numpy()
     monkeypatch.setattr(analytic, "SPREAD_BAND_PIXELS", 22 * 3)  # one block row per band
     banded = analytic.scattered_light(sig, torch.tensor(rng_m), cal, light).numpy()
     np.testing.assert_allclose(banded, one, rtol=1e-12, atol=1e-15)
     assert np.all(one[0, 2:4, 5:7] == 0) and one.min() >= 0 and one.max() > 0
-    block = one[1, 3:6, 6:9]  # one block, all with a surface
+    block = one[1, 3:6, 6:9]  # one block, all with a surface at the same range: they receive the same
     np.testing.assert_array_equal(block, np.broadcast_to(block[0, 0], block.shape))
     # a brighter surface in one view changes nothing in the other
     sig2 = sig.clone()

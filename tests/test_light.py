@@ -1,5 +1,6 @@
 """The shared light model (media.light): closed forms, the field, and the volumetric witness."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -193,3 +194,79 @@ def test_denoisers_keep_the_mean_and_lower_the_error():
         assert used == method
         np.testing.assert_allclose(out.mean((0, 1)) / noisy.mean((0, 1)), 1.0, atol=0.01, err_msg=method)
         assert rmse(out) < 0.7 * rmse(noisy), method
+
+
+def test_forward_spread_split_by_first_collision_matches_single_scattering():
+    """The spread split by where each photon was first scattered is the same walk (its sum is the plain
+    spread, bit for bit up to summation order), light scored at a plane was first scattered in front of
+    it, and in nearly absorbing water (albedo 0.002: single scattering) each slab's share matches the
+    single-scattering integral  int_slab c e^{-c z} albedo int_0^1 2 pi p(mu) e^{-c (R - z) / mu} dmu dz."""
+    from aquastereo.media.light import forward_spread
+
+    c, albedo, g = 1.0, 0.002, 0.9
+    ranges = np.array([0.0, 0.5, 1.0, 2.0])
+    _, plain = forward_spread(c, albedo, g, 1 << 17, np.random.default_rng(5), ranges=ranges)
+    _, split = forward_spread(c, albedo, g, 1 << 17, np.random.default_rng(5), ranges=ranges, by_first=True)
+    np.testing.assert_allclose(split.sum(axis=1), plain, rtol=1e-12, atol=1e-18)
+    level, first = np.meshgrid(np.arange(4), np.arange(4), indexing="ij")
+    assert np.all(split[level <= first] == 0) and np.all(split[level > first].sum(-1) > 0)
+    mu = np.linspace(1e-4, 1.0, 20000)
+    for j in (1, 2, 3):
+        r = ranges[j]
+        for i in range(j):
+            z = np.linspace(ranges[i], ranges[i + 1], 801)
+            inner = np.trapezoid(2 * math.pi * hg_phase(mu, g) * np.exp(-c * (r - z[:, None]) / mu), mu, axis=1)
+            want = np.trapezoid(c * np.exp(-c * z) * albedo * inner, z)
+            np.testing.assert_allclose(split[j, i].sum(), want, rtol=0.03)
+
+
+def test_light_keeps_what_a_nearer_surface_lets_through():
+    """``spread_before[j, k]``: all of layer j's spread where k >= j, less the nearer k is, none at range 0."""
+    light = in_water_light(WaterCondition(water_type="II", depth_m=5.0))
+    before, spread = light.spread_before.sum(axis=2), light.spread.sum(axis=1)  # over angle bins: (R, R, 3), (R, 3)
+    n = len(spread)
+    for j in range(n):
+        np.testing.assert_allclose(before[j, j:], np.broadcast_to(spread[j], (n - j, 3)), rtol=1e-12)
+        assert np.all(np.diff(before[j, : j + 1], axis=0) >= -1e-12)
+        assert np.all(before[j, 0] == 0)
+    j = 22  # a layer at 4.35 m: a surface at 1.9 m (4 layers nearer) stops a third of it
+    assert np.all(before[j, j - 4] < 0.8 * spread[j])
+
+
+def test_a_near_box_takes_only_the_far_light_scattered_in_front_of_it():
+    """Jerlov II, a box 1.5 m away before a wall at 4 m: the analytic direct part against raw path-traced
+    Mitsuba (512 spp). The wall's forward-scattered light reaches the box's pixels only if it was
+    scattered in front of the box (``spread_before``). Spreading it freely, as over one surface, makes
+    the box 11-17 % too bright; with the restriction the box is within 11 % (photons scattered in front
+    of it at a small angle still meet it: the model stays a little bright there) and the wall within 4 %."""
+    from aquastereo.render import analytic
+    from aquastereo.render.analytic import render_pair_analytic
+
+    h, w = 24, 32
+    cal = Calibration(fx=60.0, fy=60.0, cx=15.5, cy=11.5, baseline=0.1)
+    d = np.full((h, w), cal.fx * cal.baseline / 4.0, np.float32)
+    box = np.zeros((h, w), bool)
+    box[6:18, 8:24] = True
+    d[box] = cal.fx * cal.baseline / 1.5
+    tex = np.full((h, w, 3), 0.4, np.float32)
+    tex[::4] = 0.2
+    cond = WaterCondition(water_type="II", depth_m=5.0)
+    opt = resolve_optics(cond)
+    light = in_water_light(cond, opt)
+    m = _volumetric(tex, d, cal, opt, light, 512)
+    a = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=light)
+    free = dataclasses.replace(light, spread_before=np.broadcast_to(light.spread[:, None], light.spread_before.shape))
+    analytic._spread_spectra.cache_clear()
+    a_free = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=free)
+    analytic._spread_spectra.cache_clear()
+    md = m.settings["passes"]["left"]["surface"]
+    same = (m.left_coverage > 0.99) & (np.abs(m.left_range - a.left_range) < 0.01 * a.left_range)
+    on_box = box & same
+    inside = np.zeros((h, w), bool)
+    inside[3:-3, 3:-3] = True  # 3 px from the picture's edge (light from beyond it is none)
+    on_wall = inside & ~box & same
+    ratio = lambda img, msk: md[msk].mean(0) / img[0][msk].mean(0)  # noqa: E731
+    box_now, box_free = ratio(a.direct, on_box), ratio(a_free.direct, on_box)
+    np.testing.assert_allclose(box_now, 1.0, atol=0.11)
+    np.testing.assert_allclose(ratio(a.direct, on_wall), 1.0, atol=0.04)
+    assert np.all(box_free < box_now - 0.03), (box_free, box_now)

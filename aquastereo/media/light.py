@@ -42,7 +42,10 @@ What is computed, once per condition (:func:`light_for`, cached):
   ray, where it first reaches a plane at each range (:func:`forward_spread`),
   a point-spread function the renderers apply to the image. With g = 0.9
   a surface filling the view keeps a share between ``exp(-a r)`` and
-  ``exp(-c r)``, nearer the former, as volumetric renders show.
+  ``exp(-c r)``, nearer the former, as volumetric renders show. The walk
+  also records where each photon was first scattered: light from a farther
+  surface reaches a pixel whose own surface is nearer only if it was
+  scattered in front of that surface (``InWaterLight.spread_before``).
 
 Scale. The MC runs with unit horizontal irradiance just below the surface.
 The absolute scale is set by the measured optics: the downwelling
@@ -500,7 +503,7 @@ SPREAD_EDGES_DEG = np.concatenate([[0.0], np.geomspace(0.05, 90.0, 48)])
 
 def forward_spread(
     c: float, albedo: float, g: float, photons: int, rng: np.random.Generator,
-    ranges: np.ndarray = SPREAD_RANGES_M, edges_deg: np.ndarray = SPREAD_EDGES_DEG,
+    ranges: np.ndarray = SPREAD_RANGES_M, edges_deg: np.ndarray = SPREAD_EDGES_DEG, by_first: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """How a surface's light reaches the camera through scattering water, for a plane at each range.
 
@@ -513,11 +516,16 @@ def forward_spread(
     in angle; with g = 0.9 most of it lies within a few degrees).
 
     Returns ``(unscattered (R,), spread (R, n_bins))``: the scattered weight per
-    angular bin (the unscattered share is not in ``spread``).
+    angular bin (the unscattered share is not in ``spread``). With ``by_first``
+    the spread is split by where the photon was first scattered,
+    ``(R, R, n_bins)``: ``[level, i]`` holds the weight whose first collision
+    lay between ``ranges[i]`` and ``ranges[i + 1]`` (its sum over ``i`` is the
+    plain spread). A surface nearer than ``ranges[i]`` in the pixel's own
+    direction stops that light: the ray meets it first.
     """
     ranges = np.asarray(ranges, dtype=np.float64)
     n_bins = len(edges_deg) - 1
-    spread = np.zeros((len(ranges), n_bins))
+    spread = np.zeros((len(ranges), len(ranges), n_bins) if by_first else (len(ranges), n_bins))
     unscattered = np.exp(-c * ranges) if c > 0 else np.ones_like(ranges)
     if c <= 0 or albedo <= 0:
         return unscattered, spread
@@ -527,12 +535,13 @@ def forward_spread(
     # The first flight is the unscattered beam (scored in closed form): start at the first collision.
     pos[:, 2] = rng.exponential(1.0 / c, photons)
     reached = np.searchsorted(ranges, pos[:, 2], side="right")
+    first = reached - 1  # the slab of the first collision: ranges[first] <= z < ranges[first + 1]
     dirs = _rotate(dirs, sample_hg_cos(g, rng.random(photons)), 2 * math.pi * rng.random(photons))
     w = w * albedo
     tan_edges = np.tan(np.radians(np.minimum(edges_deg, 89.999)))
     for _ in range(MAX_STEPS):
         keep = (w > 0) & (reached < len(ranges))
-        pos, dirs, w, reached = pos[keep], dirs[keep], w[keep], reached[keep]
+        pos, dirs, w, reached, first = pos[keep], dirs[keep], w[keep], reached[keep], first[keep]
         if len(w) == 0:
             break
         new_pos = pos + dirs * rng.exponential(1.0 / c, len(w))[:, None]
@@ -546,7 +555,7 @@ def forward_spread(
             lateral = np.hypot(*(pos[who, :2] + f[:, None] * (new_pos[who, :2] - pos[who, :2])).T)
             tan_a = lateral / np.maximum(ranges[level], 1e-12)
             bins = np.clip(np.searchsorted(tan_edges, tan_a, side="right") - 1, 0, n_bins - 1)
-            np.add.at(spread, (level, bins), w[who])
+            np.add.at(spread, (level, first[who], bins) if by_first else (level, bins), w[who])
         reached = np.maximum(reached, new)
         pos = new_pos
         w = w * albedo
@@ -559,39 +568,56 @@ def forward_spread(
 SPREAD_TAU = np.concatenate([[0.0], np.geomspace(1e-3, 200.0, 72)])
 
 
-@lru_cache(maxsize=512)
+@lru_cache(maxsize=64)
 def _unit_spread(albedo: float, g: float, photons: int) -> np.ndarray:
-    """:func:`forward_spread` for c = 1 on :data:`SPREAD_TAU` (seeded by albedo and g), (len(tau), n_bins).
+    """:func:`forward_spread` for c = 1 on :data:`SPREAD_TAU` by first collision (seeded by albedo and g),
+    (len(tau), len(tau), n_bins).
 
     Lengths scale with 1/c and angles do not, so the spread of any c at range
     r is this one at optical depth c r: one walk serves every band and
     condition of the same albedo and phase function.
     """
     rng = np.random.default_rng(_seed_of("spread", albedo, g, photons))
-    return forward_spread(1.0, albedo, g, photons, rng, ranges=SPREAD_TAU)[1]
+    return forward_spread(1.0, albedo, g, photons, rng, ranges=SPREAD_TAU, by_first=True)[1]
 
 
-def spread_for(c: float, albedo: float, g: float, photons: int) -> np.ndarray:
-    """The forward-scattering spread of one band on :data:`SPREAD_RANGES_M`, (R, n_bins).
-
-    Read from :func:`_unit_spread` (albedo to 1e-3) at optical depth ``c r``,
-    linearly in log optical depth.
-    """
-    n_bins = len(SPREAD_EDGES_DEG) - 1
-    if c <= 0 or albedo <= 0:
-        return np.zeros((len(SPREAD_RANGES_M), n_bins))
-    unit = _unit_spread(round(float(albedo), 3), round(float(g), 6), int(photons))
-    tau = c * SPREAD_RANGES_M
+def _tau_weights(tau: np.ndarray) -> np.ndarray:
+    """Weights (len(tau), len(SPREAD_TAU)) reading a table on :data:`SPREAD_TAU` at optical depths ``tau``:
+    linear in log optical depth, clamped to the table's ends; a row of zeros where ``tau`` is 0."""
     log_t = np.log(SPREAD_TAU[1:])
-    out = np.zeros((len(SPREAD_RANGES_M), n_bins))
+    out = np.zeros((len(tau), len(SPREAD_TAU)))
     for i, t in enumerate(tau):
         if t <= 0:
             continue
         x = np.clip(np.log(t), log_t[0], log_t[-1])
         k = min(int(np.searchsorted(log_t, x, side="right")) - 1, len(log_t) - 2)
         f = (x - log_t[k]) / (log_t[k + 1] - log_t[k])
-        out[i] = (1 - f) * unit[k + 1] + f * unit[k + 2]
+        out[i, k + 1], out[i, k + 2] = 1.0 - f, f
     return out
+
+
+def spread_for(c: float, albedo: float, g: float, photons: int) -> tuple[np.ndarray, np.ndarray]:
+    """The forward-scattering spread of one band on :data:`SPREAD_RANGES_M`: ``(spread, before)``.
+
+    ``spread`` (R, n_bins): as :func:`forward_spread` gives it. ``before``
+    (R, R, n_bins): ``[j, k]`` the part of plane ``j``'s spread whose first
+    collision lay nearer than plane ``k`` (all of it where ``k >= j``), the
+    light of a surface at ``j`` that still reaches a pixel whose own surface
+    is at ``k``. Read from :func:`_unit_spread` (albedo to 1e-3) at optical
+    depth ``c r``, linearly in log optical depth.
+    """
+    n_bins, n = len(SPREAD_EDGES_DEG) - 1, len(SPREAD_RANGES_M)
+    if c <= 0 or albedo <= 0:
+        return np.zeros((n, n_bins)), np.zeros((n, n, n_bins))
+    unit = _unit_spread(round(float(albedo), 3), round(float(g), 6), int(photons))
+    w = _tau_weights(c * SPREAD_RANGES_M)
+    spread = w @ unit.sum(axis=1)
+    # first collision nearer than optical depth SPREAD_TAU[m]: the slabs below m
+    nearer = np.cumsum(unit, axis=1) - unit
+    before = np.einsum("jl,lmb,km->jkb", w, nearer, w)
+    farther = np.arange(n)[None, :] >= np.arange(n)[:, None]  # k >= j
+    before[farther] = np.broadcast_to(spread[:, None], before.shape)[farther]
+    return spread, before
 
 
 @dataclass(frozen=True, eq=False)
@@ -709,6 +735,7 @@ class InWaterLight:
     ed_ratio: np.ndarray          # (3,) E_d(depth) / E_d(0) from the RTE
     diffuse_share: np.ndarray     # (3,) scattered share of E_d at the camera
     spread: np.ndarray            # (len(SPREAD_RANGES_M), n_bins, 3) forward-scattering spread (forward_spread)
+    spread_before: np.ndarray     # (R, R, n_bins, 3) [j, k]: of plane j's spread, first scattered nearer than plane k
     fields: tuple                 # per band OpenWaterField (unit surface irradiance)
     photons: int
     paths: int
@@ -1106,19 +1133,20 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
     sun = sun_direction(sun_zenith_deg)
     ed = np.zeros(3)
     ed_diffuse = np.zeros(3)
-    spread = np.zeros((len(SPREAD_RANGES_M), len(SPREAD_EDGES_DEG) - 1, 3))
+    n_r, n_bins = len(SPREAD_RANGES_M), len(SPREAD_EDGES_DEG) - 1
+    spread, before = np.zeros((n_r, n_bins, 3)), np.zeros((n_r, n_r, n_bins, 3))
     fields = []
     for band in range(3):
         ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m, photons, rng)
         fields.append(field_)
-        spread[:, :, band] = spread_for(c[band], albedo[band], optics.g, SPREAD_PHOTONS)
+        spread[:, :, band], before[..., band] = spread_for(c[band], albedo[band], optics.g, SPREAD_PHOTONS)
     ed_cam = math.pi * np.asarray(optics.sun_at_depth, dtype=np.float64)
     scale = np.divide(ed_cam, ed, out=np.zeros(3), where=ed > 0)  # F, the irradiance just below the surface
     return InWaterLight(
         depth_m=float(depth_m), sun_zenith_deg=float(sun_zenith_deg), g=float(optics.g), c=c, b=b,
         surface_irradiance=scale, ed_at_camera=ed_cam, ed_ratio=ed,
         diffuse_share=np.divide(ed_diffuse, ed, out=np.zeros(3), where=ed > 0),
-        spread=spread, photons=photons, paths=paths, seed=seed,
+        spread=spread, spread_before=before, photons=photons, paths=paths, seed=seed,
         fields=tuple(fields),
     )
 

@@ -33,6 +33,7 @@ colour at the farther neighbouring range, and are flagged in ``right_valid``.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -72,6 +73,8 @@ SPREAD_MAX_SIDE = 192
 SPREAD_LAYER_CHUNK = 8
 #: Pixels per band in which the spread's per-pixel work is done (bounds its temporaries).
 SPREAD_BAND_PIXELS = 1 << 19
+#: Kernel transforms kept for (layer, nearer receiving range) pairs (about 1 MB each at SPREAD_MAX_SIDE).
+SPREAD_PAIRS_KEPT = 96
 
 
 def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibration,
@@ -83,21 +86,27 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     angle (:func:`aquastereo.media.light.forward_spread`) for that
     surface's range: the surface radiance is split into layers by range
     (linear weights in log range between the tabulated ranges), each layer
-    convolved with its own spread and the layers summed. Light from outside
-    the image is taken as none (the scene ends with the picture, as the
-    lifted mesh does). Computed at reduced resolution (the spread is wide);
-    the unscattered part is not included.
+    convolved with its own spread and the layers summed. A pixel whose own
+    surface is nearer than a layer takes only the part of that layer's
+    spread first scattered in front of its surface (the rest would have had
+    to cross its surface: ``InWaterLight.spread_before``); receiving pixels
+    are split between the tabulated ranges as the sources are, and each
+    takes its two ranges' sums. Light from outside the image is taken as
+    none (the scene ends with the picture, as the lifted mesh does).
+    Computed at reduced resolution (the spread is wide); the unscattered
+    part is not included.
 
     The layers' block means are summed band by band of block rows (about
     :data:`SPREAD_BAND_PIXELS` pixels each, so the per-pixel temporaries stay
     small), by weighted bincounts in pixel order: the same bits in every
-    process on the CPU. The convolutions are done at once in the frequency
-    domain (a sum of convolutions is one inverse transform of the summed
-    products), on a grid of ``2 n - 1`` per side: the kernel spans ``2 n - 1``
-    pixels, so the wrap-around of the circular convolution falls outside the
-    ``n`` pixels kept. The kernels' transforms depend only on the light, the
-    focal lengths and the reduced size (not on ``cx``: the views of a pair
-    share them), and are kept for the next call (:func:`_spread_spectra`).
+    process on the CPU. The convolutions are done in the frequency domain
+    (a sum of convolutions is one inverse transform of the summed products,
+    one per receiving range), on a grid of ``2 n - 1`` per side: the kernel
+    spans ``2 n - 1`` pixels, so the wrap-around of the circular convolution
+    falls outside the ``n`` pixels kept. The kernels' transforms depend only
+    on the light, the focal lengths and the reduced size (not on ``cx``: the
+    views of a pair share them), and are kept for the next call
+    (:func:`_spread_spectra`).
 
     Args:
         signal: V x H x W x 3 surface radiance (before the camera-side water), one calibration's views.
@@ -119,16 +128,37 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         return out
     cells = cells[:, :, :, active].permute(3, 0, 4, 1, 2) / (f * f)  # (active layers, V, 3, hs, ws)
     shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, dev)
-    total = None
+    layers = torch.empty((*cells.shape[:3], shape[0], shape[1] // 2 + 1), dtype=torch.promote_types(
+        signal.dtype, torch.complex64), device=dev)
     for a in range(0, len(active), SPREAD_LAYER_CHUNK):
-        chunk = active[a: a + SPREAD_LAYER_CHUNK]
-        part = (torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape)
-                * torch.stack([spectra(j) for j in chunk])[:, None]).sum(0)
-        total = part if total is None else total + part
+        torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape, out=layers[a: a + SPREAD_LAYER_CHUNK])
     del cells
-    low = torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0)  # "same"
-    _add_block_values(out, low.permute(0, 2, 3, 1), surface, f, band)
+    received, nearer = [], None
+    for a, k in enumerate(active):  # receiving ranges, nearest first
+        part = layers[a] * spectra(k)  # the layers at or in front of k reach it whole
+        nearer = part if nearer is None else nearer + part
+        total = nearer.clone()
+        for b in range(a + 1, len(active)):  # the layers behind it: what was scattered in front of k
+            total += layers[b] * spectra(active[b], k)
+        received.append(torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0))
+    del layers, nearer
+    low = torch.stack(received).permute(0, 1, 3, 4, 2)  # (receiving layers, V, hs, ws, 3)
+    del received
+    position = torch.zeros(n_levels + 1, dtype=torch.long, device=dev)
+    position[active] = torch.arange(len(active), device=dev)
+    _add_block_values(out, low, position, range_m, surface, f, band)
     return out
+
+
+def _plane_weights(r: torch.Tensor, finite: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each pixel's lower tabulated range (index into SPREAD_RANGES_M) and its weight on the upper one,
+    linear in log range (the ranges after the first, 0, are geometric); 0 where there is no surface."""
+    n_levels = len(SPREAD_RANGES_M)
+    first, step = math.log(SPREAD_RANGES_M[1]), math.log(SPREAD_RANGES_M[2] / SPREAD_RANGES_M[1])
+    u = (torch.log(torch.where(finite, r, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
+         - first) / step
+    below = u.floor().clamp(0, n_levels - 3)
+    return below.long() + 1, torch.where(finite, u - below, 0.0)
 
 
 def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, surface: torch.Tensor, f: int, hs: int, ws: int,
@@ -138,24 +168,18 @@ def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, surface: torc
     v, h, w = range_m.shape
     dev = signal.device
     n_levels = len(SPREAD_RANGES_M)
-    first, step = math.log(SPREAD_RANGES_M[1]), math.log(SPREAD_RANGES_M[2] / SPREAD_RANGES_M[1])
     cols = torch.arange(w, device=dev) // f
     cells = torch.zeros((v, hs, ws, n_levels, 3), dtype=signal.dtype, device=dev)
     used = torch.zeros(n_levels + 1, dtype=torch.long, device=dev)
     for k in range(v):
         for b0 in range(0, hs, band):
             b1 = min(hs, b0 + band)
-            r = range_m[k, b0 * f: b1 * f]
             finite = surface[k, b0 * f: b1 * f]
-            # Each pixel's weight on the two tabulated ranges around its own, linear in log range (the
-            # ranges after the first, 0, are geometric); pixels without a surface add nothing.
-            u = (torch.log(torch.where(finite, r, 1.0).clamp(float(SPREAD_RANGES_M[1]), float(SPREAD_RANGES_M[-1])))
-                 - first) / step
-            below = u.floor().clamp(0, n_levels - 3)
-            upper = torch.where(finite, u - below, 0.0).flatten()
-            idx = below.long() + 1
+            # Each pixel's weight on the two tabulated ranges around its own; pixels without a surface add nothing.
+            idx, upper = _plane_weights(range_m[k, b0 * f: b1 * f], finite)
+            upper = upper.flatten()
             used += torch.bincount(torch.where(finite, idx, n_levels).flatten(), minlength=n_levels + 1)
-            block = (torch.arange(len(r), device=dev) // f)[:, None] * ws + cols[None, :]
+            block = (torch.arange(len(finite), device=dev) // f)[:, None] * ws + cols[None, :]
             key = (block * n_levels + idx).flatten()  # (block, lower layer); the upper layer is key + 1
             size = (b1 - b0) * ws * n_levels
             sig = signal[k, b0 * f: b1 * f]
@@ -168,42 +192,64 @@ def _layer_block_sums(signal: torch.Tensor, range_m: torch.Tensor, surface: torc
     return cells, used
 
 
-def _add_block_values(out: torch.Tensor, low: torch.Tensor, surface: torch.Tensor, f: int, band: int) -> None:
-    """Add each block's value (``low``: V x hs x ws x 3) to its pixels that have a surface, band by band."""
+def _add_block_values(out: torch.Tensor, low: torch.Tensor, position: torch.Tensor, range_m: torch.Tensor,
+                      surface: torch.Tensor, f: int, band: int) -> None:
+    """Add to each pixel with a surface its block's light received at its two tabulated ranges, weighted
+    as the pixel's range lies between them (``low``: receiving layers x V x hs x ws x 3; ``position``: a
+    tabulated range's index in it), band by band of block rows."""
     v, h, w = surface.shape
+    n, _, hs, ws, _ = low.shape
+    rows_of = low.reshape(-1, 3)  # one row per (receiving layer, view, block)
+    cols = (torch.arange(w, device=out.device) // f)[None, :]
     for k in range(v):
-        for b0 in range(0, low.shape[1], band):
+        for b0 in range(0, hs, band):
             rows = slice(b0 * f, min(h, (b0 + band) * f))
             seen = surface[k, rows]
-            spread = low[k, b0:b0 + band].repeat_interleave(f, 0).repeat_interleave(f, 1)[: seen.shape[0], :w]
-            out[k, rows] += torch.where(seen[..., None], spread, 0.0)
+            idx, upper = _plane_weights(range_m[k, rows], seen)
+            block = (torch.arange(rows.start, rows.stop, device=out.device) // f)[:, None] * ws + cols
+            lo, hi = (torch.where(seen, position[i], 0) for i in (idx, idx + 1))  # pixels without a surface: 0
+            a, b = (rows_of.index_select(0, ((p * v + k) * (hs * ws) + block).flatten()) for p in (lo, hi))
+            value = torch.lerp(a, b, upper.reshape(-1, 1)).reshape(*seen.shape, 3)
+            out[k, rows] += torch.where(seen[..., None], value, 0.0)
 
 
-@lru_cache(maxsize=4)  # both views of a pair share an entry; a sweep moves on to the next
+@lru_cache(maxsize=2)  # both views of a pair share an entry; a sweep moves on to the next
 def _spread_spectra(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int,
                     dtype: torch.dtype, device: torch.device):
-    """The transform size and, per range layer (computed when first asked), the 3 kernels' transforms."""
+    """The transform size and ``spectra(j, k=None)``: per range layer ``j`` (and receiving range ``k``), the
+    3 kernels' transforms (computed when first asked; the last :data:`SPREAD_PAIRS_KEPT` pairs are kept)."""
     from scipy import fft
 
     shape = (fft.next_fast_len(2 * hs - 1, real=True), fft.next_fast_len(2 * ws - 1, real=True))
     kernel = spread_kernels(light, fx, fy, hs, ws, f)
-    cache: dict[int, torch.Tensor] = {}
+    whole: dict[int, torch.Tensor] = {}
+    pairs: OrderedDict[tuple[int, int], torch.Tensor] = OrderedDict()
 
-    def spectra(j: int) -> torch.Tensor:
-        if j not in cache:
-            cache[j] = torch.fft.rfft2(torch.as_tensor(kernel(j), dtype=dtype, device=device), s=shape)
-        return cache[j]
+    def spectra(j: int, k: int | None = None) -> torch.Tensor:
+        if k is None or k >= j:
+            if j not in whole:
+                whole[j] = torch.fft.rfft2(torch.as_tensor(kernel(j), dtype=dtype, device=device), s=shape)
+            return whole[j]
+        if (j, k) in pairs:
+            pairs.move_to_end((j, k))
+        else:
+            pairs[j, k] = torch.fft.rfft2(torch.as_tensor(kernel(j, k), dtype=dtype, device=device), s=shape)
+            if len(pairs) > SPREAD_PAIRS_KEPT:
+                pairs.popitem(last=False)
+        return pairs[j, k]
 
     return shape, spectra
 
 
 def spread_kernels(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, f: int):
-    """A function of the range layer ``j`` giving its 3 kernels, (3, 2 hs - 1, 2 ws - 1), centre in the middle.
+    """A function of the range layer ``j`` (and the receiving range ``k``) giving its 3 kernels,
+    (3, 2 hs - 1, 2 ws - 1), centre in the middle.
 
     A kernel is the layer's spread in angle laid on the reduced pixel grid
     (pixels ``f`` times the image's): each angle bin's share divided evenly
     among the pixels whose centre falls in it; bins narrower than a pixel
-    fall on the centre pixel, those past the picture's edge are lost.
+    fall on the centre pixel, those past the picture's edge are lost. With
+    ``k < j``, the part of it first scattered nearer than range ``k``.
     """
     dy = np.arange(-(hs - 1), hs)[:, None] * (f / fy)
     dx = np.arange(-(ws - 1), ws)[None, :] * (f / fx)
@@ -214,11 +260,11 @@ def spread_kernels(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, 
     sub_pixel = (counts == 0) & (SPREAD_EDGES_DEG[1:] <= angle.max())
     share = np.where(counts[bins] > 0, 1.0 / np.maximum(counts[bins], 1), 0.0)
 
-    def kernel(j: int) -> np.ndarray:
-        per_bin = light.spread[j]  # (n_bins, 3)
-        k = per_bin[bins].transpose(2, 0, 1) * share
-        k[:, hs - 1, ws - 1] += per_bin[sub_pixel].sum(axis=0)
-        return k
+    def kernel(j: int, k: int | None = None) -> np.ndarray:
+        per_bin = light.spread[j] if k is None or k >= j else light.spread_before[j, k]  # (n_bins, 3)
+        out = per_bin[bins].transpose(2, 0, 1) * share
+        out[:, hs - 1, ws - 1] += per_bin[sub_pixel].sum(axis=0)
+        return out
 
     return kernel
 
