@@ -339,110 +339,139 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True,
     """
     from tqdm import tqdm
 
-    from .checkpoint import load_weights_into, save_checkpoint
-    from .models.build import build_model
-
-    world, rank, device = _start(config)
-    out = Path(config.out)
-    main = rank == 0
-    state_path = out / "last.state.pt"
-    if resume and not state_path.is_file():
-        raise InputError(f"--resume: no previous run in {out} (expected {state_path} and last.safetensors)")
-    torch.manual_seed(config.seed + rank)
-
-    model = build_model(config.model, pretrained=not resume)
-    config = dataclasses.replace(config, model=model.config)  # resolved (dino registers, backbone names)
-    objective = (objective or SupervisedObjective)(config)
-    objective.prepare(model)
-    if config.init_checkpoint and not resume:
-        load_weights_into(model, config.init_checkpoint)
-    if resume:
-        load_weights_into(model, out / "last.safetensors")
-    model.to(device)
-    data = objective.dataset()  # a missing or empty dataset is refused before anything is written
-    step_net = objective.network(model, device)
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
-    loader, sampler = _loader(data, config, world, device)
-    params, optimizer, scheduler = _optimiser(model, config)
-    step, epoch = 0, 0
-    if resume:
-        state = torch.load(state_path, map_location="cpu", weights_only=True)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        step, epoch = int(state["step"]), int(state["epoch"])
-    net = step_net
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            step_net, device_ids=[device.index] if device.type == "cuda" else None,
-            find_unused_parameters=objective.find_unused_parameters)
-    logger = _Logger(out, main)
-    meter: dict[str, list[float]] = {}
-    last_metrics: dict[str, float] = {}
-    t0 = time.perf_counter()
-    bar = tqdm(total=config.steps, initial=step, desc="train", unit="step", disable=not (progress and main),
-               dynamic_ncols=True)
-
-    def save(name: str) -> None:
-        if not main:
-            return
-        meta = {"step": step, "epoch": epoch, "metrics": last_metrics}
-        save_checkpoint(out / name, model, train=config.to_dict(), meta=meta)
-
-    def save_state() -> None:
-        if main:
-            save("last")
-            tmp = out / "last.state.pt.tmp"
-            torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                        "step": step, "epoch": epoch}, tmp)
-            os.replace(tmp, state_path)
-
+    run = _Run(config, resume, objective)
+    bar = tqdm(total=run.config.steps, initial=run.step, desc="train", unit="step",
+               disable=not (progress and run.main), dynamic_ncols=True)
     try:
-        while step < config.steps:
-            data.epoch = epoch
-            if sampler is not None:
-                sampler.set_epoch(epoch)
-            for batch in loader:
-                net.train()
-                if config.freeze_bn:
-                    model.freeze_bn()
-                batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-                loss, metrics = objective.loss(net, batch, step)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(params, config.clip)
-                optimizer.step()
-                scheduler.step()
-                step += 1
-                for k, v in metrics.items():
-                    meter.setdefault(k, []).append(v)
-                bar.update(1)
-                bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics.get('epe', float('nan')):.3f}")
-                if step % config.log_every == 0 or step == config.steps:
-                    last_metrics = {k: float(np.nanmean(v)) for k, v in meter.items()}
-                    logger.log(step, {**{f"train/{k}": v for k, v in last_metrics.items()},
-                                      "lr": scheduler.get_last_lr()[0], "time_s": time.perf_counter() - t0})
-                    meter = {}
-                if config.val and step % config.val_every == 0 and main:
-                    logger.log(step, validate(model, config, device))
-                if step % config.save_every == 0 or step == config.steps:
-                    save_state()
-                    if step % config.save_every == 0:
-                        save(f"step_{step}")
-                if step >= config.steps:
-                    break
-            epoch += 1
+        while run.step < run.config.steps:
+            run.epoch_of_steps(bar)
     finally:
         bar.close()  # the bar's line ends before any message that follows
-    save("final")
-    logger.close()
-    if world > 1:
-        import torch.distributed as dist
+    return run.finish()
 
-        dist.destroy_process_group()
-    return {"steps": step, "rank": rank, "metrics": last_metrics, "seconds": time.perf_counter() - t0,
-            "out": str(out), "final": str(out / "final.safetensors")}
+
+class _Run:
+    """One training run: the model, its data, optimiser and schedule, the step count, and the writing of
+    checkpoints and logs (rank 0 only)."""
+
+    def __init__(self, config: TrainConfig, resume: bool, objective: Any) -> None:
+        from .checkpoint import load_weights_into
+        from .models.build import build_model
+
+        self.world, self.rank, self.device = _start(config)
+        self.out = out = Path(config.out)
+        self.main = self.rank == 0
+        self.state_path = out / "last.state.pt"
+        if resume and not self.state_path.is_file():
+            raise InputError(f"--resume: no previous run in {out} (expected {self.state_path} and last.safetensors)")
+        torch.manual_seed(config.seed + self.rank)
+
+        self.model = model = build_model(config.model, pretrained=not resume)
+        self.config = config = dataclasses.replace(config, model=model.config)  # resolved (dino registers, backbones)
+        self.objective = objective = (objective or SupervisedObjective)(config)
+        objective.prepare(model)
+        if config.init_checkpoint and not resume:
+            load_weights_into(model, config.init_checkpoint)
+        if resume:
+            load_weights_into(model, out / "last.safetensors")
+        model.to(self.device)
+        self.data = objective.dataset()  # a missing or empty dataset is refused before anything is written
+        step_net = objective.network(model, self.device)
+        if self.main:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+        self.loader, self.sampler = _loader(self.data, config, self.world, self.device)
+        self.params, self.optimizer, self.scheduler = _optimiser(model, config)
+        self.step, self.epoch = 0, 0
+        if resume:
+            state = torch.load(self.state_path, map_location="cpu", weights_only=True)
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            self.step, self.epoch = int(state["step"]), int(state["epoch"])
+        self.net = step_net
+        if self.world > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                step_net, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=objective.find_unused_parameters)
+        self.logger = _Logger(out, self.main)
+        self.meter: dict[str, list[float]] = {}
+        self.last_metrics: dict[str, float] = {}
+        self.t0 = time.perf_counter()
+
+    def epoch_of_steps(self, bar) -> None:
+        """One pass over the loader, or fewer batches if the run's steps end within it."""
+        self.data.epoch = self.epoch
+        if self.sampler is not None:
+            self.sampler.set_epoch(self.epoch)
+        for batch in self.loader:
+            metrics = self._update(batch)
+            bar.update(1)
+            bar.set_postfix(loss=f"{metrics['loss']:.3f}", epe=f"{metrics.get('epe', float('nan')):.3f}")
+            self._after_step()
+            if self.step >= self.config.steps:
+                break
+        self.epoch += 1
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One optimiser step on a batch; its metrics are kept for the next log line."""
+        config = self.config
+        self.net.train()
+        if config.freeze_bn:
+            self.model.freeze_bn()
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        loss, metrics = self.objective.loss(self.net, batch, self.step)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.params, config.clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        for k, v in metrics.items():
+            self.meter.setdefault(k, []).append(v)
+        return metrics
+
+    def _after_step(self) -> None:
+        """Log, validate and save on their schedules."""
+        config, step = self.config, self.step
+        if step % config.log_every == 0 or step == config.steps:
+            self.last_metrics = {k: float(np.nanmean(v)) for k, v in self.meter.items()}
+            self.logger.log(step, {**{f"train/{k}": v for k, v in self.last_metrics.items()},
+                                   "lr": self.scheduler.get_last_lr()[0], "time_s": time.perf_counter() - self.t0})
+            self.meter = {}
+        if config.val and step % config.val_every == 0 and self.main:
+            self.logger.log(step, validate(self.model, config, self.device))
+        if step % config.save_every == 0 or step == config.steps:
+            self.save_state()
+            if step % config.save_every == 0:
+                self.save(f"step_{step}")
+
+    def save(self, name: str) -> None:
+        from .checkpoint import save_checkpoint
+
+        if not self.main:
+            return
+        meta = {"step": self.step, "epoch": self.epoch, "metrics": self.last_metrics}
+        save_checkpoint(self.out / name, self.model, train=self.config.to_dict(), meta=meta)
+
+    def save_state(self) -> None:
+        """``last`` and the optimiser, schedule and step beside it (written aside, then moved in)."""
+        if self.main:
+            self.save("last")
+            tmp = self.out / "last.state.pt.tmp"
+            torch.save({"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                        "step": self.step, "epoch": self.epoch}, tmp)
+            os.replace(tmp, self.state_path)
+
+    def finish(self) -> dict[str, Any]:
+        self.save("final")
+        self.logger.close()
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+        return {"steps": self.step, "rank": self.rank, "metrics": self.last_metrics,
+                "seconds": time.perf_counter() - self.t0, "out": str(self.out),
+                "final": str(self.out / "final.safetensors")}
 
 
 def _start(config: TrainConfig):
