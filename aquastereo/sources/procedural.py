@@ -565,13 +565,29 @@ class _Kernels:
 
         The march stops a ray at step j once j > ``last`` or step j - 1 is as far as ``best``.
         """
-        dr, jit = self.dr, self.jit
-        ra, rb = raster
-        width = len(ra)
         consts = (self._opaque(origin[0]), self._opaque(origin[1]), self._opaque(scene.ground_y),
                   [tuple(self._opaque(v) for v in (amp * 0.3, freq, phase, mix, freq * 0.7))
                    for amp, freq, phase, mix in scene.terrain])
         tol = self._opaque(_SIGN_TOL)
+        ray, j, prev_neg, status = self._terrain_march(consts, tol, raster, rows, best, first, last)
+        sel = np.flatnonzero(status == 1)
+        step = j[sel]
+        stuck = np.flatnonzero(status == 3)
+        if stuck.size:  # numpy goes on from the undecided step
+            last_n = last.copy()
+            last_n[stuck] = np.minimum(last[stuck], _count_below(_MARCH_T, best[stuck]))
+            more, more_step = scene._march(origin, d, stuck, j[stuck], prev_neg[stuck], last_n)
+            sel, step = np.concatenate([sel, more]), np.concatenate([step, more_step])
+        if not sel.size:
+            return sel, _MARCH_T[step - 1], _MARCH_T[step], np.zeros(0, dtype=np.int64)
+        return (sel, *self._terrain_bisect(consts, tol, ray, sel, step))
+
+    def _terrain_march(self, consts, tol, raster, rows, best, first, last):
+        """The march of :meth:`terrain` in the kernel: ``ray`` (index -> its direction's x, y and row), and
+        per ray the step it stopped at, whether the step before was below the terrain, and its status."""
+        dr, jit = self.dr, self.jit
+        ra, rb = raster
+        width = len(ra)
         with dr.scoped_set_flag(dr.JitFlag.FastMath, False):
             a_j, b_j = jit.Float64(ra), jit.Float64(rb[rows])
             first_j = jit.Int32(first[::width].astype(np.int32))
@@ -604,18 +620,12 @@ class _Kernels:
             j, prev_neg, status = dr.while_loop((j0, j0 > 0, status), lambda j, p, s: s == 0, march_body,
                                                 mode="symbolic")
             dr.eval(j, prev_neg, status)
-            j, prev_neg, status = j.numpy().astype(np.int64), prev_neg.numpy(), status.numpy()
-        sel = np.flatnonzero(status == 1)
-        step = j[sel]
-        stuck = np.flatnonzero(status == 3)
-        if stuck.size:  # numpy goes on from the undecided step
-            last_n = last.copy()
-            last_n[stuck] = np.minimum(last[stuck], _count_below(_MARCH_T, best[stuck]))
-            more, more_step = scene._march(origin, d, stuck, j[stuck], prev_neg[stuck], last_n)
-            sel, step = np.concatenate([sel, more]), np.concatenate([step, more_step])
-        start = np.zeros(len(sel), dtype=np.int64)
-        if not sel.size:
-            return sel, _MARCH_T[step - 1], _MARCH_T[step], start
+            return ray, j.numpy().astype(np.int64), prev_neg.numpy(), status.numpy()
+
+    def _terrain_bisect(self, consts, tol, ray, sel, step):
+        """The bisection of :meth:`terrain` in the kernel, for the rays ``sel`` bracketed at march ``step``:
+        each bracket's lo and hi, and the bisection step it stopped at (numpy resumes there)."""
+        dr, jit = self.dr, self.jit
         with dr.scoped_set_flag(dr.JitFlag.FastMath, False):
             dx, dy, _ = ray(jit.UInt32(sel.astype(np.uint32)))
             step_j = jit.UInt32(step.astype(np.uint32))
@@ -667,7 +677,7 @@ class _Kernels:
                                           lambda i, lo, hi, p, sp, q, sq, s: (s == 0) & (i < _BISECT_STEPS),
                                           bisect_body, mode="symbolic")
             dr.eval(i, lo, hi)
-            return sel, lo.numpy(), hi.numpy(), i.numpy().astype(np.int64)
+            return lo.numpy(), hi.numpy(), i.numpy().astype(np.int64)
 
     def shade(self, scene: ProceduralScene, origin, t, ids, raster, stripe_sin):
         """:meth:`ProceduralScene.shade` at ``origin + dirs * t`` of the raster's rays: the kernel is
