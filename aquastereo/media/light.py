@@ -316,8 +316,6 @@ def open_water_field(
     function integrated over each bin: no single flight can spike it, as a
     pointwise phase function at g = 0.9 would.
     """
-    from scipy.ndimage import gaussian_filter1d
-
     mu_s = float(sun_dir[1])
     beam = math.exp(-c * depth_m / mu_s) if c > 0 else 1.0
     grid = _travel_grid()
@@ -325,62 +323,76 @@ def open_water_field(
     if c <= 0 or albedo <= 0:
         zero = np.zeros((2,) + grid.shape[:2])
         return beam, 0.0, OpenWaterField(c, b, g, sun_dir, depth_m, np.array([0.0, 1.0]), zero, zero, 0.0)
-    nz, na = len(RADIANCE_ZENITH_EDGES) - 1, len(RADIANCE_AZIMUTH_EDGES) - 1
-    n_bins = nz * na
+    n_bins = (len(RADIANCE_ZENITH_EDGES) - 1) * (len(RADIANCE_AZIMUTH_EDGES) - 1)
     dz = FIELD_TAU_STEP / c
     n_d = int(math.ceil((c * depth_m + FIELD_TAU_BELOW) / FIELD_TAU_STEP))
-
-    def walk(part: np.ndarray, steps: np.ndarray) -> tuple[float, int]:
-        """One batch of ``photons``: adds its track lengths to ``part`` and ``steps``; (E_d crossing weight, flights)."""
-        d = rng.exponential(1.0 / c, photons) * mu_s
-        w = np.full(photons, albedo / photons)
-        dirs = _rotate(np.repeat(sun_dir[None, :], photons, axis=0), sample_hg_cos(g, rng.random(photons)),
-                       2 * math.pi * rng.random(photons))
-        down, flights = 0.0, 0
-        for _ in range(MAX_STEPS):
-            if len(d) == 0:
-                break
-            t = rng.exponential(1.0 / c, len(d))
-            flights += len(d)
-            d_new = d + dirs[:, 1] * t
-            down += float(w[(d < depth_m) & (d_new >= depth_m)].sum())
-            top, bottom = np.maximum(np.minimum(d, d_new), 0.0), np.maximum(d, d_new)
-            direction = _bin_index(dirs)
-            i_top = np.minimum((top / dz).astype(np.int64), n_d)
-            i_bot = np.minimum((bottom / dz).astype(np.int64), n_d)
-            wl = w * t
-            one = (i_top == i_bot) | (bottom - top < 1e-9 * np.maximum(t, 1e-30))  # within one bin (or flat)
-            m = ~one
-            rate = wl[m] / (bottom[m] - top[m])  # weight x length per metre of depth
-            it, ib, dm = i_top[m], i_bot[m], direction[m]
-            # Partial bins: a one-bin flight whole, else its first and last bins; whole bins: +/- at the ends.
-            part += np.bincount(np.concatenate([i_top[one] * n_bins + direction[one], it * n_bins + dm, ib * n_bins + dm]),
-                                weights=np.concatenate([wl[one], rate * ((it + 1) * dz - top[m]), rate * (bottom[m] - ib * dz)]),
-                                minlength=len(part))
-            steps += np.bincount(np.concatenate([(it + 1) * n_bins + dm, ib * n_bins + dm]),
-                                 weights=np.concatenate([rate * dz, -rate * dz]), minlength=len(steps))
-            keep = d_new >= 0.0
-            d, w, dirs = d_new[keep], w[keep], dirs[keep]
-            w = w * albedo
-            dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(d))), 2 * math.pi * rng.random(len(d)))
-            w = _roulette(w, 1.0 / photons, rng)
-            keep = w > 0
-            d, w, dirs = d[keep], w[keep], dirs[keep]
-        return down, flights
-
     # Track length per (depth bin, direction bin): partial bins directly, the whole bins a flight
     # crosses as a difference array along depth (row n_d: below the table, dropped).
     part = np.zeros((n_d + 1) * n_bins)
     steps = np.zeros((n_d + 2) * n_bins)
-    down, flights = walk(part, steps)
+    walk = (c, albedo, g, sun_dir, depth_m, photons, rng, dz, n_d)
+    down, flights = _field_walk(part, steps, *walk)
     # Clear water costs few flights per photon but leaves the field noisy: more batches, up to a budget.
     batches = int(np.clip(FIELD_FLIGHTS_PER_PHOTON * photons // max(flights, 1), 1, FIELD_MAX_BATCHES))
     for _ in range(batches - 1):
-        down += walk(part, steps)[0]
+        down += _field_walk(part, steps, *walk)[0]
     down /= batches
     part /= batches
     steps /= batches
     tally = (np.cumsum(steps.reshape(n_d + 2, n_bins), axis=0)[: n_d + 1] + part.reshape(n_d + 1, n_bins))[:n_d]
+    return beam + down, down, _field_from_tally(tally, c, b, g, sun_dir, depth_m, dz)
+
+
+def _field_walk(part: np.ndarray, steps: np.ndarray, c: float, albedo: float, g: float, sun_dir: np.ndarray,
+                depth_m: float, photons: int, rng: np.random.Generator, dz: float, n_d: int) -> tuple[float, int]:
+    """One batch of ``photons`` of :func:`open_water_field`'s walk: adds its track lengths to ``part`` and
+    ``steps`` (depth bins of ``dz``, ``n_d`` of them); returns (E_d crossing weight, flights)."""
+    n_bins = (len(RADIANCE_ZENITH_EDGES) - 1) * (len(RADIANCE_AZIMUTH_EDGES) - 1)
+    d = rng.exponential(1.0 / c, photons) * float(sun_dir[1])
+    w = np.full(photons, albedo / photons)
+    dirs = _rotate(np.repeat(sun_dir[None, :], photons, axis=0), sample_hg_cos(g, rng.random(photons)),
+                   2 * math.pi * rng.random(photons))
+    down, flights = 0.0, 0
+    for _ in range(MAX_STEPS):
+        if len(d) == 0:
+            break
+        t = rng.exponential(1.0 / c, len(d))
+        flights += len(d)
+        d_new = d + dirs[:, 1] * t
+        down += float(w[(d < depth_m) & (d_new >= depth_m)].sum())
+        top, bottom = np.maximum(np.minimum(d, d_new), 0.0), np.maximum(d, d_new)
+        direction = _bin_index(dirs)
+        i_top = np.minimum((top / dz).astype(np.int64), n_d)
+        i_bot = np.minimum((bottom / dz).astype(np.int64), n_d)
+        wl = w * t
+        one = (i_top == i_bot) | (bottom - top < 1e-9 * np.maximum(t, 1e-30))  # within one bin (or flat)
+        m = ~one
+        rate = wl[m] / (bottom[m] - top[m])  # weight x length per metre of depth
+        it, ib, dm = i_top[m], i_bot[m], direction[m]
+        # Partial bins: a one-bin flight whole, else its first and last bins; whole bins: +/- at the ends.
+        part += np.bincount(np.concatenate([i_top[one] * n_bins + direction[one], it * n_bins + dm, ib * n_bins + dm]),
+                            weights=np.concatenate([wl[one], rate * ((it + 1) * dz - top[m]), rate * (bottom[m] - ib * dz)]),
+                            minlength=len(part))
+        steps += np.bincount(np.concatenate([(it + 1) * n_bins + dm, ib * n_bins + dm]),
+                             weights=np.concatenate([rate * dz, -rate * dz]), minlength=len(steps))
+        keep = d_new >= 0.0
+        d, w, dirs = d_new[keep], w[keep], dirs[keep]
+        w = w * albedo
+        dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(d))), 2 * math.pi * rng.random(len(d)))
+        w = _roulette(w, 1.0 / photons, rng)
+        keep = w > 0
+        d, w, dirs = d[keep], w[keep], dirs[keep]
+    return down, flights
+
+
+def _field_from_tally(tally: np.ndarray, c: float, b: float, g: float, sun_dir: np.ndarray, depth_m: float,
+                      dz: float) -> OpenWaterField:
+    """The :class:`OpenWaterField` of the walk's track lengths per (depth bin, direction bin)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    nz, na = len(RADIANCE_ZENITH_EDGES) - 1, len(RADIANCE_AZIMUTH_EDGES) - 1
+    n_d, n_bins = tally.shape
+    grid = _travel_grid()
     phase, solid = _bin_phase(round(float(g), 6))
     depths = dz * (np.arange(n_d) + 0.5)
     # Each zenith row's depth profile (all azimuths, smoothed), relative to the camera depth.
@@ -399,7 +411,7 @@ def open_water_field(
     ok = total[deep] > 0
     k_deep = max(float(-np.polyfit(depths[deep][ok], np.log(total[deep][ok]), 1)[0]), 0.0) if ok.sum() >= 3 else 0.0
     field_ = OpenWaterField(c, b, g, sun_dir, depth_m, depths, source, np.zeros_like(source), k_deep)
-    return beam + down, down, dataclasses.replace(field_, radiance_ms=_radiance_ms_table(field_))
+    return dataclasses.replace(field_, radiance_ms=_radiance_ms_table(field_))
 
 
 def _hits_rectangle(origin: np.ndarray, direction: np.ndarray, z: np.ndarray, half_x: np.ndarray,
