@@ -282,6 +282,9 @@ def _add_predict(sub) -> None:
     p.add_argument("--amp", choices=("bf16", "fp16"), default=None,
                    help="run the matcher in bfloat16 (CPUs with AMX/AVX512-BF16, CUDA) or float16 (CUDA); "
                         "default float32")
+    p.add_argument("--compile", action="store_true",
+                   help="compile the matcher's update block with torch.compile (faster after the first pair of "
+                        "each size; on the CPU it needs g++)")
     p.add_argument("--batch-size", type=int, default=1, help="pairs of the same size run together")
     p.set_defaults(func=_run_predict)
 
@@ -291,7 +294,8 @@ def _run_predict(args) -> int:
 
     result = run_predict(PredictConfig(checkpoint=args.checkpoint, left=args.left, right=args.right, out=args.out,
                                        calib=args.calib, device=args.device, iters=args.iters, amp=args.amp,
-                                       batch_size=args.batch_size, ply=not args.no_ply, max_depth=args.max_depth))
+                                       compile=args.compile, batch_size=args.batch_size, ply=not args.no_ply,
+                                       max_depth=args.max_depth))
     for note in result.notes:
         print(f"note: {note}")
     print(f"wrote {len(result.written)} files to {args.out}")

@@ -1,7 +1,7 @@
 """Forward speed of the matcher: seconds per forward (no grad), peak RSS and parameter count.
 
     python benchmarks/matcher_speed.py --variant igev --height 384 --width 736 --iters 32 [--threads 2]
-        [--amp bf16|fp16] [--compare-official PATH_TO_IGEV_PLUSPLUS_CHECKOUT]
+        [--amp bf16|fp16] [--compile] [--compare-official PATH_TO_IGEV_PLUSPLUS_CHECKOUT]
 
 One warm-up forward, then the median of three. The last line printed is JSON.
 Random weights and a random pair: speed does not depend on them.
@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--amp", choices=("bf16", "fp16"), default=None,
                    help="autocast our model to bfloat16 / float16 (the official model stays float32)")
+    p.add_argument("--compile", action="store_true",
+                   help="our update block through torch.compile (Inductor, frozen weights); the warm-up pays the compile")
     p.add_argument("--compare-official", metavar="PATH", default=None,
                    help="a checkout of gangweix/IGEV-plusplus: time its model beside ours (igev only)")
     args = p.parse_args(argv)
@@ -58,6 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     from aquastereo.stereo.models.inference import AMP
 
     amp = AMP.get(args.amp)
+    if args.compile:
+        from aquastereo.stereo.models.inference import compile_update
+
+        compile_update(model, torch.device(args.device))
     official = _official(args.compare_official, model, args.device) if args.compare_official else None
     outputs = {}
 
@@ -92,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         "forward_s": round(statistics.median(times), 4), "forward_s_all": [round(t, 4) for t in times],
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "parameters": count_parameters(model), "trainable_parameters": count_parameters(model, True),
-        "torch": torch.__version__, "machine": platform.machine(), "amp": args.amp,
+        "torch": torch.__version__, "machine": platform.machine(), "amp": args.amp, "compile": args.compile,
     }
     if official is not None:
         result["official_forward_s"] = round(statistics.median(official_times), 4)

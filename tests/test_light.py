@@ -144,6 +144,18 @@ def test_single_scattering_equals_mitsuba_with_one_bounce():
     np.testing.assert_allclose(ratio, 1.0, atol=0.02)
 
 
+def _striped_view_in_ii(depth: np.ndarray):
+    """A 30-degree view (as the Motorcycle's) of grey stripes at ``depth`` (H x W, m) in Jerlov II, 5 m down:
+    ``(calibration, disparity, texture, optics, light)``."""
+    h, w = depth.shape
+    cal = Calibration(fx=60.0, fy=60.0, cx=(w - 1) / 2, cy=(h - 1) / 2, baseline=0.1)
+    tex = np.full((h, w, 3), 0.4, np.float32)
+    tex[::4] = 0.2
+    cond = WaterCondition(water_type="II", depth_m=5.0)
+    opt = resolve_optics(cond)
+    return cal, (cal.fx * cal.baseline / depth).astype(np.float32), tex, opt, in_water_light(cond, opt)
+
+
 def test_light_model_agrees_with_volumetric_mitsuba_on_a_plane():
     """Jerlov II at 5 m, a textured wall 3 m away: analytic vs raw path-traced Mitsuba.
 
@@ -154,14 +166,7 @@ def test_light_model_agrees_with_volumetric_mitsuba_on_a_plane():
     """
     from aquastereo.render.analytic import render_pair_analytic
 
-    h, w = 24, 32
-    cal = Calibration(fx=60.0, fy=60.0, cx=15.5, cy=11.5, baseline=0.1)  # a 30 degree view, as the Motorcycle's
-    d = np.full((h, w), cal.fx * cal.baseline / 3.0, np.float32)
-    tex = np.full((h, w, 3), 0.4, np.float32)
-    tex[::4] = 0.2
-    cond = WaterCondition(water_type="II", depth_m=5.0)
-    opt = resolve_optics(cond)
-    light = in_water_light(cond, opt)
+    cal, d, tex, opt, light = _striped_view_in_ii(np.full((24, 32), 3.0))
     m = _volumetric(tex, d, cal, opt, light, 512)
     a = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=light)
     inner = (slice(3, -3), slice(3, -3))
@@ -243,16 +248,9 @@ def test_a_near_box_takes_only_the_far_light_scattered_in_front_of_it():
     from aquastereo.render.analytic import render_pair_analytic
 
     h, w = 24, 32
-    cal = Calibration(fx=60.0, fy=60.0, cx=15.5, cy=11.5, baseline=0.1)
-    d = np.full((h, w), cal.fx * cal.baseline / 4.0, np.float32)
     box = np.zeros((h, w), bool)
     box[6:18, 8:24] = True
-    d[box] = cal.fx * cal.baseline / 1.5
-    tex = np.full((h, w, 3), 0.4, np.float32)
-    tex[::4] = 0.2
-    cond = WaterCondition(water_type="II", depth_m=5.0)
-    opt = resolve_optics(cond)
-    light = in_water_light(cond, opt)
+    cal, d, tex, opt, light = _striped_view_in_ii(np.where(box, 1.5, 4.0))
     m = _volumetric(tex, d, cal, opt, light, 512)
     a = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=light)
     free = dataclasses.replace(light, spread_before=np.broadcast_to(light.spread[:, None], light.spread_before.shape))

@@ -149,3 +149,33 @@ def test_bf16_autocast_stays_near_float32_and_fp16_on_cpu_is_refused(ckpt, pair,
                "--device", "cpu", "--amp", "fp16"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "fp16 needs a CUDA device" in err[0] and not out.exists()
+
+
+@pytest.mark.slow  # Inductor compiles the update block: about 25 s on 2 cores, even for this tiny model
+def test_compiled_update_gives_the_eager_disparity(ckpt, pair):
+    path, _ = ckpt
+    _, s = pair
+    eager = load_for_inference(path, device="cpu")(s.left, s.right)
+    compiled = load_for_inference(path, device="cpu", compile=True)
+    first, again = compiled(s.left, s.right), compiled(s.left, s.right)
+    np.testing.assert_allclose(first, eager, atol=1e-3)  # float32 rounding of fused kernels
+    np.testing.assert_array_equal(again, first)
+
+
+def test_compile_refusals_are_one_line(ckpt, pair, tmp_path, capsys, monkeypatch):
+    """No C++ compiler on the CPU, or a model without an update block: exit 2, one line, nothing written."""
+    import shutil
+
+    from aquastereo.stereo.models.inference import Matcher
+
+    path, _ = ckpt
+    d, _ = pair
+    out = tmp_path / "never"
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    rc = main(["predict", "--checkpoint", str(path), str(d / "left.png"), str(d / "right.png"), "--out", str(out),
+               "--device", "cpu", "--compile"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "needs a C++ compiler" in err[0] and not out.exists(), err
+    monkeypatch.undo()
+    with pytest.raises(InputError, match="no iterative update block"):
+        Matcher(torch.nn.Linear(2, 2), "cpu", iters=1, compile=True)

@@ -32,6 +32,7 @@ class PredictConfig:
     device: str = "auto"
     iters: int | None = None
     amp: str | None = None
+    compile: bool = False
     batch_size: int = 1
     ply: bool = True
     max_depth: float | None = None
@@ -120,7 +121,7 @@ def run_predict(config: PredictConfig, progress: bool = True) -> PredictResult:
                              f"{rp.name} is {right.shape[1]}x{right.shape[0]}")
         loaded.append((name, left, right))
     model, _ = load_checkpoint(config.checkpoint, pick_device(config.device))
-    matcher = Matcher(model, next(model.parameters()).device, config.iters, config.amp)
+    matcher = Matcher(model, next(model.parameters()).device, config.iters, config.amp, config.compile)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     nominal_used = False

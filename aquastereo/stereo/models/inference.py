@@ -37,10 +37,13 @@ class Matcher:
     (bf16 on a CPU with AMX / AVX512-BF16: IGEV++ at 384 x 736 runs ~1.7x
     faster; the disparity then differs from float32's by a few hundredths of a
     pixel on average). fp16 needs CUDA.
+    ``compile``: compile the GRU update (where the time goes, one graph run every
+    iteration) with ``torch.compile`` (Inductor, weights frozen in; on the CPU
+    it needs a C++ compiler). The first pair of each size pays the compile.
     """
 
     def __init__(self, model: nn.Module, device: str | torch.device = "cpu", iters: int | None = None,
-                 amp: str | None = None) -> None:
+                 amp: str | None = None, compile: bool = False) -> None:
         self.device = torch.device(device)
         if amp is not None and amp not in AMP:
             raise InputError(f"unknown amp {amp!r}: use bf16 or fp16 (or leave it out for float32)")
@@ -49,6 +52,8 @@ class Matcher:
         self.amp = amp
         self.model = model.to(self.device).eval()
         self.iters = iters or model.config.test_iters
+        if compile:
+            compile_update(self.model, self.device)
 
     @staticmethod
     def _tensor(images: Sequence[np.ndarray]) -> torch.Tensor:
@@ -72,6 +77,23 @@ class Matcher:
         if np.shape(left) != np.shape(right):
             raise InputError(f"left and right images differ in size: {np.shape(left)} vs {np.shape(right)}")
         return self.batch([left], [right])[0]
+
+
+def compile_update(model: nn.Module, device: torch.device) -> None:
+    """Put a compiled ``model.update`` (the iterative update block) in place, for inference.
+
+    Inductor with ``freezing`` (the weights become constants, so its CPU
+    convolutions run on prepacked weights); one graph per input size and per
+    update kind (with or without the upsampling mask), no dynamic shapes.
+    """
+    import shutil
+
+    update = getattr(model, "update", None)
+    if not isinstance(update, nn.Module):
+        raise InputError(f"--compile: {type(model).__name__} has no iterative update block to compile")
+    if device.type == "cpu" and not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
+        raise InputError("--compile on the CPU needs a C++ compiler (g++: apt-get install g++), or drop --compile")
+    model.update = torch.compile(update, dynamic=False, options={"freezing": True})
 
 
 class CheckpointMethod(Method):
@@ -105,9 +127,9 @@ def load_method(path: str | Path) -> Method:
 
 
 def load_for_inference(path: str | Path, device: str = "auto", iters: int | None = None,
-                       amp: str | None = None) -> Callable:
+                       amp: str | None = None, compile: bool = False) -> Callable:
     """``f(left, right) -> disparity`` (numpy, H x W x 3 sRGB floats -> H x W float32) from a checkpoint."""
     from ..checkpoint import load_checkpoint
 
     model, _ = load_checkpoint(path, pick_device(device))
-    return Matcher(model, model_device(model), iters, amp)
+    return Matcher(model, model_device(model), iters, amp, compile)
