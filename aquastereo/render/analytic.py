@@ -372,7 +372,10 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
             veils.append(veil_img.cpu().numpy())
         outs.append((direct_img[k] + veil_img).cpu().numpy())
         del veil_img, dirs
-    settings = {"direct": direct, "light": light.to_record() if light is not None else None,
+    settings = {"direct": direct,
+                "forward_spread": ("per range layer; a nearer surface takes only the light scattered in front of it"
+                                   if direct == "forward" else None),
+                "light": light.to_record() if light is not None else None,
                 "spot_backscatter": "single scattering (quadrature)" if "spot" in lights else None}
     return AnalyticRender(outs[0], outs[1], r_left, r_right, right_valid,
                           np.stack(directs) if keep_parts else None, np.stack(veils) if keep_parts else None,
