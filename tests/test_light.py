@@ -241,9 +241,10 @@ def test_light_keeps_what_a_nearer_surface_lets_through():
 def test_a_near_box_takes_only_the_far_light_scattered_in_front_of_it():
     """Jerlov II, a box 1.5 m away before a wall at 4 m: the analytic direct part against raw path-traced
     Mitsuba (512 spp). The wall's forward-scattered light reaches the box's pixels only if it was
-    scattered in front of the box (``spread_before``). Spreading it freely, as over one surface, makes
-    the box 11-17 % too bright; with the restriction the box is within 11 % (photons scattered in front
-    of it at a small angle still meet it: the model stays a little bright there) and the wall within 4 %."""
+    scattered in front of the box (``spread_before``). Spreading it freely, as over one surface, put
+    Mitsuba / analytic at 0.83-0.89 on the box; with the restriction it is 0.89-0.95 (photons scattered
+    in front of the box at a small angle still meet it: the model stays a little bright there), held to
+    within 11 %, and the wall within 4 %."""
     from aquastereo.render import analytic
     from aquastereo.render.analytic import render_pair_analytic
 

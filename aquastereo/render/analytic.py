@@ -198,7 +198,7 @@ def _add_block_values(out: torch.Tensor, low: torch.Tensor, position: torch.Tens
     as the pixel's range lies between them (``low``: receiving layers x V x hs x ws x 3; ``position``: a
     tabulated range's index in it), band by band of block rows."""
     v, h, w = surface.shape
-    n, _, hs, ws, _ = low.shape
+    hs, ws = low.shape[2:4]
     rows_of = low.reshape(-1, 3)  # one row per (receiving layer, view, block)
     cols = (torch.arange(w, device=out.device) // f)[None, :]
     for k in range(v):
