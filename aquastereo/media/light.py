@@ -608,28 +608,29 @@ def _tau_weights(tau: np.ndarray) -> np.ndarray:
     return out
 
 
-def spread_for(c: float, albedo: float, g: float, photons: int) -> tuple[np.ndarray, np.ndarray]:
-    """The forward-scattering spread of one band on :data:`SPREAD_RANGES_M`: ``(spread, before)``.
+def spread_for(c: float, albedo: float, g: float, photons: int) -> np.ndarray:
+    """The forward-scattering spread of one band on :data:`SPREAD_RANGES_M`, by the range in front of it,
+    (R, R, n_bins).
 
-    ``spread`` (R, n_bins): as :func:`forward_spread` gives it. ``before``
-    (R, R, n_bins): ``[j, k]`` the part of plane ``j``'s spread whose first
-    collision lay nearer than plane ``k`` (all of it where ``k >= j``), the
-    light of a surface at ``j`` that still reaches a pixel whose own surface
-    is at ``k``. Read from :func:`_unit_spread` (albedo to 1e-3) at optical
-    depth ``c r``, linearly in log optical depth.
+    ``[j, k]``: the part of plane ``j``'s spread (:func:`forward_spread`) whose
+    first collision lay nearer than plane ``k``, the light of a surface at
+    ``j`` that still reaches a pixel whose own surface is at ``k``; for
+    ``k >= j`` all of it (``[j, j]`` is plane ``j``'s whole spread). Read from
+    :func:`_unit_spread` (albedo to 1e-3) at optical depth ``c r``, linearly
+    in log optical depth.
     """
     n_bins, n = len(SPREAD_EDGES_DEG) - 1, len(SPREAD_RANGES_M)
     if c <= 0 or albedo <= 0:
-        return np.zeros((n, n_bins)), np.zeros((n, n, n_bins))
+        return np.zeros((n, n, n_bins))
     unit = _unit_spread(round(float(albedo), 3), round(float(g), 6), int(photons))
     w = _tau_weights(c * SPREAD_RANGES_M)
-    spread = w @ unit.sum(axis=1)
+    whole = w @ unit.sum(axis=1)
     # first collision nearer than optical depth SPREAD_TAU[m]: the slabs below m
     nearer = np.cumsum(unit, axis=1) - unit
     before = np.einsum("jl,lmb,km->jkb", w, nearer, w)
     farther = np.arange(n)[None, :] >= np.arange(n)[:, None]  # k >= j
-    before[farther] = np.broadcast_to(spread[:, None], before.shape)[farther]
-    return spread, before
+    before[farther] = np.broadcast_to(whole[:, None], before.shape)[farther]
+    return before
 
 
 @dataclass(frozen=True, eq=False)
@@ -746,13 +747,18 @@ class InWaterLight:
     ed_at_camera: np.ndarray      # (3,) E_d at the camera = pi * sun_at_depth
     ed_ratio: np.ndarray          # (3,) E_d(depth) / E_d(0) from the RTE
     diffuse_share: np.ndarray     # (3,) scattered share of E_d at the camera
-    spread: np.ndarray            # (len(SPREAD_RANGES_M), n_bins, 3) forward-scattering spread (forward_spread)
     spread_before: np.ndarray     # (R, R, n_bins, 3) [j, k]: of plane j's spread, first scattered nearer than plane k
     fields: tuple                 # per band OpenWaterField (unit surface irradiance)
     photons: int
     paths: int
     seed: int
     _tables: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def spread(self) -> np.ndarray:
+        """The forward-scattering spread of each plane, whole (len(SPREAD_RANGES_M), n_bins, 3): ``spread_before[j, j]``."""
+        j = np.arange(self.spread_before.shape[0])
+        return self.spread_before[j, j]
 
     @property
     def sun_direction(self) -> np.ndarray:
@@ -1146,19 +1152,19 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
     ed = np.zeros(3)
     ed_diffuse = np.zeros(3)
     n_r, n_bins = len(SPREAD_RANGES_M), len(SPREAD_EDGES_DEG) - 1
-    spread, before = np.zeros((n_r, n_bins, 3)), np.zeros((n_r, n_r, n_bins, 3))
+    before = np.zeros((n_r, n_r, n_bins, 3))
     fields = []
     for band in range(3):
         ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m, photons, rng)
         fields.append(field_)
-        spread[:, :, band], before[..., band] = spread_for(c[band], albedo[band], optics.g, SPREAD_PHOTONS)
+        before[..., band] = spread_for(c[band], albedo[band], optics.g, SPREAD_PHOTONS)
     ed_cam = math.pi * np.asarray(optics.sun_at_depth, dtype=np.float64)
     scale = np.divide(ed_cam, ed, out=np.zeros(3), where=ed > 0)  # F, the irradiance just below the surface
     return InWaterLight(
         depth_m=float(depth_m), sun_zenith_deg=float(sun_zenith_deg), g=float(optics.g), c=c, b=b,
         surface_irradiance=scale, ed_at_camera=ed_cam, ed_ratio=ed,
         diffuse_share=np.divide(ed_diffuse, ed, out=np.zeros(3), where=ed > 0),
-        spread=spread, spread_before=before, photons=photons, paths=paths, seed=seed,
+        spread_before=before, photons=photons, paths=paths, seed=seed,
         fields=tuple(fields),
     )
 

@@ -261,7 +261,7 @@ def spread_kernels(light: InWaterLight, fx: float, fy: float, hs: int, ws: int, 
     share = np.where(counts[bins] > 0, 1.0 / np.maximum(counts[bins], 1), 0.0)
 
     def kernel(j: int, k: int | None = None) -> np.ndarray:
-        per_bin = light.spread[j] if k is None or k >= j else light.spread_before[j, k]  # (n_bins, 3)
+        per_bin = light.spread_before[j, j if k is None else k]  # (n_bins, 3): all of it for k >= j
         out = per_bin[bins].transpose(2, 0, 1) * share
         out[:, hs - 1, ws - 1] += per_bin[sub_pixel].sum(axis=0)
         return out
