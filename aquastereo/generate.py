@@ -338,7 +338,7 @@ class _Physical:
 
 def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondition, optics, render_seed: int) -> _Physical:
     """The Mitsuba or analytic render, exposed; in the diffusion mode, only the right view's coverage."""
-    from .io import linear_to_srgb, srgb_to_linear
+    from .io import linear_to_srgb8, srgb_to_linear
 
     t1 = time.perf_counter()
     if config.data_mode == "diffusion":  # the paper's pipeline: text + depth from the clean pair, no physical render
@@ -369,13 +369,22 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
-    left, right = r.left_linear, r.right_linear
+    # The render's own arrays, exposed in place (a large pair keeps no second copy of each view).
+    left, right = (x if x.flags.writeable else x.copy() for x in (r.left_linear, r.right_linear))
+    right_valid = r.right_valid
+    del r, left_lin, right_lin
     repaired = {"left": int(np.count_nonzero(~np.isfinite(left).all(axis=2))),
                 "right": int(np.count_nonzero(~np.isfinite(right).all(axis=2)))}
+    for x in (left, right):
+        np.nan_to_num(x, copy=False)
     gain = _exposure_gain(config, left)
-    left_x, right_x = (np.nan_to_num(left) * gain).astype(np.float32), (np.nan_to_num(right) * gain).astype(np.float32)
-    return _Physical(linear_to_srgb(left_x), linear_to_srgb(right_x), left_x, right_x, r.right_valid, settings,
-                     timings, gain, repaired)
+    left *= gain
+    right *= gain
+    left_x, right_x = left.astype(np.float32, copy=False), right.astype(np.float32, copy=False)
+    del left, right
+    # The display images are the 8-bit codes written (left.png, right.png), as floats k / 255.
+    left_s, right_s = (linear_to_srgb8(x).astype(np.float32) / np.float32(255) for x in (left_x, right_x))
+    return _Physical(left_s, right_s, left_x, right_x, right_valid, settings, timings, gain, repaired)
 
 
 def _refine(config: GenerateConfig, item: PlannedSample, src: StereoSample, cond: WaterCondition, phys: _Physical,

@@ -72,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
 
         drjit.set_thread_count(args.drjit_threads)
 
+    from aquastereo.io.images import to_uint8
     from aquastereo.sources import open_source, procedural
 
     spec = f"procedural:{args.height}x{args.width}"
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.baseline:
         old = _load_module(args.baseline).ProceduralSource.from_spec(spec, args.seed)
         old.get(WARMUP[0])
-        baseline, same = [], True
+        baseline, same, same_geometry, codes_apart, values = [], True, True, 0, 0
     times = []
     for i in range(args.scenes):
         dt, s = _timed(source, i)
@@ -100,11 +101,18 @@ def main(argv: list[str] | None = None) -> int:
             baseline.append(dt_old)
             same &= (np.array_equal(s.left, s_old.left) and np.array_equal(s.right, s_old.right)
                      and np.array_equal(s.disparity, s_old.disparity, equal_nan=True))
+            # A baseline that kept float sRGB: how many 8-bit codes (as its PNGs would hold) differ.
+            codes_apart += sum(int(np.count_nonzero(to_uint8(a) != to_uint8(b)))
+                               for a, b in ((s.left, s_old.left), (s.right, s_old.right)))
+            values += s.left.size + s.right.size
+            same_geometry &= np.array_equal(s.disparity, s_old.disparity, equal_nan=True)
         print(f"  scene {i}: {dt * 1e3:.1f} ms" + (f" (baseline {baseline[-1]:.2f} s)" if baseline else ""),
               file=sys.stderr, flush=True)
     result["source"] = _summary(times)
     if baseline is not None:
-        result["baseline"] = dict(_summary(baseline), file=args.baseline, identical_outputs=bool(same))
+        result["baseline"] = dict(_summary(baseline), file=args.baseline, identical_outputs=bool(same),
+                                  identical_disparity=bool(same_geometry),
+                                  eight_bit_codes_differing=codes_apart, eight_bit_values=values)
         result["speedup"] = result["source"]["scenes_per_s"] / result["baseline"]["scenes_per_s"]
     if args.numpy_scenes:
         procedural.USE_KERNELS = False
@@ -132,7 +140,10 @@ def main(argv: list[str] | None = None) -> int:
                      f"{r['max_s']:.4f} | {r['scenes']} |")
     if "baseline" in result:
         lines += ["", f"speed-up over the baseline: **{result['speedup']:.1f}x** (runs alternating scene by scene); "
-                  f"left, right and disparity identical: {result['baseline']['identical_outputs']}"]
+                  f"left, right and disparity identical: {result['baseline']['identical_outputs']}; "
+                  f"disparity identical: {result['baseline']['identical_disparity']}; as 8-bit codes, "
+                  f"{result['baseline']['eight_bit_codes_differing']} of {result['baseline']['eight_bit_values']} "
+                  "image values differ"]
     lines += ["", f"load average {result['load_avg_start']:.2f} at start, {result['load_avg_end']:.2f} at end "
               f"({result['cpu_count']} cores)"]
     RESULTS.mkdir(exist_ok=True)

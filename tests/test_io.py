@@ -85,6 +85,35 @@ def test_eight_bit_images_decode_by_table_to_the_same_values():
     assert np.array_equal(srgb_to_linear(bad), per_pixel(bad), equal_nan=True)
 
 
+def test_eight_bit_encoding_gives_the_code_nearest_each_values_srgb():
+    """linear_to_srgb8 against colour-science's float64 encoding rounded to the nearest code, on random
+    values over four decades and on every float32 within 3 ulps of each code's boundary."""
+    import colour
+
+    from aquastereo.io import linear_to_srgb8
+    from aquastereo.io.images import to_uint8
+
+    def nearest(x):
+        x = np.clip(np.nan_to_num(np.asarray(x, dtype=np.float32), nan=0.0), 0.0, 1.0).astype(np.float64)
+        return np.floor(np.asarray(colour.cctf_encoding(x, function="sRGB")) * 255 + 0.5).astype(np.uint8)
+
+    rng = np.random.default_rng(9)
+    x = np.concatenate([rng.random(200_000, dtype=np.float32) ** k for k in (1, 2, 4, 8)])
+    assert np.array_equal(linear_to_srgb8(x), nearest(x))
+    edges = np.asarray(colour.cctf_decoding((np.arange(255) + 0.5) / 255, function="sRGB"), dtype=np.float32)
+    near = np.concatenate([(edges.view(np.int32) + d).view(np.float32) for d in range(-3, 4)])
+    got = linear_to_srgb8(near)
+    assert np.array_equal(got, nearest(near))
+    assert set(np.unique(got)) == set(range(256))  # every code is reached
+    # Hand-checked values: the knee, mid grey, out of range, NaN, -0.0; shape and dtype are kept.
+    special = np.array([[0.0031308, 0.18, 0.5], [-0.0, -1.0, 2.0], [np.nan, np.inf, 1.0]], dtype=np.float32)
+    assert linear_to_srgb8(special).tolist() == [[10, 118, 188], [0, 0, 255], [0, 255, 255]]
+    assert linear_to_srgb8(special).dtype == np.uint8
+    assert linear_to_srgb8(np.zeros((0, 3))).shape == (0, 3)
+    # What the float path rounds to agrees except at a handful of boundaries (float32 rounding).
+    assert np.count_nonzero(linear_to_srgb8(x) != to_uint8(linear_to_srgb(x))) <= 10
+
+
 def test_png_and_mask_round_trip(tmp_path):
     img = np.random.default_rng(3).integers(0, 256, (4, 5, 3)).astype(np.float32) / 255
     write_png(tmp_path / "i.png", img)

@@ -156,8 +156,9 @@ def _ref_cast(scene, origin, dirs):
 
 
 def _ref_pair(height, width, seed, index):
-    """(left, right, disparity) of the procedural source's pair, by the plain algorithm."""
-    from aquastereo.io import linear_to_srgb
+    """(left, right, disparity) of the procedural source's pair, by the plain algorithm (each linear value
+    turned to the 8-bit code nearest its sRGB encoding, through colour-science in float64)."""
+    import colour
 
     scene = ProceduralScene(np.random.default_rng([seed, index, 0x5EED]))
     cal = open_source(f"procedural:{height}x{width}").calibration()
@@ -173,7 +174,9 @@ def _ref_pair(height, width, seed, index):
             m = ids == obj
             rgb[m] = _ref_texture(pts[m], scene.palettes[obj], scene.freqs[obj], scene.tex_seed + 7 * obj,
                                   bool(scene.stripes[obj]))
-        views.append((linear_to_srgb(rgb.reshape(height, width, 3)), t.reshape(height, width)))
+        srgb = np.asarray(colour.cctf_encoding(np.clip(rgb.astype(np.float32), 0.0, 1.0), function="sRGB"))
+        codes = np.floor(srgb * 255 + 0.5).astype(np.uint8)
+        views.append((codes.reshape(height, width, 3).astype(np.float32) / np.float32(255), t.reshape(height, width)))
     (left, z), (right, _) = views
     disparity = np.where(np.isfinite(z), cal.fx * cal.baseline / z, np.nan).astype(np.float32)
     return left, right, disparity

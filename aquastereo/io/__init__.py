@@ -8,7 +8,8 @@ from importlib import import_module
 
 _WHERE = {
     "read_exr": "exr", "write_exr": "exr",
-    "linear_to_srgb": "images", "srgb_to_linear": "images", "read_image": "images", "write_png": "images",
+    "linear_to_srgb": "images", "linear_to_srgb8": "images", "srgb_to_linear": "images", "read_image": "images",
+    "write_png": "images",
     "read_mask": "images", "write_mask": "images",
     "read_kitti_disparity": "kitti", "write_kitti_disparity": "kitti",
     "read_calib": "middlebury", "write_calib": "middlebury", "read_calibration": "middlebury",

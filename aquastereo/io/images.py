@@ -52,6 +52,47 @@ def linear_to_srgb(image: np.ndarray) -> np.ndarray:
     return np.asarray(colour.cctf_encoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
 
 
+def linear_to_srgb8(image: np.ndarray) -> np.ndarray:
+    """Scene-linear to 8-bit display sRGB codes (uint8), clipping out-of-gamut values (NaN -> 0).
+
+    Each value gets the code nearest its sRGB encoding (colour-science's, in
+    float64; a value exactly half-way rounds up), found from where the codes
+    change in linear light: the code of the value's float32 bucket (its
+    sign, exponent and first 10 mantissa bits), plus one if the value lies
+    past the one boundary that bucket may hold. About 5x sooner than
+    encoding each pixel and rounding (:func:`linear_to_srgb`, then
+    :func:`to_uint8`), whose float32 rounding gives the neighbouring code for
+    about 2 pixels in a million.
+    """
+    x = np.clip(np.nan_to_num(np.asarray(image, dtype=np.float32), nan=0.0), np.float32(0.0), np.float32(1.0))
+    base, bound = _encode_table()
+    bucket = (x.view(np.uint32) & np.uint32(0x7FFFFFFF)) >> _BUCKET_SHIFT  # -0.0 in the bucket of 0
+    return base[bucket] + (x >= bound[bucket])
+
+
+#: Low mantissa bits dropped from a float32 to find its bucket in :func:`linear_to_srgb8`'s table.
+_BUCKET_SHIFT = 13
+
+
+@lru_cache(maxsize=1)
+def _encode_table() -> tuple[np.ndarray, np.ndarray]:
+    """Per float32 bucket of [0, 1]: the code at its lowest value, and the linear value from which the next
+    code starts (float32, the smallest one at or past the boundary; inf past the last code)."""
+    # Where code k + 1 starts: the decoding of (k + 0.5) / 255, through colour-science in float64.
+    edges = np.asarray(colour.cctf_decoding((np.arange(255) + 0.5) / 255, function="sRGB"), dtype=np.float64)
+    edges32 = edges.astype(np.float32)
+    edges32 = np.where(edges32 < edges, np.nextafter(edges32, np.float32(np.inf)), edges32)  # x >= e exactly
+    lowest = (np.arange((np.float32(1.0).view(np.uint32) >> _BUCKET_SHIFT) + 1, dtype=np.uint32)
+              << _BUCKET_SHIFT).view(np.float32)
+    base = np.searchsorted(edges32, lowest, side="right")
+    if np.diff(base).max() > 1 or (edges32[1:] <= edges32[:-1]).any():
+        raise AssertionError("a float32 bucket spans two 8-bit sRGB codes' boundaries")
+    bound = np.append(edges32, np.float32(np.inf))[base].astype(np.float32)
+    base = base.astype(np.uint8)
+    base.flags.writeable = bound.flags.writeable = False
+    return base, bound
+
+
 def open_image(path: str | Path, what: str = "image") -> Image.Image:
     """Open and decode an image file; a missing or unreadable one is one clear line naming ``what`` it is."""
     path = Path(path)

@@ -308,26 +308,8 @@ def render_pair_analytic(
     """
     if direct not in DIRECT_MODELS:
         raise InputError(f"direct must be one of {', '.join(DIRECT_MODELS)}, got {direct!r}")
-    h, w = disparity.shape
-    d_fill = fill_disparity_holes(disparity)
-    z_left = disparity_to_depth(d_fill, calib)
     right_calib = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, 0.0)
-    r_left = depth_to_range(z_left, calib)
-    d_right, x_src = right_view_disparity(d_fill, doffs=calib.doffs)
-    right_valid = np.isfinite(d_right)
-    # Disoccluded right pixels: range of the farther neighbouring surface along the row.
-    d_right_filled = fill_disparity_holes(d_right) if right_valid.any() else d_fill
-    # The right camera's rays: same intrinsics, shifted by doffs in x (Middlebury geometry).
-    r_right = depth_to_range(disparity_to_depth(d_right_filled, calib), right_calib)
-    # Right radiance: the left texture at the source column (bilinear along the row).
-    xs = np.where(right_valid, x_src, 0.0)
-    x0 = np.clip(np.floor(xs).astype(int), 0, w - 1)
-    x1 = np.clip(x0 + 1, 0, w - 1)
-    t = (xs - x0).astype(np.float32)[..., None]
-    rows = np.arange(h)[:, None]
-    tex_right = (1 - t) * left_linear[rows, x0] + t * left_linear[rows, x1]  # float32, as the left texture
-    tex_right = np.where(right_valid[..., None], tex_right, right_linear)
-
+    r_left, r_right, right_valid, tex_right = _pair_geometry(left_linear, right_linear, disparity, calib, right_calib)
     if light is None and ("sun" in lights or direct == "forward"):
         report("light model")
         light = light_for(optics, depth_m, sun_zenith_deg)
@@ -335,6 +317,31 @@ def render_pair_analytic(
     with one_cpu_thread(dev):
         return _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib,
                              optics, lights, spot_power, direct, light, keep_parts, dev)
+
+
+def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
+    """Both views' ranges, the right view's coverage and its radiance (the left texture at the matching
+    left column): what :func:`render_pair_analytic` renders from (its temporaries go with this call)."""
+    h, w = disparity.shape
+    d_fill = fill_disparity_holes(disparity)
+    r_left = depth_to_range(disparity_to_depth(d_fill, calib), calib)
+    d_right, x_src = right_view_disparity(d_fill, doffs=calib.doffs)
+    right_valid = np.isfinite(d_right)
+    # Disoccluded right pixels: range of the farther neighbouring surface along the row.
+    d_right_filled = fill_disparity_holes(d_right) if right_valid.any() else d_fill
+    # The right camera's rays: same intrinsics, shifted by doffs in x (Middlebury geometry).
+    r_right = depth_to_range(disparity_to_depth(d_right_filled, calib), right_calib)
+    del d_fill, d_right, d_right_filled
+    # Right radiance: the left texture at the source column (bilinear along the row).
+    xs = np.where(right_valid, x_src, 0.0)
+    x0 = np.clip(np.floor(xs).astype(int), 0, w - 1)
+    x1 = np.clip(x0 + 1, 0, w - 1)
+    t = (xs - x0).astype(np.float32)[..., None]
+    del xs, x_src
+    rows = np.arange(h)[:, None]
+    tex_right = (1 - t) * left_linear[rows, x0] + t * left_linear[rows, x1]  # float32, as the left texture
+    tex_right = np.where(right_valid[..., None], tex_right, right_linear)
+    return r_left, r_right, right_valid, tex_right
 
 
 def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib, optics,
@@ -361,17 +368,17 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
     outs, directs, veils = [], [], []
     for k, (name, range_m) in enumerate(zip(("left", "right"), (r_left, r_right))):
         report(f"{name} view: veil")
-        dirs = ray_directions(h, w, cals[k])
-        veil_img = (light.veil_tensor(tensor(dirs), ranges[k], tensor(blocker_range(range_m))) if "sun" in lights
-                    else torch.zeros((h, w, 3), device=dev))
+        veil_img = (light.veil_tensor(tensor(ray_directions(h, w, cals[k])), ranges[k], tensor(blocker_range(range_m)))
+                    if "sun" in lights else torch.zeros((h, w, 3), device=dev))
         if "spot" in lights:
-            veil_img += tensor(spot_veil(dirs, range_m, origins[k], calib.baseline, spot_power, np.asarray(optics.c),
-                                         np.asarray(optics.b), optics.g))
+            veil_img += tensor(spot_veil(ray_directions(h, w, cals[k]), range_m, origins[k], calib.baseline,
+                                         spot_power, np.asarray(optics.c), np.asarray(optics.b), optics.g))
         if keep_parts:
             directs.append(direct_img[k].cpu().numpy())
-            veils.append(veil_img.cpu().numpy())
-        outs.append((direct_img[k] + veil_img).cpu().numpy())
-        del veil_img, dirs
+            veils.append(veil_img.cpu().numpy().copy())
+        veil_img += direct_img[k]  # the view's image, in the veil's memory
+        outs.append(veil_img.cpu().numpy())
+        del veil_img
     settings = {"direct": direct,
                 "forward_spread": ("per range layer; a nearer surface takes only the light scattered in front of it"
                                    if direct == "forward" else None),

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..io.images import linear_to_srgb
+from ..io.images import linear_to_srgb8
 from ..sample import Calibration, StereoSample
 from .base import Source
 
@@ -50,6 +50,9 @@ _HX, _HY, _HZ, _HS, _HM = 73856093, 19349663, 83492791, 2654435761, 1274126177
 # kernels' start-up). Tests switch them off to check that both paths give the same bytes.
 USE_KERNELS = True
 KERNEL_MIN_RAYS = 20000
+# A scene of at least this many rays per view hands the memory its kernels used back when it is done
+# (Dr.Jit keeps freed blocks for reuse: about 0.7 GB after a 4000 x 3000 scene); smaller ones keep it.
+KERNEL_RELEASE_RAYS = 1 << 21
 # A sign of y - terrain height is taken as certain only where the value is further than this from
 # zero: the kernels' sin/cos and the C library's agree to an ulp on the same arguments, and the
 # rounding of the terrain's sum is ~1e-15 m, so evaluations differ by < 1e-13 m (measured: 4e-15).
@@ -816,7 +819,12 @@ class ProceduralSource(Source):
             t, ids = scene.cast(origin, dirs, raster)
             shaded.append(scene._shade_later(origin, dirs, t, ids, raster))
             depth.append(t.reshape(self.height, self.width))
-        left, right = (linear_to_srgb(rgb().reshape(self.height, self.width, 3)) for rgb in shaded)
+        # 8-bit codes, as a photo's (the sample's float images hold exactly k / 255): what a dataset's clean PNGs keep
+        left, right = (linear_to_srgb8(rgb().reshape(self.height, self.width, 3)) for rgb in shaded)
+        del shaded
+        kernels = _Kernels.get(len(dirs))
+        if kernels is not None and len(dirs) >= KERNEL_RELEASE_RAYS:
+            kernels.dr.flush_malloc_cache()
         z_left = depth[0]  # dirs have unit z, so t is planar depth z
         disparity = np.where(np.isfinite(z_left), calib.fx * calib.baseline / z_left, np.nan)
         return StereoSample(
