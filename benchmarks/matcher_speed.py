@@ -14,6 +14,12 @@ same pair (times 255, its input range), and times the two alternately in this
 process: the JSON gains ``official_forward_s``, ``ratio`` (ours / official) and
 ``max_abs_diff_px`` between the two disparities. Its MobileNetV2 is built
 without downloading weights (timm's ``pretrained`` forced off).
+
+``--memory`` (with ``--compare-official``) measures peak memory instead: each
+model runs one forward in a process of its own (this script again), and the
+JSON gives each one's peak RSS, its RSS just before the forward, and the ratio
+of the peaks (ours / official). The official model's process builds ours only
+to copy its weights, and lets it go before the forward.
 """
 
 from __future__ import annotations
@@ -42,9 +48,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="our update block through torch.compile (Inductor, frozen weights); the warm-up pays the compile")
     p.add_argument("--compare-official", metavar="PATH", default=None,
                    help="a checkout of gangweix/IGEV-plusplus: time its model beside ours (igev only)")
+    p.add_argument("--memory", action="store_true",
+                   help="with --compare-official: peak RSS of one forward of each model, each in its own process")
+    p.add_argument("--child", choices=("ours", "official"), default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.compare_official and args.variant != "igev":
         p.error("--compare-official needs --variant igev (the official model is IGEV++)")
+    if args.memory and not args.compare_official:
+        p.error("--memory needs --compare-official PATH")
+    if args.memory and args.child is None:
+        return _memory(argv if argv is not None else sys.argv[1:])
 
     import torch
 
@@ -65,6 +78,22 @@ def main(argv: list[str] | None = None) -> int:
 
         compile_update(model, torch.device(args.device))
     official = _official(args.compare_official, model, args.device) if args.compare_official else None
+    if args.child is not None:  # --memory: one forward of one model, in this process
+        import gc
+
+        run = (lambda: model(left, right, iters=iters)) if args.child == "ours" else \
+            (lambda: _official_forward(official, left, right, iters))
+        if args.child == "official":
+            del model
+        else:
+            del official
+        gc.collect()
+        before = _rss_mb()
+        with torch.no_grad():
+            run()
+        print(json.dumps({"model": args.child, "rss_before_forward_mb": round(before, 1),
+                          "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}))
+        return 0
     outputs = {}
 
     def timed(name, run) -> float:
@@ -109,6 +138,31 @@ def main(argv: list[str] | None = None) -> int:
         result["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
         result["gpu"] = torch.cuda.get_device_name()
     print(json.dumps(result))
+    return 0
+
+
+def _rss_mb() -> float:
+    """This process's resident memory now (MB; Linux)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def _memory(argv: list[str]) -> int:
+    """Run one forward of each model in a process of its own; print their peaks and the ratio (JSON)."""
+    import subprocess
+
+    rows = {}
+    for who in ("ours", "official"):
+        out = subprocess.run([sys.executable, __file__, *argv, "--child", who], capture_output=True, text=True)
+        if out.returncode != 0:
+            raise SystemExit(f"--memory: the {who} process failed: {out.stderr.strip().splitlines()[-1:]}")
+        rows[who] = json.loads(out.stdout.strip().splitlines()[-1])
+        print(f"  {who}: {rows[who]}", file=sys.stderr, flush=True)
+    print(json.dumps({"ours": rows["ours"], "official": rows["official"],
+                      "peak_rss_ratio": round(rows["ours"]["peak_rss_mb"] / rows["official"]["peak_rss_mb"], 4),
+                      "forward_rss_ratio": round((rows["ours"]["peak_rss_mb"] - rows["ours"]["rss_before_forward_mb"])
+                                                 / (rows["official"]["peak_rss_mb"]
+                                                    - rows["official"]["rss_before_forward_mb"]), 4)}))
     return 0
 
 
