@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -189,16 +190,11 @@ class OpenWaterField:
     radiance_ms: np.ndarray
     k_deep: float
 
-    def _lookup(self, table: np.ndarray, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """``table`` (depth, zenith, azimuth) for travel directions (N x 3) at depths (N,), trilinear."""
-        zen = np.degrees(np.arccos(np.clip(travel[:, 1], -1.0, 1.0)))
-        azi = np.degrees(np.arctan2(np.abs(travel[:, 0]), travel[:, 2]))
-        fz = np.clip(zen / (SOURCE_ZENITH_DEG[1] - SOURCE_ZENITH_DEG[0]), 0, len(SOURCE_ZENITH_DEG) - 1)
-        fa = np.clip(azi / (SOURCE_AZIMUTH_DEG[1] - SOURCE_AZIMUTH_DEG[0]), 0, len(SOURCE_AZIMUTH_DEG) - 1)
-        z0 = np.minimum(np.floor(fz).astype(np.int64), len(SOURCE_ZENITH_DEG) - 2)
-        a0 = np.minimum(np.floor(fa).astype(np.int64), len(SOURCE_AZIMUTH_DEG) - 2)
-        tz, ta = fz - z0, fa - a0
-        depth = np.broadcast_to(np.asarray(depth, dtype=np.float64), zen.shape)
+    def _lookup(self, table: np.ndarray, travel: np.ndarray, depth: np.ndarray, cell=None) -> np.ndarray:
+        """``table`` (depth, zenith, azimuth) for travel directions (N x 3) at depths (N,), trilinear
+        (``cell``: the directions' :func:`_source_cell`, when already known)."""
+        z0, a0, tz, ta = _source_cell(travel) if cell is None else cell
+        depth = np.broadcast_to(np.asarray(depth, dtype=np.float64), z0.shape)
         fd = np.interp(depth, self.depths, np.arange(len(self.depths), dtype=np.float64))
         d0 = np.minimum(np.floor(fd).astype(np.int64), len(self.depths) - 2)
         td = fd - d0
@@ -209,9 +205,9 @@ class OpenWaterField:
         last = self.depths[-1]
         return np.where(depth > last, val * np.exp(-self.k_deep * (depth - last)), val)
 
-    def ms(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    def ms(self, travel: np.ndarray, depth: np.ndarray, cell=None) -> np.ndarray:
         """J_ms for travel directions (N x 3) at depths (N,)."""
-        return self._lookup(self.source, travel, depth)
+        return self._lookup(self.source, travel, depth, cell)
 
     def ss(self, travel: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """The single-scattered beam's source for travel directions at depths, exact."""
@@ -233,6 +229,18 @@ class OpenWaterField:
         return self._lookup(self.radiance_ms, travel, depth) + ss
 
 
+def _source_cell(travel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Travel directions' (N x 3) cell of the source grid: its lower zenith and azimuth indices and the
+    fractions past them."""
+    zen = np.degrees(np.arccos(np.clip(travel[:, 1], -1.0, 1.0)))
+    azi = np.degrees(np.arctan2(np.abs(travel[:, 0]), travel[:, 2]))
+    fz = np.clip(zen / (SOURCE_ZENITH_DEG[1] - SOURCE_ZENITH_DEG[0]), 0, len(SOURCE_ZENITH_DEG) - 1)
+    fa = np.clip(azi / (SOURCE_AZIMUTH_DEG[1] - SOURCE_AZIMUTH_DEG[0]), 0, len(SOURCE_AZIMUTH_DEG) - 1)
+    z0 = np.minimum(np.floor(fz).astype(np.int64), len(SOURCE_ZENITH_DEG) - 2)
+    a0 = np.minimum(np.floor(fa).astype(np.int64), len(SOURCE_AZIMUTH_DEG) - 2)
+    return z0, a0, fz - z0, fa - a0
+
+
 def _radiance_ms_table(f: OpenWaterField) -> np.ndarray:
     """``int_0^s_max e^{-cs} J_ms(w, d - s w_y) ds`` on the grid directions and ``f.depths``, by the
     midpoint rule in ``u = 1 - e^{-cs}`` (FIELD_QUAD nodes)."""
@@ -245,9 +253,10 @@ def _radiance_ms_table(f: OpenWaterField) -> np.ndarray:
         s_max = np.where(wy > 1e-9, depth / np.maximum(wy, 1e-9), np.inf)
     u_max = -np.expm1(-f.c * np.where(np.isfinite(s_max), s_max, 1e30))
     acc = np.zeros(len(depth))
+    cell = _source_cell(travel)  # the same directions at every node
     for q in range(FIELD_QUAD):
         s = -np.log1p(-u_max * (q + 0.5) / FIELD_QUAD) / f.c
-        acc += f.ms(travel, np.maximum(depth - s * wy, 0.0))
+        acc += f.ms(travel, np.maximum(depth - s * wy, 0.0), cell)
     out = (acc * u_max / (FIELD_QUAD * f.c)).reshape(len(grid), n_d).T
     return out.reshape((n_d,) + _travel_grid().shape[:2])
 
@@ -627,7 +636,7 @@ def spread_for(c: float, albedo: float, g: float, photons: int) -> np.ndarray:
     whole = w @ unit.sum(axis=1)
     # first collision nearer than optical depth SPREAD_TAU[m]: the slabs below m
     nearer = np.cumsum(unit, axis=1) - unit
-    before = np.einsum("jl,lmb,km->jkb", w, nearer, w)
+    before = np.matmul(w, np.tensordot(w, nearer, axes=(1, 0)))  # w[j, l] nearer[l, m, b] w[k, m], summed over l, m
     farther = np.arange(n)[None, :] >= np.arange(n)[:, None]  # k >= j
     before[farther] = np.broadcast_to(whole[:, None], before.shape)[farther]
     return before
@@ -1154,10 +1163,16 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
     n_r, n_bins = len(SPREAD_RANGES_M), len(SPREAD_EDGES_DEG) - 1
     before = np.zeros((n_r, n_r, n_bins, 3))
     fields = []
-    for band in range(3):
-        ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m, photons, rng)
-        fields.append(field_)
-        before[..., band] = spread_for(c[band], albedo[band], optics.g, SPREAD_PHOTONS)
+    # The bands' spreads (each walk seeded by its own albedo) in a second thread while the open-water
+    # fields draw from the condition's stream in this one: NumPy lets go of the GIL in its loops.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="aquastereo-spread") as pool:
+        spreads = [pool.submit(spread_for, c[band], albedo[band], optics.g, SPREAD_PHOTONS) for band in range(3)]
+        for band in range(3):
+            ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m,
+                                                                  photons, rng)
+            fields.append(field_)
+        for band in range(3):
+            before[..., band] = spreads[band].result()
     ed_cam = math.pi * np.asarray(optics.sun_at_depth, dtype=np.float64)
     scale = np.divide(ed_cam, ed, out=np.zeros(3), where=ed > 0)  # F, the irradiance just below the surface
     return InWaterLight(
