@@ -16,7 +16,9 @@ Reports, at one image size (default 384 x 736, procedural scenes so the size is 
     python benchmarks/render_speed.py [--height 384 --width 736] [--spp 16,64]
         [--variants scalar_rgb,llvm_ad_rgb] [--noise-size 96x184] [--ref-spp 1024]
 
-Prints a Markdown table; writes JSON and a PNG plot to benchmarks/results/.
+Prints a Markdown table; writes JSON and a PNG plot to benchmarks/results/. With
+``--analytic-only [--device cuda]`` only the analytic path runs: its JSON is the last line
+printed and goes to ``results/render_speed_analytic_HxW_DEVICE.json``.
 """
 
 from __future__ import annotations
@@ -261,6 +263,10 @@ def main() -> None:
     result["analytic"] = bench_analytic(args.height, args.width, device=args.device)
     print(f"  analytic: {result['analytic']}", file=sys.stderr, flush=True)
     if args.analytic_only:
+        result["load_avg_end"] = os.getloadavg()[0]
+        RESULTS.mkdir(exist_ok=True)
+        (RESULTS / f"render_speed_analytic_{args.height}x{args.width}_{args.device}.json").write_text(
+            json.dumps(result, indent=2) + "\n")
         print(json.dumps(result["analytic"]))
         return
     variants = args.variants.split(",")
