@@ -134,6 +134,12 @@ def _rotate(d: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return out
 
 
+def _kept(keep: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The rows of each array where ``keep`` is True (the mask's indices found once for all of them)."""
+    rows = np.flatnonzero(keep)
+    return tuple(np.take(a, rows, axis=0) for a in arrays)
+
+
 def _roulette(w: np.ndarray, w0: float, rng: np.random.Generator) -> np.ndarray:
     low = w < ROULETTE_WEIGHT * w0
     if low.any():
@@ -198,10 +204,15 @@ class OpenWaterField:
         fd = np.interp(depth, self.depths, np.arange(len(self.depths), dtype=np.float64))
         d0 = np.minimum(np.floor(fd).astype(np.int64), len(self.depths) - 2)
         td = fd - d0
+        # The cell's corners as flat indices into the table (one gather each, not a 3-D fancy index).
+        n_z, n_a = table.shape[1], table.shape[2]
+        flat = np.ascontiguousarray(table).reshape(-1)
+        corner = z0 * n_a + a0
+        w00, w01, w10, w11 = (1 - tz) * (1 - ta), (1 - tz) * ta, tz * (1 - ta), tz * ta
         val = 0.0
         for dd, wd in ((d0, 1 - td), (d0 + 1, td)):
-            val = val + wd * ((1 - tz) * (1 - ta) * table[dd, z0, a0] + (1 - tz) * ta * table[dd, z0, a0 + 1]
-                              + tz * (1 - ta) * table[dd, z0 + 1, a0] + tz * ta * table[dd, z0 + 1, a0 + 1])
+            k = dd * (n_z * n_a) + corner
+            val = val + wd * (w00 * flat[k] + w01 * flat[k + 1] + w10 * flat[k + n_a] + w11 * flat[k + n_a + 1])
         last = self.depths[-1]
         return np.where(depth > last, val * np.exp(-self.k_deep * (depth - last)), val)
 
@@ -385,12 +396,12 @@ def _field_walk(part: np.ndarray, steps: np.ndarray, c: float, albedo: float, g:
         steps += np.bincount(np.concatenate([(it + 1) * n_bins + dm, ib * n_bins + dm]),
                              weights=np.concatenate([rate * dz, -rate * dz]), minlength=len(steps))
         keep = d_new >= 0.0
-        d, w, dirs = d_new[keep], w[keep], dirs[keep]
+        d, w, dirs = _kept(keep, d_new, w, dirs)
         w = w * albedo
         dirs = _rotate(dirs, sample_hg_cos(g, rng.random(len(d))), 2 * math.pi * rng.random(len(d)))
         w = _roulette(w, 1.0 / photons, rng)
         keep = w > 0
-        d, w, dirs = d[keep], w[keep], dirs[keep]
+        d, w, dirs = _kept(keep, d, w, dirs)
     return down, flights
 
 
@@ -495,7 +506,7 @@ def multiple_scattering_veil(
         pos = pos + dirs * t[:, None]
         depth = field_.depth_m + pos[:, 1]
         keep = (depth >= 0.0) & ~blocked  # into the scene, or out through the sea surface: dark
-        pos, dirs, w, which, depth, pid = (x[keep] for x in (pos, dirs, w, which, depth, pid))
+        pos, dirs, w, which, depth, pid = _kept(keep, pos, dirs, w, which, depth, pid)
         draws = draws[:, keep]
         z = zs[which]
         # The source at the collision, for light travelling back along the path; /c for the flight's pdf.
@@ -510,7 +521,7 @@ def multiple_scattering_veil(
         low = w < ROULETTE_WEIGHT
         w = np.where(low, np.where(draws[3] < ROULETTE_SURVIVAL, w / ROULETTE_SURVIVAL, 0.0), w)
         keep = (w > 0) & towards
-        pos, dirs, w, which, pid = (x[keep] for x in (pos, dirs, w, which, pid))
+        pos, dirs, w, which, pid = _kept(keep, pos, dirs, w, which, pid)
         step += 1
     return np.maximum(acc.reshape(n_dirs, n_cols) / paths, 0.0)
 
@@ -562,7 +573,7 @@ def forward_spread(
     tan_edges = np.tan(np.radians(np.minimum(edges_deg, 89.999)))
     for _ in range(MAX_STEPS):
         keep = (w > 0) & (reached < len(ranges))
-        pos, dirs, w, reached, first = pos[keep], dirs[keep], w[keep], reached[keep], first[keep]
+        pos, dirs, w, reached, first = _kept(keep, pos, dirs, w, reached, first)
         if len(w) == 0:
             break
         new_pos = pos + dirs * rng.exponential(1.0 / c, len(w))[:, None]
