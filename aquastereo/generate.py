@@ -614,6 +614,16 @@ class _InlineExecutor:
             fut.set_exception(exc)
         return fut
 
+    def ahead(self, item: PlannedSample) -> None:
+        """Start building the light model of ``item``, the sample rendered next, in a background thread:
+        the light model is NumPy and the renders leave the second core idle, so the two overlap."""
+        cfg, cond = self.config, item.condition
+        if cfg.data_mode == "diffusion" or (cfg.renderer != "analytic" and "sun" not in cond.lights):
+            return
+        from .media.light import prefetch_light
+
+        prefetch_light(_resolve_quietly(cond), cond.depth_m, cond.sun_zenith_deg)
+
     def close(self, cancel: bool = False) -> None:
         pass
 
@@ -760,6 +770,8 @@ def _drive(store: DatasetStore, items: list[PlannedSample], executor, bar, progr
                 elif state is ClaimState.BUSY:
                     busy.append(item)
                 else:
+                    if pending and hasattr(executor, "ahead"):
+                        executor.ahead(pending[-1])  # the next one's light model, while this one renders
                     inflight[executor.submit(item)] = (item, claim)
             if not inflight:
                 if failure is not None:

@@ -306,3 +306,25 @@ def test_pseudo_ground_truth_generation_and_its_bad_input(tmp_path):
     meta = json.loads((out / "samples/000000/meta.json").read_text())
     assert meta["source"]["pseudo_gt"]["method"] == "sgbm" and 0 < meta["source"]["pseudo_gt"]["masked_share"] < 1
     assert check_dataset(out).ok
+
+
+def test_one_worker_builds_the_next_samples_light_model_while_it_renders(tmp_path, monkeypatch):
+    """With one worker, each sample's render starts the next sample's light model in the background
+    (the light model depends only on the condition, so the bytes are those of a build in turn)."""
+    from aquastereo.media import light as lm
+
+    asked = []
+    real = lm.prefetch_light
+
+    def recording(optics, depth_m, sun_zenith_deg):
+        asked.append((round(float(depth_m), 6), round(float(sun_zenith_deg), 6)))
+        return real(optics, depth_m, sun_zenith_deg)
+
+    monkeypatch.setattr(lm, "prefetch_light", recording)
+    out = tmp_path / "ds"
+    r = run_in_process("generate", "--out", str(out), "--source", "procedural:48x64", "--renderer", "analytic",
+                       "--num", "1", "--water", "IA", "--depth-m", "2", "--sweep", "sun_zenith_deg=20,40")
+    assert r.returncode == 0, r.stderr
+    assert asked == [(2.0, 40.0)]  # the second sample's, while the first rendered; nothing after the last
+    metas = [json.loads((out / "samples" / f"{i:06d}" / "meta.json").read_text()) for i in range(2)]
+    assert [m["condition"]["sun_zenith_deg"] for m in metas] == [20.0, 40.0]

@@ -119,6 +119,63 @@ def test_open_water_field_is_seeded():
     assert a[0] == b[0] and np.array_equal(a[2].source, b[2].source)
 
 
+
+def test_a_light_model_built_in_another_thread_is_the_same():
+    """The seed does not depend on the thread's NumPy print options (colour-science sets legacy printing
+    in the importing thread only): a model built in a second thread, as the prefetch does, is the same."""
+    import threading
+
+    import colour  # noqa: F401 - sets NumPy's legacy printing in this thread, as aquastereo's own imports do
+
+    from aquastereo.media import light as lm
+
+    key = ((np.float64(0.6118933441), np.float64(1.0)), (np.float64(0.0),), np.float64(0.9), 4.3, 30.0, 2048, 64)
+    with np.printoptions(legacy="1.13"):
+        assert lm._key_text(key) == repr(key)  # the text every light model so far was seeded by
+    assert lm._key_text(key) == "((0.61189334409999996, 1.0), (0.0,), 0.90000000000000002, 4.3, 30.0, 2048, 64)"
+    opt = water(c=(0.61, 0.57, 0.64), albedo=(0.74, 0.91, 0.96))
+    built = {}
+
+    def build(name):
+        built[name] = lm._light.__wrapped__(opt, 4.3, 30.0, 2048, 64)
+
+    build("here")
+    other = threading.Thread(target=build, args=("there",))
+    other.start()
+    other.join()
+    a, b = built["here"], built["there"]
+    assert a.seed == b.seed and np.array_equal(a.ed_ratio, b.ed_ratio)
+    assert np.array_equal(a.spread_before, b.spread_before)
+    assert all(np.array_equal(f.source, g.source) for f, g in zip(a.fields, b.fields))
+
+
+def test_a_prefetched_light_model_is_built_once(monkeypatch):
+    """light_for while a prefetch of the same condition is under way waits for it and takes its model."""
+    import threading
+    import time
+
+    from aquastereo.media import light as lm
+
+    calls, started = [], threading.Event()
+
+    def slow_light(*key):
+        calls.append(key)
+        started.set()
+        time.sleep(0.3)
+        return object()
+
+    monkeypatch.setattr(lm, "_light", slow_light)
+    opt = water(c=(0.3, 0.2, 0.1), albedo=(0.5, 0.5, 0.5))
+    thread = lm.prefetch_light(opt, 5.0, 30.0)
+    assert started.wait(5.0)
+    model = lm.light_for(opt, 5.0, 30.0)  # under way: waits
+    thread.join()
+    assert len(calls) == 1 and not lm._building
+    with pytest.raises(InputError):  # a bad condition is refused by the caller's own light_for, not hidden
+        lm.light_for(opt, -1.0, 30.0)
+    lm.prefetch_light(opt, -1.0, 30.0).join()  # the prefetch itself leaves it to the caller
+    assert model is not None and not lm._building
+
 # -- the volumetric witness (Mitsuba) --------------------------------------------------------
 
 def _volumetric(tex, d, cal, opt, light, spp, max_depth=-1):

@@ -67,7 +67,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from concurrent.futures import ThreadPoolExecutor
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -1157,10 +1158,36 @@ def _like(values: np.ndarray, ref: torch.Tensor) -> torch.Tensor:
 def _seed_of(*key: Any) -> int:
     import zlib
 
-    return (LIGHT_SEED * 1_000_003 + zlib.crc32(repr(key).encode())) % 2**63
+    return (LIGHT_SEED * 1_000_003 + zlib.crc32(_key_text(key).encode())) % 2**63
 
 
-@lru_cache(maxsize=256)
+def _key_text(x: Any) -> str:
+    """``repr`` of a seed key as it reads under NumPy's legacy 1.13 printing, in any thread.
+
+    colour-science turns that printing on when imported, but NumPy keeps print
+    options per thread (a context variable): a light model built in another
+    thread read its NumPy floats' ``repr`` differently, so it was seeded
+    differently. The key's text is now made here: NumPy floats as 17
+    significant digits (``.0`` added to an integral value), the seeds every
+    light model was drawn with.
+    """
+    if isinstance(x, tuple):
+        items = [_key_text(v) for v in x]
+        return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
+    if isinstance(x, np.floating):
+        text = "%.17g" % float(x)
+        return text if any(ch in text for ch in ".ein") else text + ".0"
+    if isinstance(x, np.integer):
+        return repr(int(x))
+    return repr(x)
+
+
+#: Light models kept per process (3.6-7.7 MB each with their veil tables): with random conditions every
+#: sample has its own, so only the recent ones (a sweep's values of one sample) are worth keeping.
+LIGHTS_KEPT = 32
+
+
+@lru_cache(maxsize=LIGHTS_KEPT)
 def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: int, paths: int) -> InWaterLight:
     c = np.asarray(optics.c, dtype=np.float64)
     b = np.asarray(optics.b, dtype=np.float64)
@@ -1204,7 +1231,46 @@ def light_for(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photon
         raise InputError(f"sun zenith must be in [0, 90) degrees, got {sun_zenith_deg}")
     if not -1.0 < optics.g < 1.0:
         raise InputError(f"g must lie in (-1, 1), got {optics.g}")
-    return _light(optics, float(depth_m), float(sun_zenith_deg), int(photons), int(paths))
+    key = (optics, float(depth_m), float(sun_zenith_deg), int(photons), int(paths))
+    with _building_lock:  # one build per condition: a caller that finds it under way waits for it
+        pending = _building.get(key)
+        if pending is None:
+            pending = _building[key] = Future()
+            owner = True
+        else:
+            owner = False
+    if owner:
+        try:
+            pending.set_result(_light(*key))
+        except BaseException as exc:  # the caller and anyone waiting get the same error
+            pending.set_exception(exc)
+        finally:
+            with _building_lock:
+                del _building[key]
+    return pending.result()
+
+
+_building: dict[tuple, Future] = {}
+_building_lock = threading.Lock()
+
+
+def prefetch_light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float) -> threading.Thread:
+    """Start building the light model of a condition in a background thread (daemon) and return it.
+
+    :func:`light_for` for the same condition then takes the finished model,
+    or waits for the build under way. The model is the same as when built in
+    the caller's thread (it depends only on the condition). A build that fails
+    is left for the caller's own :func:`light_for` to report.
+    """
+    def build():
+        try:
+            light_for(optics, depth_m, sun_zenith_deg)
+        except Exception:  # noqa: BLE001 - reported when the sample itself asks for it
+            pass
+
+    thread = threading.Thread(target=build, name="aquastereo-light-prefetch", daemon=True)
+    thread.start()
+    return thread
 
 
 def in_water_light(cond: WaterCondition, optics: WaterOptics | None = None, photons: int = PHOTONS,
