@@ -293,10 +293,11 @@ def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
 
 
 def _exposure_gain(config: GenerateConfig, left: np.ndarray) -> float:
-    """'auto': the gain that puts the left view's 99.5th percentile of max-channel radiance at 0.9."""
+    """'auto': the gain that puts the left view's 99.5th percentile of max-channel radiance at 0.9
+    (``left`` finite: the caller has set its non-finite values to 0)."""
     if config.exposure != "auto":
         return float(config.exposure)
-    peak = float(np.percentile(np.nan_to_num(left).max(axis=2), 99.5))
+    peak = float(np.percentile(left.max(axis=2), 99.5))
     return 0.9 / peak if peak > 1e-8 else 1.0
 
 
