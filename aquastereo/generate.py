@@ -29,7 +29,7 @@ from .diffusion.settings import RefineSettings
 from .errors import InputError, RunError
 from .io.store import ClaimState, DatasetStore
 from .media import WaterCondition, apply_sweep, get_prompt, parse_sweep, random_prompt, resolve_optics, sample_condition
-from .sample import StereoSample
+from .sample import StereoSample, as_float
 from .sources import open_source, resize_sample
 
 DEFAULT_NUM = 4
@@ -384,7 +384,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
     left_x, right_x = left.astype(np.float32, copy=False), right.astype(np.float32, copy=False)
     del left, right
     # The display images are the 8-bit codes written (left.png, right.png), as floats k / 255.
-    left_s, right_s = (linear_to_srgb8(x).astype(np.float32) / np.float32(255) for x in (left_x, right_x))
+    left_s, right_s = (as_float(linear_to_srgb8(x)) for x in (left_x, right_x))
     return _Physical(left_s, right_s, left_x, right_x, right_valid, settings, timings, gain, repaired)
 
 

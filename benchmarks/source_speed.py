@@ -99,13 +99,13 @@ def main(argv: list[str] | None = None) -> int:
         if baseline is not None:
             dt_old, s_old = _timed(old, i)
             baseline.append(dt_old)
-            same &= (np.array_equal(s.left, s_old.left) and np.array_equal(s.right, s_old.right)
-                     and np.array_equal(s.disparity, s_old.disparity, equal_nan=True))
+            same_disparity = np.array_equal(s.disparity, s_old.disparity, equal_nan=True)
+            same &= np.array_equal(s.left, s_old.left) and np.array_equal(s.right, s_old.right) and same_disparity
             # A baseline that kept float sRGB: how many 8-bit codes (as its PNGs would hold) differ.
             codes_apart += sum(int(np.count_nonzero(to_uint8(a) != to_uint8(b)))
                                for a, b in ((s.left, s_old.left), (s.right, s_old.right)))
             values += s.left.size + s.right.size
-            same_geometry &= np.array_equal(s.disparity, s_old.disparity, equal_nan=True)
+            same_geometry &= same_disparity
         print(f"  scene {i}: {dt * 1e3:.1f} ms" + (f" (baseline {baseline[-1]:.2f} s)" if baseline else ""),
               file=sys.stderr, flush=True)
     result["source"] = _summary(times)

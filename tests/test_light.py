@@ -119,7 +119,6 @@ def test_open_water_field_is_seeded():
     assert a[0] == b[0] and np.array_equal(a[2].source, b[2].source)
 
 
-
 def test_a_light_model_built_in_another_thread_is_the_same():
     """The seed does not depend on the thread's NumPy print options (colour-science sets legacy printing
     in the importing thread only): a model built in a second thread, as the prefetch does, is the same."""
@@ -156,13 +155,14 @@ def test_a_prefetched_light_model_is_built_once(monkeypatch):
 
     from aquastereo.media import light as lm
 
-    calls, started = [], threading.Event()
+    calls, made, started = [], [], threading.Event()
 
     def slow_light(*key):
         calls.append(key)
         started.set()
         time.sleep(0.3)
-        return object()
+        made.append(object())
+        return made[-1]
 
     monkeypatch.setattr(lm, "_light", slow_light)
     opt = water(c=(0.3, 0.2, 0.1), albedo=(0.5, 0.5, 0.5))
@@ -174,7 +174,8 @@ def test_a_prefetched_light_model_is_built_once(monkeypatch):
     with pytest.raises(InputError):  # a bad condition is refused by the caller's own light_for, not hidden
         lm.light_for(opt, -1.0, 30.0)
     lm.prefetch_light(opt, -1.0, 30.0).join()  # the prefetch itself leaves it to the caller
-    assert model is not None and not lm._building
+    assert model is made[0] and len(made) == 1 and not lm._building
+
 
 # -- the volumetric witness (Mitsuba) --------------------------------------------------------
 

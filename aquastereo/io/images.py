@@ -62,7 +62,7 @@ def linear_to_srgb8(image: np.ndarray) -> np.ndarray:
     past the one boundary that bucket may hold. About 5x sooner than
     encoding each pixel and rounding (:func:`linear_to_srgb`, then
     :func:`to_uint8`), whose float32 rounding gives the neighbouring code for
-    about 2 pixels in a million.
+    4-7 values in a million (measured on random values and procedural scenes).
     """
     x = np.clip(np.nan_to_num(np.asarray(image, dtype=np.float32), nan=0.0), np.float32(0.0), np.float32(1.0))
     base, bound = _encode_table()

@@ -368,11 +368,16 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
     outs, directs, veils = [], [], []
     for k, (name, range_m) in enumerate(zip(("left", "right"), (r_left, r_right))):
         report(f"{name} view: veil")
-        veil_img = (light.veil_tensor(tensor(ray_directions(h, w, cals[k])), ranges[k], tensor(blocker_range(range_m)))
-                    if "sun" in lights else torch.zeros((h, w, 3), device=dev))
-        if "spot" in lights:
-            veil_img += tensor(spot_veil(ray_directions(h, w, cals[k]), range_m, origins[k], calib.baseline,
-                                         spot_power, np.asarray(optics.c), np.asarray(optics.b), optics.g))
+        dirs = ray_directions(h, w, cals[k])
+        spots = (tensor(spot_veil(dirs, range_m, origins[k], calib.baseline, spot_power, np.asarray(optics.c),
+                                  np.asarray(optics.b), optics.g)) if "spot" in lights else None)
+        dirs = tensor(dirs)  # the float64 rays are not kept through the veil
+        veil_img = (light.veil_tensor(dirs, ranges[k], tensor(blocker_range(range_m))) if "sun" in lights
+                    else torch.zeros((h, w, 3), device=dev))
+        del dirs
+        if spots is not None:
+            veil_img += spots
+            del spots
         if keep_parts:
             directs.append(direct_img[k].cpu().numpy())
             veils.append(veil_img.cpu().numpy().copy())
