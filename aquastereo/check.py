@@ -36,6 +36,7 @@ class CheckReport:
     modes: dict[str, int] = field(default_factory=dict)
     physical_lr: list[dict[str, float]] = field(default_factory=list)
     realism: dict[str, dict[str, float]] = field(default_factory=dict)
+    observability: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -57,6 +58,7 @@ class CheckReport:
                 "valid_fraction": self.valid_fraction, "water_types": self.water_types, "renderers": self.renderers,
                 "in_progress": self.in_progress, "data_modes": self.modes,
                 "physical_lr_consistency": self.summary(self.physical_lr) if self.physical_lr else None,
+                "observability": self.observability,
                 **({"realism": self.realism} if self.realism else {})}
 
     def to_text(self) -> str:
@@ -69,6 +71,7 @@ class CheckReport:
             f"break px     {s['break_px_mean']:.3f} mean, {s['break_px_max']:.3f} max (per 100 px, > 0.1)",
             f"disparity    {self.disparity_range[0]:.2f} .. {self.disparity_range[1]:.2f} px",
             f"valid        {100 * self.valid_fraction:.1f} % of pixels",
+            f"observable   {observability_text(self.observability)}",
             f"water types  {', '.join(f'{k}: {v}' for k, v in sorted(self.water_types.items()))}",
             f"renderers    {', '.join(f'{k}: {v}' for k, v in sorted(self.renderers.items()))}",
             f"data modes   {', '.join(f'{k}: {v}' for k, v in sorted(self.modes.items()))}",
@@ -89,6 +92,31 @@ class CheckReport:
         if len(self.problems) > 50:
             lines.append(f"problem      ... and {len(self.problems) - 50} more")
         return "\n".join(lines)
+
+
+def observability_summary(lines: list[dict[str, Any]]) -> dict[str, Any]:
+    """The set's observable fraction from its manifest lines: pooled over the pixels with ground truth, the
+    median sample's, and the samples below :data:`~aquastereo.render.observability.WARN_BELOW`."""
+    from .render.observability import WARN_BELOW
+
+    recs = [line.get("observability") or {} for line in lines]
+    judged = [r for r in recs if isinstance(r.get("fraction"), (int, float))]
+    if not judged:
+        return {"samples_judged": 0}
+    valid = sum(r.get("valid_pixels", 0) for r in judged)
+    fractions = [float(r["fraction"]) for r in judged]
+    return {"samples_judged": len(judged), "samples_not_judged": len(recs) - len(judged),
+            "pooled_fraction": sum(r.get("observable_pixels", 0) for r in judged) / valid if valid else 0.0,
+            "median_fraction": float(np.median(fractions)), "min_fraction": float(min(fractions)),
+            "below": WARN_BELOW, "samples_below": sum(f < WARN_BELOW for f in fractions)}
+
+
+def observability_text(summary: dict[str, Any]) -> str:
+    if not summary.get("samples_judged"):
+        return "not recorded (samples written before observable.png, or not physically rendered)"
+    return (f"{100 * summary['pooled_fraction']:.1f} % of valid pixels (median sample {100 * summary['median_fraction']:.1f} %,"
+            f" lowest {100 * summary['min_fraction']:.1f} %; {summary['samples_below']} of {summary['samples_judged']} "
+            f"samples below {100 * summary['below']:.0f} %)")
 
 
 def realism_stats(root: Path, lines: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
@@ -138,6 +166,7 @@ def check_dataset(root: str | Path, recompute_lr: bool = True, stats: bool = Fal
     report.disparity_range = (lo, hi) if np.isfinite(lo) else (float("nan"), float("nan"))
     report.valid_fraction = valid_px / total_px if total_px else float("nan")
     report.water_types, report.renderers, report.modes = dict(water), dict(renderers), dict(modes)
+    report.observability = observability_summary(lines)
     if stats:
         report.realism = realism_stats(root, lines)
     return report

@@ -142,6 +142,18 @@ def _add_generate(sub) -> None:
                    help="your own IOPs: JSON with wavelength_nm, a, b (1/m) and optional kd, 400-700 nm")
     p.add_argument("--sweep", action="append", default=[], metavar="PARAM=V1,V2,...",
                    help="vary one parameter over values, geometry and the rest fixed")
+    scene = p.add_argument_group("where the scene sits (the baseline is scaled; images and disparity are kept)")
+    scene.add_argument("--range-m", default=None, metavar="LOW:HIGH",
+                       help="each scene's median range drawn in LOW:HIGH metres (log-uniform; one value fixes it), "
+                            "or 'native' (the source's own calibration)")
+    scene.add_argument("--visibility", default=None, metavar="LOW:HIGH",
+                       help="each scene's median range at LOW:HIGH attenuation lengths of its water's clearest band "
+                            "(c * r; default for procedural sources 0.2:2; others keep their calibration)")
+    scene.add_argument("--hold", choices=["range", "visibility"], default=None,
+                       help="what a sweep over water holds fixed: the range (default) or the visibility")
+    p.add_argument("--observable-margin", type=float, default=None, metavar="X",
+                   help="a pixel is observable where its direct signal adds at least X times the camera's floor "
+                        "(max of one 8-bit code and the noise) in a band, in both views (default 2)")
     p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba")
     p.add_argument("--spp", type=int, default=None, help="samples per pixel (mitsuba)")
     p.add_argument("--workers", type=int, default=1,

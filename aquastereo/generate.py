@@ -30,7 +30,9 @@ from .errors import InputError, RunError
 from .io.store import ClaimState, DatasetStore
 from .media import WaterCondition, apply_sweep, get_prompt, parse_sweep, random_prompt, resolve_optics, sample_condition
 from .sample import StereoSample, as_float
+from .render.observability import DEFAULT_MARGIN, WARN_BELOW, CameraNoise, check_margin
 from .sources import open_source, resize_sample
+from .sources.scale import ScenePolicy, placement_draws, rescale_range, scene_scale
 
 DEFAULT_NUM = 4
 DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
@@ -76,6 +78,10 @@ class GenerateConfig:
     device: str = "cpu"
     max_break_px: float | None = None
     max_attempts: int = 3
+    range_m: str | None = None  # the scene's median range, LOW:HIGH metres, or "native"
+    visibility: str | None = None  # the scene's median range in attenuation lengths, LOW:HIGH
+    hold: str = "range"  # what a sweep over water holds: the range, or the visibility
+    observable_margin: float = DEFAULT_MARGIN
     command: list[str] = field(default_factory=list)
 
     @classmethod
@@ -98,6 +104,10 @@ class GenerateConfig:
             denoise=not args.no_denoise, veil=getattr(args, "veil", "table"), exposure=args.exposure,
             workers=args.workers, executor=getattr(args, "executor", "local"),
             ray_address=getattr(args, "ray_address", None),
+            range_m=getattr(args, "range_m", None), visibility=getattr(args, "visibility", None),
+            hold=getattr(args, "hold", None) or "range",
+            observable_margin=DEFAULT_MARGIN if getattr(args, "observable_margin", None) is None
+            else args.observable_margin,
             **{k: getattr(args, k) for k in REFINE_FLAGS if getattr(args, k, None) is not None},
             diffusion=RefineSettings(**{k: getattr(args, k) for k in DIFFUSION_FLAGS
                                         if getattr(args, k, None) is not None}),
@@ -141,11 +151,18 @@ class GenerateConfig:
                 raise InputError(f"--exposure must be positive, got {self.exposure}")
         if self.prompt not in (None, "random"):
             get_prompt(self.prompt)  # unknown id -> InputError
+        check_margin(self.observable_margin)
+        self.scene_policy()  # validates --range-m, --visibility, --hold
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
 
     def refine_settings(self) -> RefineSettings:
         return self.diffusion
+
+    def scene_policy(self) -> ScenePolicy:
+        """How each sample's metric range is chosen (:mod:`aquastereo.sources.scale`)."""
+        return ScenePolicy.from_flags(self.range_m, self.visibility, self.hold,
+                                      makes_geometry=self.source.startswith("procedural"))
 
     def _validate_refine(self) -> None:
         if self.refine is None:
@@ -249,6 +266,8 @@ class PlannedSample:
     source_index: int
     sweep: tuple[tuple[str, Any], ...]
     condition: WaterCondition
+    scale_draw: float = 0.0  # the uniform draw that places the scene (shared by a sweep's values)
+    scale_condition: WaterCondition | None = None  # the water that sets the range (visibility policy)
 
     @property
     def id(self) -> str:
@@ -261,8 +280,10 @@ def plan(config: GenerateConfig, source_size: int | None) -> list[PlannedSample]
     explicit = config.explicit()
     base = config.base_condition()
     out = []
+    hold_visibility = config.hold == "visibility"
     for i in range(config.num):
         rng = np.random.default_rng([config.seed, i, 0xC0])
+        draw = placement_draws(config.seed, i)[1]
         if config.prompt is None:
             cond = base
         else:
@@ -275,7 +296,7 @@ def plan(config: GenerateConfig, source_size: int | None) -> list[PlannedSample]
             for param, value in combo:
                 c = apply_sweep(c, param, value)
             src = i if source_size is None else i % source_size
-            out.append(PlannedSample(len(out), i, src, combo, c))
+            out.append(PlannedSample(len(out), i, src, combo, c, draw, c if hold_visibility else cond))
     return out
 
 
@@ -335,6 +356,8 @@ class _Physical:
     gain: float | None = None
     repaired: dict[str, int] = field(default_factory=lambda: {"left": 0, "right": 0})
     d_right: np.ndarray | None = None
+    left_direct: np.ndarray | None = None  # the unscattered direct (scene) signal, exposed as the images are
+    right_direct: np.ndarray | None = None
 
 
 def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondition, optics, render_seed: int) -> _Physical:
@@ -355,7 +378,8 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
 
         r = render_pair_analytic(left_lin, right_lin, src.disparity, src.calibration, optics, cond.lights,
                                  cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg,
-                                 keep_parts=False, device=config.device)
+                                 keep_parts=False, keep_unscattered=True, device=config.device)
+        directs = (r.unscattered[0], r.unscattered[1])
         timings = {"render_s": time.perf_counter() - t1}
         settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
         settings.update(r.settings)
@@ -370,6 +394,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
+        directs = (r.left_unscattered, r.right_unscattered)
     # The render's own arrays, exposed in place (a large pair keeps no second copy of each view).
     left, right = (x if x.flags.writeable else x.copy() for x in (r.left_linear, r.right_linear))
     right_valid = r.right_valid
@@ -383,9 +408,15 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
     right *= gain
     left_x, right_x = left.astype(np.float32, copy=False), right.astype(np.float32, copy=False)
     del left, right
+    exposed = []
+    for x in directs:
+        x = np.nan_to_num(np.asarray(x, dtype=np.float32))
+        x *= gain
+        exposed.append(x)
     # The display images are the 8-bit codes written (left.png, right.png), as floats k / 255.
     left_s, right_s = (as_float(linear_to_srgb8(x)) for x in (left_x, right_x))
-    return _Physical(left_s, right_s, left_x, right_x, right_valid, settings, timings, gain, repaired)
+    return _Physical(left_s, right_s, left_x, right_x, right_valid, settings, timings, gain, repaired,
+                     left_direct=exposed[0], right_direct=exposed[1])
 
 
 def _refine(config: GenerateConfig, item: PlannedSample, src: StereoSample, cond: WaterCondition, phys: _Physical,
@@ -413,6 +444,27 @@ def _refine(config: GenerateConfig, item: PlannedSample, src: StereoSample, cond
                         max_break_px_met=None if config.max_break_px is None
                         else bool(best[1].break_px <= config.max_break_px))
     return best
+
+
+def _observability(config: GenerateConfig, phys: _Physical, disp: np.ndarray, valid: np.ndarray):
+    """The sample's observable mask (valid pixels whose direct signal clears the floor in both views) and
+    its record; the diffusion mode has no physical render to judge, so its mask is ``valid``."""
+    from .render.observability import pair_observable, record, view_observable
+
+    noise = CameraNoise()
+    margin = config.observable_margin
+    if phys.left_direct is None:
+        rec = record(valid, valid, margin, noise, "none (diffusion mode: no physical render); the mask is valid.png")
+        rec["fraction"] = None
+        return valid, rec
+    maps = [view_observable(total, direct, margin, noise)
+            for total, direct in ((phys.left_x, phys.left_direct), (phys.right_x, phys.right_direct))]
+    phys.left_direct = phys.right_direct = None
+    observable = pair_observable(valid, disp, *maps)
+    how = "the unscattered direct signal J exp(-c r) of the render's surfaces and ranges"
+    if config.data_mode == "hybrid":
+        how += "; of the physical pair the refiner started from"
+    return observable, record(observable, valid, margin, noise, how)
 
 
 def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
@@ -446,6 +498,15 @@ def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSam
         return _render_sample(config, item, source)
 
 
+def placed_pair(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[StereoSample, dict]:
+    """The source pair as rendered: resized by ``--scale`` and put at its range (:mod:`.sources.scale`),
+    with the scale's record."""
+    src = resize_sample(source, config.scale)
+    water = _resolve_quietly(item.scale_condition or item.condition)
+    factor, scale_record = scene_scale(config.scene_policy(), src, item.scale_draw, float(np.min(water.c)))
+    return rescale_range(src, factor), scale_record
+
+
 def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample):
     from .geometry import lr_consistency, seen_by_both
     from .stage import report
@@ -453,9 +514,9 @@ def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSa
     from .io.images import to_uint8
 
     t0 = time.perf_counter()
-    src = resize_sample(source, config.scale)
     cond = item.condition
     optics = _resolve_quietly(cond)
+    src, scale_record = placed_pair(config, item, source)
     render_seed = int(np.random.default_rng([config.seed, item.base_index, 0x5E]).integers(0, 2**31 - 1))
     phys = _render_physical(config, src, cond, optics, render_seed)
     # Left pixels with ground truth that the right camera sees: not occluded, landing on a covered right pixel.
@@ -478,10 +539,12 @@ def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSa
             physical_lr = measure(phys.left_s, phys.right_s).to_dict()
     else:
         lr = measure(left_s, right_s)
+    observable, observability = _observability(config, phys, disp, valid)
     images = {"left.png": (write_png, left_s), "right.png": (write_png, right_s),
               "left.exr": (write_exr, left_x), "right.exr": (write_exr, right_x),
               "clean_left.png": (write_png, src.left), "clean_right.png": (write_png, src.right),
-              "disparity.pfm": (write_pfm, disp), "valid.png": (write_mask, valid)}
+              "disparity.pfm": (write_pfm, disp), "valid.png": (write_mask, valid),
+              "observable.png": (write_mask, observable)}
     if physical_lr is not None:  # the physical pair the hybrid refiner started from
         images.update({"physical_left.png": (write_png, phys.left_s), "physical_right.png": (write_png, phys.right_s)})
     report("encoding and checksums")
@@ -497,6 +560,7 @@ def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSa
         "size": [src.height, src.width],
         "scale": config.scale,
         "calibration": src.calibration.to_dict(),
+        "scene_scale": scale_record,
         "ndisp": src.meta.get("ndisp"),
         "condition": cond.to_dict(),
         "optics": optics.to_dict(),
@@ -505,13 +569,16 @@ def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSa
         "repaired_pixels": {"non_finite_set_to_0": phys.repaired},
         "encodings": {"left.png": "sRGB 8-bit", "left.exr": "linear float32, exposure applied",
                       "disparity.pfm": "left disparity px, NaN invalid, x_right = x_left - d",
-                      "valid.png": "255 = ground truth seen by both views"},
+                      "valid.png": "255 = ground truth seen by both views",
+                      "observable.png": "255 = valid and its direct signal clears the camera's floor in both views"},
+        "observability": observability,
         "lr_consistency": lr.to_dict(),
         "data_mode": config.data_mode,
         **({"refiner": refined.info} if refined is not None else {}),
         **({"physical_lr_consistency": physical_lr} if physical_lr is not None else {}),
         "stats": {"disparity_min": float(np.nanmin(disp)), "disparity_max": float(np.nanmax(disp)),
-                  "valid_fraction": float(valid.mean()), "left_mean_srgb": [float(v) for v in left_s.mean(axis=(0, 1))]},
+                  "valid_fraction": float(valid.mean()), "observable_fraction": observability["fraction"],
+                  "left_mean_srgb": [float(v) for v in left_s.mean(axis=(0, 1))]},
     }
     timings = dict(phys.timings, total_s=time.perf_counter() - t0)
     return files, meta, {k: round(float(v), 4) for k, v in timings.items()}
@@ -877,7 +944,21 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     if progress:
         print(f"{len(items)} samples complete in {store.root}, {rendered} rendered by this run "
               f"(contact sheet: {store.root / 'contact_sheet.png'})", file=sys.stderr)
+        _report_observability(store, {it.id for it in items})
     return store
+
+
+def _report_observability(store: DatasetStore, ids: set[str]) -> None:
+    """Print the set's observable fraction; warn in one line when it is below WARN_BELOW."""
+    from .check import observability_summary, observability_text
+    from .io.store import read_manifest
+
+    summary = observability_summary([line for line in read_manifest(store.root) if line["id"] in ids])
+    print(f"observable: {observability_text(summary)}", file=sys.stderr)
+    if summary.get("samples_judged") and summary["pooled_fraction"] < WARN_BELOW:
+        print(f"warning: only {100 * summary['pooled_fraction']:.0f} % of the pixels with ground truth show their "
+              f"scene above the camera's floor (< {100 * WARN_BELOW:.0f} %): the water hides most of it; "
+              "bring the scene nearer (--range-m, --visibility) or use clearer water", file=sys.stderr)
 
 
 def _require_ray() -> None:

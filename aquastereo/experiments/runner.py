@@ -29,7 +29,7 @@ from typing import Any
 from ..errors import InputError
 from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, refs
 
-CODE_VERSION = 7  # bump when a step's meaning changes, so old caches are not reused (2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile; 5: the Mitsuba mesh's skirt; 6: the forward spread held back by nearer surfaces; 7: 8-bit sRGB codes nearest the float64 encoding, procedural scenes 8-bit)
+CODE_VERSION = 8  # bump when a step's meaning changes, so old caches are not reused (8: the scene scale set against the water, per-pair procedural baselines, the observable mask; 2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile; 5: the Mitsuba mesh's skirt; 6: the forward spread held back by nearer surfaces; 7: 8-bit sRGB codes nearest the float64 encoding, procedural scenes 8-bit)
 
 
 def stable_hash(obj: Any) -> str:

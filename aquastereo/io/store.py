@@ -62,8 +62,8 @@ META = "meta.json"
 # besides dataset.json's own temporary file.
 _SKELETON = {SAMPLES, PARTIAL, CLAIMS, MANIFEST_LOCK}
 # What a manifest line copies from the sample's meta.json (besides id and files).
-LINE_FIELDS = ("source", "seed", "calibration", "ndisp", "condition", "optics", "renderer", "lr_consistency",
-               "repaired_pixels", "data_mode", "physical_lr_consistency")
+LINE_FIELDS = ("source", "seed", "calibration", "scene_scale", "ndisp", "condition", "optics", "renderer",
+               "lr_consistency", "observability", "repaired_pixels", "data_mode", "physical_lr_consistency")
 
 
 # --- strict JSON ---------------------------------------------------------------------------

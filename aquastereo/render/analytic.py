@@ -274,7 +274,8 @@ class AnalyticRender:
     """Linear images (H x W x 3), ranges (H x W, metres), the right view's coverage, and the parts.
 
     ``direct`` and ``veil`` hold each view's direct signal and veil (2 x H x W x 3)
-    so that benchmarks can compare them with the volumetric render's passes.
+    so that benchmarks can compare them with the volumetric render's passes;
+    ``unscattered`` (2 x H x W x 3) the direct signal's unscattered part, ``J exp(-c r)``.
     """
 
     left_linear: np.ndarray
@@ -285,13 +286,15 @@ class AnalyticRender:
     direct: np.ndarray | None = None
     veil: np.ndarray | None = None
     settings: dict | None = None
+    unscattered: np.ndarray | None = None
 
 
 def render_pair_analytic(
     left_linear: np.ndarray, right_linear: np.ndarray, disparity: np.ndarray, calib: Calibration,
     optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0, *,
     depth_m: float = 5.0, sun_zenith_deg: float = 30.0, direct: str = "forward",
-    light: InWaterLight | None = None, keep_parts: bool = True, device: str | torch.device = "cpu",
+    light: InWaterLight | None = None, keep_parts: bool = True, keep_unscattered: bool = False,
+    device: str | torch.device = "cpu",
 ) -> AnalyticRender:
     """Render a pair through the water with the revised model and the shared light model.
 
@@ -303,6 +306,8 @@ def render_pair_analytic(
         direct: "forward" (the light model's forward-scattering transmission) or "beam" (exp(-c r)).
         light: the light model (:func:`aquastereo.media.light.light_for`), made when omitted.
         keep_parts: keep each view's direct signal and veil (``direct``, ``veil``; None without).
+        keep_unscattered: keep each view's unscattered direct signal ``J exp(-c r)`` (``unscattered``):
+            the part that carries the scene's detail (:mod:`aquastereo.render.observability`).
         device: where the light is computed (torch, float32: "cpu", "cuda", ...). The geometry (the right
             view's disparity and ranges) is computed on the CPU; the images come back as NumPy arrays.
     """
@@ -316,7 +321,7 @@ def render_pair_analytic(
     dev = torch.device(device)
     with one_cpu_thread(dev):
         return _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib,
-                             optics, lights, spot_power, direct, light, keep_parts, dev)
+                             optics, lights, spot_power, direct, light, keep_parts, keep_unscattered, dev)
 
 
 def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
@@ -345,7 +350,7 @@ def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
 
 
 def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib, optics,
-                  lights, spot_power, direct, light, keep_parts, dev) -> AnalyticRender:
+                  lights, spot_power, direct, light, keep_parts, keep_unscattered, dev) -> AnalyticRender:
     """The light of both views on ``dev`` (torch, float32), from the geometry :func:`render_pair_analytic` made."""
     h, w = r_left.shape
     tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
@@ -361,6 +366,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
             sig[k] += tensor(spot_radiance(np.asarray(albedo, dtype=np.float64), range_m,
                                            ray_directions(h, w, cals[k]), origins[k], calib.baseline, optics, spot_power))
     direct_img = torch.exp(-tensor(optics.c) * ranges[..., None]) * sig
+    unscattered = direct_img.cpu().numpy().copy() if keep_unscattered else None
     if direct == "forward":
         # One spread for both views: it depends on the focal lengths, not on cx.
         scattered_light(sig, ranges, calib, light, out=direct_img)
@@ -380,6 +386,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
             del spots
         if keep_parts:
             directs.append(direct_img[k].cpu().numpy())
+        if keep_parts:
             veils.append(veil_img.cpu().numpy().copy())
         veil_img += direct_img[k]  # the view's image, in the veil's memory
         outs.append(veil_img.cpu().numpy())
@@ -391,4 +398,4 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
                 "spot_backscatter": "single scattering (quadrature)" if "spot" in lights else None}
     return AnalyticRender(outs[0], outs[1], r_left, r_right, right_valid,
                           np.stack(directs) if keep_parts else None, np.stack(veils) if keep_parts else None,
-                          settings)
+                          settings, unscattered)

@@ -167,6 +167,8 @@ class PairRender:
     timings: dict[str, float] = field(default_factory=dict)
     variant: str = ""
     settings: dict[str, Any] = field(default_factory=dict)
+    left_unscattered: np.ndarray | None = None
+    right_unscattered: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------- scene parts
@@ -700,10 +702,12 @@ def render_pair(
     t0 = time.perf_counter()
     report("denoise and veil" if denoise else "veil")
     textures = {"left": left_linear, "right": _sample_texture(left_linear, views["right"]["uv"])}
-    images = {}
+    images, unscattered = {}, {}
     for view in views:  # the first view resolves an "auto" denoiser for the second and the record
         images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
                                                 denoise, denoiser, keep_passes)
+        unscattered[view] = unscattered_signal(textures[view], views[view]["range"], calib, view, optics, lights,
+                                               spot_power)
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -726,7 +730,36 @@ def render_pair(
         timings=timings,
         variant=info.variant,
         settings=settings,
+        left_unscattered=unscattered["left"],
+        right_unscattered=unscattered["right"],
     )
+
+
+def unscattered_signal(texture: np.ndarray, range_m: np.ndarray, calib: Calibration, view: str,
+                       optics: WaterOptics, lights: str, spot_power: float) -> np.ndarray:
+    """The surface's light that reaches the camera unscattered, ``J exp(-c r)``, H x W x 3 float32.
+
+    ``J`` is what the scene's emitters and BSDF give: the sun's ``texture * sun_at_depth`` (the surface
+    pass's emission) and, under spots, :func:`aquastereo.render.analytic.spot_radiance` off the
+    clamped reflectance. The surface estimator adds this part exactly; it is formed here from the
+    render's own range, because the passes hold it mixed with the forward-scattered light (and the spot
+    pass with the spots' backscatter). Pixels that see no surface get 0.
+    """
+    from .analytic import spot_radiance
+
+    h, w = range_m.shape
+    seen = np.isfinite(range_m) & (range_m > 0)
+    r = np.where(seen, range_m, 0.0)
+    signal = np.zeros((h, w, 3), dtype=np.float64)
+    if "sun" in lights:
+        signal += np.asarray(texture, dtype=np.float64) * np.asarray(optics.sun_at_depth)
+    if "spot" in lights:
+        origin = np.array([calib.baseline if view == "right" else 0.0, 0.0, 0.0])
+        albedo = np.clip(np.asarray(texture, dtype=np.float64), 0.0, MAX_REFLECTANCE)
+        signal += spot_radiance(albedo, r, ray_directions(h, w, view_calibration(calib, view)), origin,
+                                calib.baseline, optics, spot_power)
+    out = signal * np.exp(-np.asarray(optics.c) * r[..., None])
+    return np.where(seen[..., None], out, 0.0).astype(np.float32)
 
 
 def _pair_settings(variant: str, mesh, light: InWaterLight | None, calib: Calibration, *, lights: str, spp: int,

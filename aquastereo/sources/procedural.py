@@ -38,6 +38,10 @@ from ..io.images import linear_to_srgb8
 from ..sample import Calibration, StereoSample
 from .base import Source
 
+#: Each pair's baseline (m) is drawn log-uniformly from this interval: with scenes 1.5-16 m away and
+#: fx = 0.9 W, disparities from about 0.0015 W to 0.7 W (median about 0.025 W).
+BASELINE_RANGE_M = (0.025, 1.2)
+
 # The terrain march: a geometric grid of ray distances, then bisection of the first bracket.
 _MARCH_T = np.geomspace(0.3, 60.0, 64)
 _BISECT_STEPS = 24
@@ -789,9 +793,18 @@ class ProceduralSource(Source):
             raise InputError(f"bad procedural size in {spec!r}: use procedural:HxW, e.g. procedural:240x320") from None
         return cls(h, w, seed)
 
-    def calibration(self) -> Calibration:
+    def calibration(self, index: int | None = None) -> Calibration:
+        """The rig: ``fx = 0.9 W``, centred; pair ``index``'s baseline drawn log-uniformly in
+        :data:`BASELINE_RANGE_M` by :func:`aquastereo.sources.scale.placement_draws` (the scene does not
+        change with it), so that the set's disparities are not one function of range. Without ``index``: 0.12 m."""
         f = 0.9 * self.width
-        return Calibration(fx=f, fy=f, cx=(self.width - 1) / 2, cy=(self.height - 1) / 2, baseline=0.12)
+        baseline = 0.12
+        if index is not None:
+            from .scale import placement_draws
+
+            lo, hi = BASELINE_RANGE_M
+            baseline = float(lo * (hi / lo) ** placement_draws(self.seed, index)[0])
+        return Calibration(fx=f, fy=f, cx=(self.width - 1) / 2, cy=(self.height - 1) / 2, baseline=baseline)
 
     def get(self, index: int) -> StereoSample:
         if self._last is None or self._last[0] != index:
@@ -810,7 +823,7 @@ class ProceduralSource(Source):
     def _cast(self, index: int) -> StereoSample:
         rng = np.random.default_rng([self.seed, index, 0x5EED])
         scene = ProceduralScene(rng)
-        calib = self.calibration()
+        calib = self.calibration(index)
         dirs = self._rays()
         raster = (dirs[:self.width, 0], dirs[::self.width, 1])
         shaded, depth = [], []

@@ -187,11 +187,13 @@ class PairDataset(torch.utils.data.Dataset):
 
     def __init__(self, config: TrainConfig) -> None:
         self.config = config
-        self.sets, self.items = [], []
+        self.sets, self.items, self.records = [], [], []
         for spec in config.train:
             ds = open_training_set(spec, config.dataset_config, config.seed)
             if len(ds) == 0:
                 raise InputError(f"training dataset {spec} is empty")
+            # what was trained on, with which pixels counted (a store's "mask": valid and observable, or valid)
+            self.records.append(ds.to_dict() if hasattr(ds, "to_dict") else {"spec": spec, "size": len(ds)})
             family = spec.split(":", 1)[0]
             self.sets.append((ds, loss_limits(config, family)))
             self.items += [(len(self.sets) - 1, i) for i in range(len(ds))]
@@ -450,7 +452,8 @@ class _Run:
 
         if not self.main:
             return
-        meta = {"step": self.step, "epoch": self.epoch, "metrics": self.last_metrics}
+        meta = {"step": self.step, "epoch": self.epoch, "metrics": self.last_metrics,
+                "train_sets": getattr(self.data, "records", None)}
         save_checkpoint(self.out / name, self.model, train=self.config.to_dict(), meta=meta)
 
     def save_state(self) -> None:
