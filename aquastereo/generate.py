@@ -30,7 +30,6 @@ from .errors import InputError, RunError
 from .io.store import ClaimState, DatasetStore
 from .media import WaterCondition, apply_sweep, get_prompt, parse_sweep, random_prompt, resolve_optics, sample_condition
 from .sample import StereoSample, as_float
-from .render.observability import DEFAULT_MARGIN, WARN_BELOW, CameraNoise, check_margin
 from .sources import open_source, resize_sample
 from .sources.scale import ScenePolicy, placement_draws, rescale_range, scene_scale
 
@@ -81,7 +80,7 @@ class GenerateConfig:
     range_m: str | None = None  # the scene's median range, LOW:HIGH metres, or "native"
     visibility: str | None = None  # the scene's median range in attenuation lengths, LOW:HIGH
     hold: str = "range"  # what a sweep over water holds: the range, or the visibility
-    observable_margin: float = DEFAULT_MARGIN
+    observable_margin: float | None = None  # None: aquastereo.render.observability.DEFAULT_MARGIN
     command: list[str] = field(default_factory=list)
 
     @classmethod
@@ -106,8 +105,7 @@ class GenerateConfig:
             ray_address=getattr(args, "ray_address", None),
             range_m=getattr(args, "range_m", None), visibility=getattr(args, "visibility", None),
             hold=getattr(args, "hold", None) or "range",
-            observable_margin=DEFAULT_MARGIN if getattr(args, "observable_margin", None) is None
-            else args.observable_margin,
+            observable_margin=getattr(args, "observable_margin", None),
             **{k: getattr(args, k) for k in REFINE_FLAGS if getattr(args, k, None) is not None},
             diffusion=RefineSettings(**{k: getattr(args, k) for k in DIFFUSION_FLAGS
                                         if getattr(args, k, None) is not None}),
@@ -151,7 +149,9 @@ class GenerateConfig:
                 raise InputError(f"--exposure must be positive, got {self.exposure}")
         if self.prompt not in (None, "random"):
             get_prompt(self.prompt)  # unknown id -> InputError
-        check_margin(self.observable_margin)
+        if self.observable_margin is not None and not (self.observable_margin >= 0 and
+                                                       np.isfinite(self.observable_margin)):
+            raise InputError(f"--observable-margin must be a number >= 0, got {self.observable_margin:g}")
         self.scene_policy()  # validates --range-m, --visibility, --hold
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
@@ -449,10 +449,10 @@ def _refine(config: GenerateConfig, item: PlannedSample, src: StereoSample, cond
 def _observability(config: GenerateConfig, phys: _Physical, disp: np.ndarray, valid: np.ndarray):
     """The sample's observable mask (valid pixels whose direct signal clears the floor in both views) and
     its record; the diffusion mode has no physical render to judge, so its mask is ``valid``."""
-    from .render.observability import pair_observable, record, view_observable
+    from .render.observability import DEFAULT_MARGIN, CameraNoise, pair_observable, record, view_observable
 
     noise = CameraNoise()
-    margin = config.observable_margin
+    margin = DEFAULT_MARGIN if config.observable_margin is None else config.observable_margin
     if phys.left_direct is None:
         rec = record(valid, valid, margin, noise, "none (diffusion mode: no physical render); the mask is valid.png")
         rec["fraction"] = None
@@ -952,6 +952,7 @@ def _report_observability(store: DatasetStore, ids: set[str]) -> None:
     """Print the set's observable fraction; warn in one line when it is below WARN_BELOW."""
     from .check import observability_summary, observability_text
     from .io.store import read_manifest
+    from .render.observability import WARN_BELOW
 
     summary = observability_summary([line for line in read_manifest(store.root) if line["id"] in ids])
     print(f"observable: {observability_text(summary)}", file=sys.stderr)

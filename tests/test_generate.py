@@ -35,7 +35,7 @@ def test_same_command_twice_gives_identical_files(tmp_path):
     for name in ("a", "b"):
         assert main(["generate", "--out", str(tmp_path / name), "--num", "3", "--seed", "7", *FAST]) == 0
     a, b = sample_bytes(tmp_path / "a"), sample_bytes(tmp_path / "b")
-    assert a.keys() == b.keys() and len(a) == 3 * 9
+    assert a.keys() == b.keys() and len(a) == 3 * 10
     assert all(a[k] == b[k] for k in a)
     strip = lambda lines: [{k: v for k, v in line.items() if k != "timings"} for line in lines]  # noqa: E731
     assert strip(read_manifest(tmp_path / "a")) == strip(read_manifest(tmp_path / "b"))

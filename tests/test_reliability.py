@@ -223,7 +223,7 @@ def test_record_is_strict_json_with_the_seeds_used(tmp_path):
     assert metas[0]["seed"]["render_seed"] == metas[1]["seed"]["render_seed"] != metas[2]["seed"]["render_seed"]
     assert metas[0]["repaired_pixels"] == {"non_finite_set_to_0": {"left": 0, "right": 0}}
     assert set(metas[0]["files"]) == {"left.png", "right.png", "left.exr", "right.exr", "clean_left.png",
-                                      "clean_right.png", "disparity.pfm", "valid.png"}
+                                      "clean_right.png", "disparity.pfm", "valid.png", "observable.png"}
 
 
 BAD = [

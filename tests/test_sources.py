@@ -161,7 +161,7 @@ def _ref_pair(height, width, seed, index):
     import colour
 
     scene = ProceduralScene(np.random.default_rng([seed, index, 0x5EED]))
-    cal = open_source(f"procedural:{height}x{width}").calibration()
+    cal = open_source(f"procedural:{height}x{width}", seed=seed).calibration(index)  # the pair's own baseline
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     dirs = np.stack([(u - cal.cx) / cal.fx, (v - cal.cy) / cal.fy, np.ones_like(u)], -1).reshape(-1, 3)
     views = []

@@ -76,14 +76,20 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
                                          + [_fmt(row.paper.get(e), 2) for e in spec.extra]) + " |")
     if notes:
         out += ["", "Not run:", ""] + [f"- {n}" for n in notes]
+    spread = _spread_lines(spec, results)
+    if spread:
+        out += ["", f"Mean ± spread over {results.get('seeds')} seeds (sample standard deviation; EPE, "
+                f"{name}):", "", "| Row | " + " | ".join(columns) + " |", "|" + "---|" * (len(columns) + 1)] + spread
     if results.get("conclusions"):
         out += ["", "Claims:", ""]
         for c in results["conclusions"]:
             if c["verdict"] == "not run":
                 out.append(f"- {c['says']}: not run")
             else:
+                noise = f" ± {_fmt(c['noise'])} spread" if "noise" in c else ""
+                data = f"; {c['column_data']}" if c.get("column_data") else ""
                 out.append(f"- {c['says']}: **{c['verdict']}** ({c['rows'][0]} {c['metric'].upper()} "
-                           f"{_fmt(c['better'])} vs {c['rows'][1]} {_fmt(c['than'])}, {c['column']})")
+                           f"{_fmt(c['better'])} vs {c['rows'][1]} {_fmt(c['than'])}{noise}, {c['column']}{data})")
     stats = results.get("dataset_stats")
     if stats:
         keys = sorted({k for s in stats.values() for k in s})
@@ -92,6 +98,21 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
         for name in sorted(stats):
             out.append(f"| {name} | " + " | ".join(_fmt(stats[name].get(k)) for k in keys) + " |")
     return "\n".join(out) + "\n"
+
+
+def _spread_lines(spec: Spec, results: dict[str, Any]) -> list[str]:
+    """Markdown rows of the cells measured over several seeds: mean ± spread of EPE and the outlier rate."""
+    key = _outlier(spec)[1]
+    cells = _cells(spec, results)
+    lines = []
+    for row in spec.rows:
+        got = [cells.get(row.label, {}).get(c.name, {}) for c in spec.columns]
+        if not any("spread" in g for g in got):
+            continue
+        text = [(f"{_fmt(g['epe'])} ± {_fmt(g['spread']['epe'])} / {_fmt(g[key], 1)} ± {_fmt(g['spread'][key], 1)}"
+                 if "spread" in g else "-") for g in got]
+        lines.append(f"| {row.label} | " + " | ".join(text) + " |")
+    return lines
 
 
 def latex(spec: Spec, results: dict[str, Any]) -> str:

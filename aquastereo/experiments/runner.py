@@ -26,8 +26,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import InputError
-from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, refs
+from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, input_names, refs
 
 CODE_VERSION = 8  # bump when a step's meaning changes, so old caches are not reused (8: the scene scale set against the water, per-pair procedural baselines, the observable mask; 2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile; 5: the Mitsuba mesh's skirt; 6: the forward spread held back by nearer surfaces; 7: 8-bit sRGB codes nearest the float64 encoding, procedural scenes 8-bit)
 
@@ -91,8 +93,6 @@ class Runner:
     # -- planning --------------------------------------------------------------------------------
 
     def _missing_inputs(self, value: Any) -> list[str]:
-        from .spec import input_names
-
         return sorted(n for n in input_names(value) if n not in self.inputs)
 
     def _fill_inputs(self, value: Any) -> Any:
@@ -102,8 +102,16 @@ class Runner:
         spec = self.spec
         for name, d in spec.datasets.items():
             self.steps[name] = Step("data", name, d, refs(d) | ({d["clean_of"]} if "clean_of" in d else set()))
+        self.replicas: dict[str, list[str]] = {}
         for name, m in spec.models.items():
             self.steps[name] = Step("model", name, m, refs(m))
+            if spec.seeds > 1 and "train" in m:  # the same training with other seeds, to measure its spread
+                base = int((m["train"] or {}).get("seed", 0))
+                self.replicas[name] = [name]
+                for k in range(1, spec.seeds):
+                    other = {**m, "train": {**m["train"], "seed": base + k}}
+                    self.steps[f"{name}#seed{base + k}"] = Step("model", f"{name}#seed{base + k}", other, refs(other))
+                    self.replicas[name].append(f"{name}#seed{base + k}")
         for name in self._order():
             step = self.steps[name]
             missing = self._missing_inputs(step.config)
@@ -117,6 +125,23 @@ class Runner:
             step.hash = stable_hash({"v": CODE_VERSION, "kind": step.kind, "config": config, "deps": deps_hash})
             self._locate(step, config)
         self._validate_configs()
+        self._check_given_roots()
+
+    def _check_given_roots(self) -> None:
+        """A dataset the user names whole (``spec: "${NAME}"``, given as ``--input NAME=LOADER:ROOT``) must
+        open: a root its loader cannot read is bad input. (A root put into the spec's own loader spec, as
+        ``uwstereo:${uwstereo}``, that is absent leaves its rows not run, unless --strict.)"""
+        from ..stereo.datasets import open_dataset
+
+        for step in self.steps.values():
+            if step.kind != "data" or step.not_run or "spec" not in step.config:
+                continue
+            if not INPUT.fullmatch(str(step.config["spec"]).strip()):
+                continue
+            try:
+                open_dataset(self._fill_inputs(step.config["spec"]))
+            except InputError as exc:
+                raise InputError(f"--input for dataset {step.name}: {str(exc).splitlines()[0]}") from None
 
     def _order(self) -> list[str]:
         done, order = set(), []
@@ -348,20 +373,16 @@ class Runner:
         for row in self.spec.rows:
             subject = row.model if row.model is not None else f"method:{row.method}"
             cells[row.label] = {}
-            cache: dict[str, dict[str, Any]] = {}
+            subjects = self.replicas.get(row.model, [subject]) if row.model is not None else [subject]
+            cache: dict[tuple[str, str], dict[str, Any]] = {}
             for col in self.spec.columns:
                 dataset = col.dataset or row.dataset
-                if dataset not in cache:
-                    cache[dataset] = self._evaluate(subject, dataset)
-                res = cache[dataset]
-                if "not_run" in res:
-                    cells[row.label][col.name] = {"not_run": res["not_run"]}
-                    continue
-                split = col.split or col.name
-                value = res["total"] if split == "Total" else res["splits"].get(split)
-                cells[row.label][col.name] = (value if value is not None else
-                                              {"not_run": f"dataset {dataset} has no split {split!r} "
-                                                          f"(it has: {', '.join(sorted(res['splits']))})"})
+                per_seed = []
+                for who in subjects:
+                    if (who, dataset) not in cache:
+                        cache[who, dataset] = self._evaluate(who, dataset)
+                    per_seed.append(self._cell(cache[who, dataset], dataset, col))
+                cells[row.label][col.name] = per_seed[0] if len(per_seed) == 1 else seed_cell(per_seed)
             if self.spec.extra:
                 extras[row.label] = self._extras(row.built_from)
         stats = {}
@@ -370,10 +391,32 @@ class Runner:
         results = {"name": self.spec.name, "scale": self.spec.scale, "cells": cells, "extras": extras,
                    **({"dataset_stats": stats} if stats else {}),
                    "steps": {n: {"kind": s.kind, "hash": s.hash, "not_run": s.not_run} for n, s in self.steps.items()},
-                   "conclusions": evaluate_conclusions(self.spec, cells)}
+                   "seeds": self.spec.seeds,
+                   "conclusions": evaluate_conclusions(self.spec, cells, self._column_sources())}
         _write_json(self.run_dir / "results.json", results)
         _write_json(self.run_dir / "timings.json", self.timings)
         return results
+
+    @staticmethod
+    def _cell(res: dict[str, Any], dataset: str, col) -> dict[str, Any]:
+        if "not_run" in res:
+            return {"not_run": res["not_run"]}
+        split = col.split or col.name
+        value = res["total"] if split == "Total" else res["splits"].get(split)
+        return (value if value is not None else
+                {"not_run": f"dataset {dataset} has no split {split!r} (it has: {', '.join(sorted(res['splits']))})"})
+
+    def _column_sources(self) -> dict[str, str]:
+        """Per column: whether its data is rendered by this project's light model (not an independent test)."""
+        out = {}
+        for col in self.spec.columns:
+            step = self.steps.get(col.dataset) if col.dataset else None
+            if step is None:
+                continue
+            rendered = "generate" in step.config or "clean_of" in step.config
+            out[col.name] = ("rendered by this project's light model, as the training data: not an independent test"
+                             if rendered else "data this project did not render (an independent test)")
+        return out
 
     def _appearance(self, name: str) -> dict[str, float]:
         """Mean Lab, RMS contrast, UCIQE and UIQM of a dataset's pairs (``check --stats``)."""
@@ -391,7 +434,8 @@ class Runner:
         """The steps some row (directly or through its dependencies) uses."""
         wanted: set[str] = set()
         for row in self.spec.rows:
-            for n in (row.model, row.dataset, row.built_from, *(c.dataset for c in self.spec.columns)):
+            for n in (row.model, row.dataset, row.built_from, *(c.dataset for c in self.spec.columns),
+                      *self.replicas.get(row.model, [])):
                 if n:
                     wanted.add(n)
         stack, out = list(wanted), set()
@@ -418,8 +462,22 @@ def upgrade_cells(record: dict[str, Any], outlier_key: str) -> dict[str, Any]:
     return {k: upgrade_cells(v, outlier_key) if isinstance(v, dict) else v for k, v in record.items()}
 
 
-def evaluate_conclusions(spec: Spec, cells: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each of the spec's claims, checked against the measured cells: holds, does not hold, or not run."""
+def seed_cell(per_seed: list[dict[str, Any]]) -> dict[str, Any]:
+    """One table cell from the same model trained with several seeds: the mean of each metric, its spread
+    (sample standard deviation over the seeds) and every seed's cell; not run if any seed's is."""
+    missing = [c for c in per_seed if "not_run" in c]
+    if missing:
+        return {"not_run": missing[0]["not_run"]}
+    keys = [k for k, v in per_seed[0].items() if isinstance(v, (int, float)) and k != "n"]
+    return {**{k: float(np.mean([c[k] for c in per_seed])) for k in keys}, "n": per_seed[0].get("n"),
+            "spread": {k: float(np.std([c[k] for c in per_seed], ddof=1)) for k in keys},
+            "seeds": per_seed}
+
+
+def evaluate_conclusions(spec: Spec, cells: dict[str, dict[str, Any]],
+                         sources: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """Each of the spec's claims, checked against the measured cells: holds, does not hold, within noise
+    (several seeds, and the difference no larger than the rows' spreads combined), or not run."""
     out = []
     for c in spec.conclusions:
         col = c.get("column", "Total")
@@ -428,8 +486,17 @@ def evaluate_conclusions(spec: Spec, cells: dict[str, dict[str, Any]]) -> list[d
         if metric not in a or metric not in b:
             out.append({"says": c["says"], "verdict": "not run", "better": a.get(metric), "than": b.get(metric)})
             continue
-        holds = a[metric] < b[metric]
-        out.append({"says": c["says"], "verdict": "holds" if holds else "does not hold", "metric": metric,
-                    "column": col, "better": a[metric], "than": b[metric],
-                    "rows": [c["better"], c["than"]]})
+        gain = b[metric] - a[metric]
+        record = {"says": c["says"], "metric": metric, "column": col, "better": a[metric], "than": b[metric],
+                  "rows": [c["better"], c["than"]]}
+        if "spread" in a and "spread" in b:
+            noise = float(np.hypot(a["spread"][metric], b["spread"][metric]))
+            verdict = "holds" if gain > noise else "does not hold" if gain < -noise else "within noise"
+            record.update(noise=noise, seeds=len(a.get("seeds") or []))
+        else:
+            verdict = "holds" if gain > 0 else "does not hold"
+        record["verdict"] = verdict
+        if sources and col in sources:
+            record["column_data"] = sources[col]
+        out.append(record)
     return out

@@ -45,7 +45,7 @@ import yaml
 from ..errors import InputError
 
 TOP_KEYS = {"name", "title", "description", "paper", "inputs", "scales", "datasets", "models", "table",
-            "conclusions", "report"}
+            "conclusions", "report", "seeds"}
 DATASET_KINDS = ("generate", "clean_of", "spec")
 MODEL_KINDS = ("train", "distill", "checkpoint", "network")
 ROW_KEYS = {"label", "model", "method", "dataset", "paper", "built_from", "note"}
@@ -127,6 +127,7 @@ class Spec:
     conclusions: list[dict[str, Any]]
     paper: dict[str, Any]
     path: str = ""
+    seeds: int = 1  # each trained model is trained this many times (seeds seed, seed + 1, ...)
 
 
 def _where(path: str, *keys: Any) -> str:
@@ -219,7 +220,11 @@ def parse_spec(data: Any, where: str = "spec", scale: str | None = None) -> Spec
     conclusions = merged.get("conclusions") or []
     _check_conclusions(conclusions, {r.label for r in rows}, table, where)
     limit = table.get("limit")
-    return Spec(name=str(merged["name"]), title=str(merged.get("title") or merged["name"]), scale=scale, scales=names,
+    seeds = merged.get("seeds", 1)
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise InputError(f"{_where(where, 'seeds')}: must be a whole number >= 1, got {seeds!r}")
+    return Spec(seeds=seeds,
+                name=str(merged["name"]), title=str(merged.get("title") or merged["name"]), scale=scale, scales=names,
                 raw=merged, inputs={str(k): str(v) for k, v in inputs.items()}, datasets=datasets, models=models,
                 protocol=str(table.get("protocol") or "paper"), columns=columns, rows=rows, extra=extra,
                 limit=int(limit) if limit is not None else None, digits=int(table.get("digits", 3)),

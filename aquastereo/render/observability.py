@@ -33,7 +33,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..errors import InputError
 
 #: The default margin: the direct signal must add at least twice the floor (two codes, or 2 sigma of noise).
 DEFAULT_MARGIN = 2.0
@@ -58,13 +57,6 @@ class CameraNoise:
 
     def to_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
-
-
-def check_margin(margin: float) -> float:
-    margin = float(margin)
-    if not np.isfinite(margin) or margin < 0:
-        raise InputError(f"--observable-margin must be a number >= 0, got {margin:g}")
-    return margin
 
 
 def view_observable(total: np.ndarray, direct: np.ndarray, margin: float = DEFAULT_MARGIN,

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import depth_to_range, disparity_to_depth
 from ..sample import Calibration, StereoSample
 
 #: e^{-c r} < 1/255 beyond ln 255 attenuation lengths: the direct signal is below one 8-bit code of full
@@ -118,6 +117,8 @@ class ScenePolicy:
 
 def median_range(sample: StereoSample) -> float:
     """The median range (m) of the pair's pixels with disparity, under its calibration."""
+    from ..geometry import depth_to_range, disparity_to_depth  # torch comes with it: not before a render
+
     r = depth_to_range(disparity_to_depth(sample.disparity, sample.calibration), sample.calibration)
     r = r[np.isfinite(r) & (r > 0)]
     if r.size == 0:
