@@ -119,6 +119,44 @@ def test_reports_name_the_protocols_outlier_rate_and_read_old_results():
         assert rows[0] == "row,source,column,epe,bad2.0,note" and "A,ours,UW,1.5,7.25," in rows
 
 
+def test_seeds_give_mean_and_spread_and_a_claim_inside_the_spread_is_within_noise():
+    """A cell over seeds is the mean with the sample standard deviation; a claim holds only past the spreads."""
+    from aquastereo.experiments.report import markdown
+    from aquastereo.experiments.runner import evaluate_conclusions, seed_cell
+
+    spec = parse_spec(tiny_spec(), "spec")
+    a = seed_cell([{"epe": 1.0, "d1": 10.0, "n": 1}, {"epe": 2.0, "d1": 20.0, "n": 1}, {"epe": 3.0, "d1": 30.0, "n": 1}])
+    assert a["epe"] == pytest.approx(2.0) and a["spread"]["epe"] == pytest.approx(1.0)  # sqrt(((1)^2+0+1)/2)
+    assert a["d1"] == pytest.approx(20.0) and a["spread"]["d1"] == pytest.approx(10.0) and len(a["seeds"]) == 3
+    assert "not_run" in seed_cell([{"epe": 1.0, "n": 1}, {"not_run": "missing input x"}])
+
+    def verdict(b_epe):
+        b = seed_cell([{"epe": b_epe - 1, "d1": 0.0, "n": 1}, {"epe": b_epe, "d1": 0.0, "n": 1},
+                       {"epe": b_epe + 1, "d1": 0.0, "n": 1}])
+        return evaluate_conclusions(spec, {"A": {"UW": a}, "B": {"UW": b}}, {"UW": "real"})[0]
+
+    # spreads 1 and 1 combine to sqrt(2) = 1.414: B worse by 1.5 holds, by 1.0 is within noise, by -1.5 does not
+    assert verdict(3.5)["verdict"] == "holds" and verdict(3.5)["noise"] == pytest.approx(2 ** 0.5)
+    assert verdict(3.0)["verdict"] == "within noise"
+    assert verdict(0.5)["verdict"] == "does not hold"
+    assert verdict(3.5)["column_data"] == "real"
+    results = {"scale": "smoke", "seeds": 3, "cells": {"A": {"UW": a}, "B": {"UW": a}}, "extras": {},
+               "conclusions": [verdict(3.0)]}
+    md = markdown(spec, results)
+    assert "Mean ± spread over 3 seeds" in md and "| A | 2.000 ± 1.000 / 20.0 ± 10.0 |" in md
+    assert "**within noise**" in md
+
+
+def test_a_real_water_root_its_loader_cannot_read_exits_2(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["experiment", "run", "cpu-training-sets", "--scale", "smoke", "--out", str(out), "--no-progress",
+            "--input", f"real=squid:{tmp_path / 'no-such-root'}"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "real" in err[0] and "squid" in err[0]
+    assert not out.exists()
+
+
 # --- running, caching, reports ---------------------------------------------------------------------
 
 
@@ -255,9 +293,19 @@ def test_cpu_comparison_smoke_scale_runs_end_to_end(tmp_path, capsys):
     out = tmp_path / "smoke"
     assert main(["experiment", "run", "cpu-training-sets", "--scale", "smoke", "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
+    assert results["seeds"] == 2
     for label in ("Clean", "Analytic underwater", "Mitsuba underwater"):
         for col in ("Test (analytic)", "Test (Mitsuba)"):
-            assert results["cells"][label][col]["n"] == 1
+            cell = results["cells"][label][col]
+            assert cell["n"] == 1 and len(cell["seeds"]) == 2 and cell["spread"]["epe"] >= 0
+            assert cell["epe"] == pytest.approx((cell["seeds"][0]["epe"] + cell["seeds"][1]["epe"]) / 2)
+        assert "missing input real" in results["cells"][label]["Real water"]["not_run"]
+    verdicts = {c["says"]: c for c in results["conclusions"]}
+    assert all(c["verdict"] in ("holds", "does not hold", "within noise") for says, c in verdicts.items()
+               if "real water" not in says)
+    assert all(c["verdict"] == "not run" for says, c in verdicts.items() if "real water" in says)
+    assert "not an independent test" in verdicts[
+        "analytic-rendered underwater training beats clean training on the Mitsuba-rendered test"]["column_data"]
     assert "missing input" in results["cells"]["Hybrid (refined analytic render)"]["Test (analytic)"]["not_run"]
     assert set(results["dataset_stats"]["clean"]) >= {"uciqe", "uiqm", "L_mean"}
     assert results["dataset_stats"]["clean"]["uciqe"] > results["dataset_stats"]["analytic"]["uciqe"]

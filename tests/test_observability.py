@@ -181,8 +181,8 @@ def test_a_random_set_shows_its_scenes_and_no_shortcut(tmp_path):
         r = render_pair_analytic(srgb_to_linear(src.left), srgb_to_linear(src.right), src.disparity,
                                  src.calibration, _resolve_quietly(cond), cond.lights, cond.spot_power,
                                  depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg, keep_parts=True)
-        valid = seen_by_both(src.disparity, r.right_valid)
         veil, direct = r.veil[0].sum(axis=2), r.direct[0].sum(axis=2)
+        valid = seen_by_both(src.disparity, r.right_valid) & (veil + direct > 0)  # spots alone leave black pixels
         veil_fraction.append((veil / (veil + direct))[valid])
         ranges.append(r.left_range[valid])
         disparity.append(src.disparity[valid])
@@ -190,8 +190,8 @@ def test_a_random_set_shows_its_scenes_and_no_shortcut(tmp_path):
     d = np.concatenate(disparity)
     assert abs(spearmanr(np.concatenate(veil_fraction), d).statistic) <= 0.3
     # Within a pair range and disparity are one function (z = fx b / d): pooled, the pairs' own baselines and
-    # ranges loosen it (before: exactly -1 over every set). At 32 pairs the pooled value still moves by about
-    # 1/sqrt(32) with the draw of waters; this set's is -0.44 (see the README).
+    # ranges loosen it (before: exactly -1 over every set). At 32 pairs the pooled value still moves with the
+    # draw of waters: -0.44, -0.22, -0.13, -0.11 for seeds 0-3 (see the README).
     assert abs(spearmanr(np.concatenate(ranges), d).statistic) < 0.5
     # the one-to-one map is gone: pairs at similar ranges have disparities that differ many times over
     per_pair = np.array(per_pair)
