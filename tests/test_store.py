@@ -120,6 +120,65 @@ def test_corrupt_line_is_refused_reported_and_repaired(tmp_path):
     assert _tree(root / "samples") == {k[len("samples/"):]: v for k, v in before.items() if k.startswith("samples/")}
 
 
+def test_two_repairs_in_one_second_keep_both_originals(tmp_path, monkeypatch):
+    """Backups never overwrite each other: the first damaged manifest survives a second repair (issue 27, D1)."""
+    import time as time_module
+
+    root = tmp_path / "ds"
+    store = DatasetStore.open(root, {"k": 1}, {})
+    for i in range(2):
+        _commit(store, f"{i:06d}", bytes([i]))
+    monkeypatch.setattr(time_module, "strftime", lambda fmt, *a: "20261222T120000")  # the same second
+    originals = []
+    for damage in ("first garbage\n", "second garbage\n"):
+        text = (root / "manifest.jsonl").read_text() + damage
+        (root / "manifest.jsonl").write_text(text)
+        originals.append(text)
+        repair_dataset(root)
+    backups = sorted(root.glob("manifest.jsonl.bak-*"))
+    assert [b.name for b in backups] == ["manifest.jsonl.bak-20261222T120000", "manifest.jsonl.bak-20261222T120000-2"]
+    assert [b.read_text() for b in backups] == originals
+    assert len(read_manifest(root)) == 2
+
+
+@pytest.mark.parametrize("files", [{}, {"a.bin": "not-a-record"}, "drop-checksums"])
+def test_a_line_without_checksums_is_not_intact(tmp_path, files):
+    """A repair rebuilds a line that lists no checksums from the folder; it then stands (D2)."""
+    root = tmp_path / "ds"
+    store = DatasetStore.open(root, {"k": 1}, {})
+    good = _commit(store, "000000", b"a")
+    line = dict(good)
+    line["files"] = ({k: {"path": v["path"]} for k, v in good["files"].items()} if files == "drop-checksums"
+                     else files)
+    (root / "manifest.jsonl").write_text(json.dumps(line) + "\n")
+    assert any("000000" in x for x in repair_dataset(root))
+    assert read_manifest(root)[0]["files"] == good["files"]
+    assert repair_dataset(root) == ["repair: the manifest needs no repair"]  # the rebuilt line is intact
+
+
+def test_an_edited_meta_json_is_moved_aside_not_taken_as_the_record(tmp_path):
+    """meta.json that no longer matches its manifest line's sha256 is damage: moved aside, never re-derived (D3)."""
+    root = tmp_path / "ds"
+    store = DatasetStore.open(root, {"k": 1}, {})
+    _commit(store, "000000", b"a")
+    _commit(store, "000001", b"b")
+    meta_path = root / "samples" / "000001" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["note"] = "water 9C"  # tampered with
+    meta_path.write_text(json.dumps(meta))
+    tampered = meta_path.read_bytes()
+    assert not check_dataset(root, recompute_lr=False).ok
+    said = repair_dataset(root)
+    assert any("000001" in x and "meta.json does not match" in x for x in said)
+    assert [x["id"] for x in read_manifest(root)] == ["000000"]
+    kept = list((root / ".damaged").glob("000001.*"))
+    assert len(kept) == 1 and (kept[0] / "meta.json").read_bytes() == tampered  # the evidence is kept
+    assert "check --repair" in (kept[0] / "WHY.txt").read_text()
+    assert not (root / "samples" / "000001").exists()
+    state, claim = DatasetStore.open(root, {"k": 1}, {}).claim("000001")  # generate renders it again
+    assert state is ClaimState.CLAIMED
+
+
 def test_duplicate_lines_are_refused_and_repaired_to_one(tmp_path):
     root = tmp_path / "ds"
     store = DatasetStore.open(root, {"k": 1}, {})

@@ -481,12 +481,16 @@ class DatasetStore:
                 pass
         os.close(claim.fd)
 
-    def _move_aside(self, folder: Path, why: str) -> Path:
+    def _move_aside(self, folder: Path, why: str, by: str = "generate") -> Path:
         dest_root = self.root / DAMAGED
         dest_root.mkdir(exist_ok=True)
-        dest = dest_root / f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"
+        base = f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"
+        dest, n = dest_root / base, 1
+        while dest.exists():
+            n += 1
+            dest = dest_root / f"{base}-{n}"
         os.replace(folder, dest)
-        (dest / "WHY.txt").write_text(f"moved aside by generate: {why}\n")
+        (dest / "WHY.txt").write_text(f"moved aside by {by}: {why}\n")
         return dest
 
     # -- committing a sample --------------------------------------------------------------------
@@ -549,10 +553,30 @@ class RepairPlan:
     add: list[dict[str, Any]] = field(default_factory=list)  # re-derived from intact folders
     drop: list[str] = field(default_factory=list)  # manifest lines that cannot stand, with why
     unowned: list[str] = field(default_factory=list)  # folders in samples/ that are not complete samples
+    aside: list[tuple[Path, str]] = field(default_factory=list)  # folders to move to .damaged/, with why
 
     @property
     def changes(self) -> bool:
-        return bool(self.add or self.drop)
+        return bool(self.add or self.drop or self.aside)
+
+
+def _line_checks_out(root: Path, line: dict[str, Any]) -> bool:
+    """A line is intact when it lists its meta.json and every file with a path and a sha256, and each matches."""
+    files = line["files"]
+    if META not in files or not all(isinstance(rec, dict) and isinstance(rec.get("path"), str)
+                                    and isinstance(rec.get("sha256"), str) for rec in files.values()):
+        return False
+    return all((root / rec["path"]).is_file() and sha256_file(root / rec["path"]) == rec["sha256"]
+               for rec in files.values())
+
+
+def _meta_contradicts(root: Path, line: dict[str, Any], folder: Path) -> bool:
+    """The sample's meta.json is not the one its manifest line recorded (edited or damaged since)."""
+    rec = line["files"].get(META)
+    if not isinstance(rec, dict) or not isinstance(rec.get("sha256"), str):
+        return False  # the line records no checksum of it: nothing to hold it against
+    path = folder / META
+    return path.is_file() and sha256_file(path) != rec["sha256"]
 
 
 def plan_repair(root: Path, scan: ManifestScan | None = None) -> RepairPlan:
@@ -565,11 +589,15 @@ def plan_repair(root: Path, scan: ManifestScan | None = None) -> RepairPlan:
     listed = set()
     for line in scan.lines:
         folder = root / SAMPLES / line["id"]
-        ok = all((root / rec.get("path", "")).is_file() and sha256_file(root / rec["path"]) == rec.get("sha256")
-                 for rec in line["files"].values() if isinstance(rec, dict))
-        if ok:
+        if _line_checks_out(root, line):
             plan.keep.append(line)
             listed.add(line["id"])
+            continue
+        if folder.is_dir() and _meta_contradicts(root, line, folder):  # never take an edited record as the truth
+            why = f"{META} does not match the sha256 its manifest line recorded (edited or damaged)"
+            plan.aside.append((folder, why))
+            listed.add(line["id"])
+            plan.drop.append(f"sample {line['id']}: {why}; moved to {DAMAGED}/ (generate renders it again)")
             continue
         derived, why = line_from_folder(folder)
         if derived is not None:
@@ -608,9 +636,28 @@ def repair_manifest(root: Path) -> tuple[RepairPlan, Path | None]:
         path = root / MANIFEST
         if not plan.changes and not scan_manifest(root).torn:
             return plan, None
-        backup = root / f"{MANIFEST}.bak-{time.strftime('%Y%m%dT%H%M%S')}"
-        if path.exists():
-            shutil.copy2(path, backup)
+        backup = _backup(path) if path.exists() else None
+        for folder, why in plan.aside:
+            store._move_aside(folder, why, by="check --repair")
         lines = sorted(plan.keep + plan.add, key=lambda x: x["id"])
         atomic_write_bytes(path, "".join(dumps_strict(x) + "\n" for x in lines).encode())
-    return plan, backup if backup.exists() else None
+    return plan, backup
+
+
+def _backup(path: Path) -> Path:
+    """A copy of ``path`` beside it under a name no earlier backup has (``.bak-TIME``, then ``-2``, ``-3`` ...):
+    two repairs in one second keep both originals."""
+    stamp = time.strftime('%Y%m%dT%H%M%S')
+    data = path.read_bytes()
+    for n in range(1, 10000):
+        backup = path.with_name(f"{path.name}.bak-{stamp}" + (f"-{n}" if n > 1 else ""))
+        try:
+            with open(backup, "xb") as f:  # exclusive: never over another backup
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        except FileExistsError:
+            continue
+        fsync_dir(path.parent)
+        return backup
+    raise InputError(f"cannot name a backup of {path}: 9999 backups of this second exist")
