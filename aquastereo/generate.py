@@ -115,6 +115,7 @@ class GenerateConfig:
         return cfg
 
     def validate(self) -> None:
+        _check_out(self.out)
         if self.num < 1:
             raise InputError(f"--num must be at least 1, got {self.num}")
         if self.spp < 1:
@@ -243,6 +244,27 @@ class GenerateConfig:
             for key in ("diffusion", *REFINE_FLAGS):
                 d.pop(key, None)
         return d
+
+
+def _check_out(out: str) -> None:
+    """--out must name a folder this file system can hold: not empty, each name within its length limit."""
+    if not str(out).strip():
+        raise InputError("--out is empty: name the dataset folder to write")
+    path = Path(out).expanduser()
+    def is_dir(p: Path) -> bool:
+        try:
+            return p.is_dir()
+        except OSError:  # a name too long for the file system, among others
+            return False
+
+    try:
+        limit = os.pathconf(next((p for p in path.parents if is_dir(p)), Path(".")), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    for part in path.parts:
+        if len(part.encode()) > limit:
+            raise InputError(f"--out: the name {part[:24]}... is {len(part.encode())} bytes long; this file system "
+                             f"allows {limit}")
 
 
 def _read_iops(path: str) -> dict:

@@ -64,10 +64,16 @@ class Calibration:
         unknown = set(data) - known
         if unknown:
             raise InputError(f"unknown calibration fields: {', '.join(sorted(unknown))}")
-        try:
-            return cls(**{k: float(v) for k, v in data.items()})
-        except TypeError as exc:
-            raise InputError(f"incomplete calibration: {exc}") from None
+        values = {}
+        for k, v in data.items():
+            try:
+                values[k] = float(v)
+            except (TypeError, ValueError):
+                raise InputError(f"calibration {k} must be a number, got {v!r}") from None
+        missing = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING and f.name not in values]
+        if missing:
+            raise InputError(f"incomplete calibration: no {', '.join(missing)}")
+        return cls(**values)
 
 
 @dataclass

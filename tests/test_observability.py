@@ -157,6 +157,16 @@ def test_bad_scene_scale_flags_are_refused(tmp_path, args, says):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("out, says", [("x" * 300, "300 bytes long"), ("", "--out is empty")])
+def test_an_out_the_file_system_cannot_hold_is_refused(tmp_path, out, says):
+    """issue 27, T4 and the empty --out: one line, exit 2, nothing written."""
+    target = str(tmp_path / out) if out else ""
+    r = run_in_process("generate", "--out", target, "--source", "procedural:24x32", "--num", "1",
+                       "--renderer", "analytic")
+    assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_bad_mask_option_is_refused(tmp_path):
     r = run_in_process("evaluate", "--method", "sgbm", "--dataset", f"aquastereo:{tmp_path}?mask=some")
     assert r.returncode == 2 and "mask" in r.stderr

@@ -263,6 +263,30 @@ def test_folder_split_layout_round_trip(tmp_path):
         assert s.calibration.to_dict() == pytest.approx(cal.to_dict()) and s.meta["ndisp"] == 32
 
 
+@pytest.mark.parametrize("calib, says", [({"fx": 80, "fy": 80, "cx": 20, "cy": 15, "baseline": "ten"},
+                                           "calibration baseline must be a number, got 'ten'"),
+                                          ({"fx": 80, "fy": 80, "cx": 20, "cy": 15}, "incomplete calibration: no baseline")])
+def test_a_bad_calibration_json_names_its_file_and_field(tmp_path, calib, says):
+    """One line naming the file and the field, exit 2, nothing written (issue 27, T3)."""
+    import json
+
+    from clirun import run_in_process
+
+    for sub in ("left", "right", "disparity"):
+        (tmp_path / sub).mkdir()
+    write_png(tmp_path / "left" / "a.png", np.full((24, 32, 3), 0.5))
+    write_png(tmp_path / "right" / "a.png", np.full((24, 32, 3), 0.5))
+    write_pfm(tmp_path / "disparity" / "a.pfm", np.full((24, 32), 4.0, np.float32))
+    (tmp_path / "calibration.json").write_text(json.dumps(calib))
+    out = tmp_path / "out"
+    r = run_in_process("generate", "--out", str(out), "--source", f"folder:{tmp_path}", "--renderer", "analytic",
+                       "--num", "1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    line = r.stderr.strip().splitlines()
+    assert len(line) == 1 and "calibration.json" in line[0] and says in line[0]
+    assert not out.exists()
+
+
 def test_folder_missing_partner_file(tmp_path):
     for sub in ("left", "right", "disparity"):
         (tmp_path / sub).mkdir()

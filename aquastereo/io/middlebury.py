@@ -62,7 +62,10 @@ def read_calibration(path: str | Path) -> Calibration:
         data = data["calibration"]
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a calibration mapping (fx, fy, cx, cy, baseline[, doffs])")
-    return Calibration.from_dict(data)
+    try:
+        return Calibration.from_dict(data)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
 
 
 def write_calib(path: str | Path, calib: Calibration, **extra: float) -> None:
