@@ -44,8 +44,9 @@ class CheckReport:
 
     def summary(self, lr: list[dict[str, float]] | None = None) -> dict[str, Any]:
         lr = self.lr if lr is None else lr
-        we = [x["warp_error"] for x in lr if x["n"]]
-        bp = [x["break_px"] for x in lr if x["n"]]
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731 - null stays out
+        we = [x["warp_error"] for x in lr if x.get("n") and number(x.get("warp_error"))]
+        bp = [x["break_px"] for x in lr if x.get("n") and number(x.get("break_px"))]
         return {
             "warp_error_mean": float(np.mean(we)) if we else float("nan"),
             "break_px_mean": float(np.mean(bp)) if bp else float("nan"),
@@ -202,9 +203,13 @@ def _check_sample(root: Path, line: dict[str, Any], report: CheckReport, recompu
         lr = lr_consistency(read_image(root / line["files"]["left.png"]["path"]),
                             read_image(root / line["files"]["right.png"]["path"]), disp, valid).to_dict()
         recorded = line.get("lr_consistency") or {}
-        if recorded and abs((recorded.get("break_px") or 0) - lr["break_px"]) > 1e-6 * max(1, lr["break_px"]):
+        said = recorded.get("break_px")
+        if recorded and not isinstance(said, (int, float)):
+            report.problems.append(f"{sid}: the manifest records no LR consistency (break px {said!r}); "
+                                   f"measured {lr['break_px']:.4f}")
+        elif recorded and abs(said - lr["break_px"]) > 1e-6 * max(1, lr["break_px"]):
             report.problems.append(f"{sid}: LR consistency differs from the manifest "
-                                   f"({lr['break_px']:.4f} vs {recorded['break_px']:.4f} break px)")
+                                   f"({lr['break_px']:.4f} vs {said:.4f} break px)")
         report.lr.append(lr)
         if "physical_left.png" in line["files"] and "physical_right.png" in line["files"]:
             report.physical_lr.append(lr_consistency(

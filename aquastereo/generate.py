@@ -775,7 +775,13 @@ class _RayExecutor:
                 kwargs["address"] = ray_address
             else:  # a local cluster of --workers CPUs
                 kwargs["num_cpus"] = config.workers
-            ray.init(**kwargs)
+            try:
+                ray.init(**kwargs)
+            except Exception as exc:  # noqa: BLE001 - Ray raises bare Exceptions (e.g. a node timed out at start-up)
+                where = f"the Ray cluster at {ray_address}" if ray_address else "a local Ray node"
+                first = (str(exc).splitlines() or [type(exc).__name__])[0]
+                raise InputError(f"could not start {where}: {first}; nothing was rendered: try again, or use "
+                                 "--executor local") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.capacity = max(1, cpus if ray_address else config.workers)
         self.config = config
@@ -941,11 +947,11 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     todo = len(items) - len(done)
     if done and progress:
         print(f"resuming: {len(done)} samples already complete, {todo} to go", file=sys.stderr)
+    executor = make_executor(config, source, todo, ray_address) if todo else None  # a failed start: one line
     bar = tqdm(total=len(items), initial=len(done), desc="generate", unit="pair", disable=not progress,
                file=sys.stderr)
-    executor, rendered = None, 0
+    rendered = 0
     try:
-        executor = make_executor(config, source, todo, ray_address) if todo else None
         if executor is not None:
             # Steps within a sample show beside the bar (samples rendered in this process only).
             with listening(lambda step: bar.set_postfix_str(step, refresh=True)):

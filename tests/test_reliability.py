@@ -260,6 +260,46 @@ def test_executor_ray_without_ray_says_how_to_install(tmp_path):
     assert r.returncode == 2 and "pip install -e '.[ray]'" in r.stderr and not (tmp_path / "x").exists(), r.stderr
 
 
+def test_a_ray_node_that_does_not_start_is_one_line(tmp_path, monkeypatch, capsys):
+    """issue 27, T2: Ray's bare start-up Exception becomes one line and exit 2; nothing is rendered."""
+    ray = pytest.importorskip("ray")
+    from aquastereo.cli import main
+
+    def timed_out(**_):
+        raise Exception("The current node timed out during startup. This could happen because some of the Ray "
+                        "processes failed to startup.")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", timed_out)
+    out = tmp_path / "x"
+    assert main(["generate", "--out", str(out), "--executor", "ray", *FAST]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "could not start a local Ray node: The current node timed out" in err[0]
+    assert not list((out / "samples").iterdir())
+
+
+def test_a_null_break_px_and_a_manifest_folder_are_one_line(tmp_path, capsys):
+    """issue 27, T5 and T6: check reports a store whose lines hold nulls, and refuses a manifest that is a folder."""
+    from aquastereo.cli import main
+
+    out = tmp_path / "ds"
+    assert main(["generate", "--out", str(out), "--num", "1", *FAST]) == 0
+    manifest = out / "manifest.jsonl"
+    line = json.loads(manifest.read_text())
+    line["lr_consistency"]["break_px"] = None  # as a repair writes a NaN
+    manifest.write_text(json.dumps(line) + "\n")
+    capsys.readouterr()
+    for _ in range(2):  # and every later check too
+        code = main(["check", str(out), "--json"])
+        report = json.loads(capsys.readouterr().out)
+        assert code in (0, 1) and report["samples"] == 1
+    manifest.unlink()
+    manifest.mkdir()
+    assert main(["check", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "manifest.jsonl is not a file" in err[0]
+
+
 def test_more_workers_than_cpus_is_a_warning(tmp_path):
     many = str((os.cpu_count() or 1) + 1)
     r = run_cli("generate", "--out", str(tmp_path / "ds"), "--num", "1", "--workers", many, *FAST)

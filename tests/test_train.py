@@ -81,6 +81,32 @@ def test_short_run_writes_checkpoints_and_resumes(tmp_path, capsys):
     assert main(["train", str(path), "--resume"]) == 2
 
 
+class _Payload:
+    """Unpickling this would create a file: the proof that code in a state file was run."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_resume_from_a_state_that_holds_code_is_refused_without_running_it(tmp_path, capsys):
+    """issue 27, T1: one line naming the file, exit 2, and the payload never runs."""
+    cfg = _cfg(tmp_path)
+    train(cfg, progress=False)
+    state = tmp_path / "run" / "last.state.pt"
+    marker = tmp_path / "payload-ran"
+    torch.save({"optimizer": _Payload(str(marker)), "scheduler": {}, "step": 1, "epoch": 0}, state)
+    path = tmp_path / "train.yaml"
+    path.write_text(yaml.safe_dump({**cfg.to_dict(), "steps": 3}))
+    capsys.readouterr()
+    assert main(["train", str(path), "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "last.state.pt" in err[0] and "not unpickled" in err[0] and "weights_only" not in err[0]
+    assert not marker.exists()
+
+
 @pytest.mark.slow
 def test_small_preset_overfits_four_procedural_pairs():
     """EPE below 1 px within 200 steps (about 50 on this CPU, about 4 s a step with one thread)."""

@@ -154,7 +154,13 @@ def scan_manifest(root: str | Path) -> ManifestScan:
     scan = ManifestScan(path)
     if not path.exists():
         return scan
-    data = path.read_bytes()
+    if not path.is_file():
+        raise InputError(f"{path} is not a file (a folder or device stands where the manifest belongs): move it "
+                         "aside; 'aquastereo check --repair' then rebuilds the manifest from the sample folders")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
     seen: set[str] = set()
     offset = 0
     for number, raw in enumerate(data.splitlines(keepends=True), 1):

@@ -166,6 +166,8 @@ def _check_readable(path: Path) -> None:
             torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch/safetensors raise many types for a damaged file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "Weights only load failed" in str(exc):  # torch's advice (weights_only=False) would run the file's code
+            first = "it holds Python objects besides tensors, which are not unpickled here (loading them could run code)"
         raise InputError(f"checkpoint does not load: {path}: {first}") from None
 
 

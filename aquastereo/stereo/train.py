@@ -386,7 +386,15 @@ class _Run:
         self.params, self.optimizer, self.scheduler = _optimiser(model, config)
         self.step, self.epoch = 0, 0
         if resume:
-            state = torch.load(self.state_path, map_location="cpu", weights_only=True)
+            try:
+                state = torch.load(self.state_path, map_location="cpu", weights_only=True)
+                if not isinstance(state, dict) or not {"optimizer", "scheduler", "step", "epoch"} <= set(state):
+                    raise ValueError("not a training state written by aquastereo train")
+            except Exception as exc:  # noqa: BLE001 - torch raises many types for a damaged or foreign file
+                why = ("it holds Python objects besides tensors, which are not unpickled here (loading them could run "
+                       "code)" if "Weights only load failed" in str(exc) else (str(exc).splitlines() or ["damaged"])[0])
+                raise InputError(f"cannot resume from {self.state_path}: {why}; start again without --resume "
+                                 "into another --out") from None
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
             self.step, self.epoch = int(state["step"]), int(state["epoch"])
