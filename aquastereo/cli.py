@@ -162,6 +162,9 @@ def _add_generate(sub) -> None:
     p.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="with --executor ray: a running cluster (HOST:PORT from 'ray start --head'); "
                         "without it a local cluster of --workers CPUs is started")
+    p.add_argument("--verify", action="store_true",
+                   help="resuming: check every listed file's sha256, not only its presence and size; damaged "
+                        "samples are moved to .damaged/ and rendered again")
     p.add_argument("--no-denoise", action="store_true", help="skip the denoise of the path-traced passes")
     p.add_argument("--veil", choices=["table", "volumetric"], default="table",
                    help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "

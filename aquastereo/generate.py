@@ -81,6 +81,7 @@ class GenerateConfig:
     visibility: str | None = None  # the scene's median range in attenuation lengths, LOW:HIGH
     hold: str = "range"  # what a sweep over water holds: the range, or the visibility
     observable_margin: float | None = None  # None: aquastereo.render.observability.DEFAULT_MARGIN
+    verify: bool = False  # check the sha256 of every listed file before resuming (sizes are always checked)
     command: list[str] = field(default_factory=list)
 
     @classmethod
@@ -105,7 +106,7 @@ class GenerateConfig:
             ray_address=getattr(args, "ray_address", None),
             range_m=getattr(args, "range_m", None), visibility=getattr(args, "visibility", None),
             hold=getattr(args, "hold", None) or "range",
-            observable_margin=getattr(args, "observable_margin", None),
+            observable_margin=getattr(args, "observable_margin", None), verify=bool(getattr(args, "verify", False)),
             **{k: getattr(args, k) for k in REFINE_FLAGS if getattr(args, k, None) is not None},
             diffusion=RefineSettings(**{k: getattr(args, k) for k in DIFFUSION_FLAGS
                                         if getattr(args, k, None) is not None}),
@@ -238,7 +239,7 @@ class GenerateConfig:
     def identity(self) -> dict[str, Any]:
         """What must match to resume into an existing store (not the count or workers)."""
         d = dataclasses.asdict(self)
-        for key in ("out", "num", "workers", "executor", "ray_address", "command"):
+        for key in ("out", "num", "workers", "executor", "ray_address", "command", "verify"):
             d.pop(key)
         if self.refine is None:  # the refiner's settings do not make a CG dataset
             for key in ("diffusion", *REFINE_FLAGS):
@@ -943,6 +944,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
             if any(is_random(Path(p).expanduser()) for p in (config.sd, config.controlnet)):
                 print("warning: --sd/--controlnet hold RANDOM weights (aquastereo.diffusion.tiny): the refined "
                       "images show that the pipeline runs, not what it makes with trained weights", file=sys.stderr)
+    _set_aside_damage(store, {it.id for it in items}, config.verify, progress)
     done = store.completed_ids() & {it.id for it in items}
     todo = len(items) - len(done)
     if done and progress:
@@ -988,6 +990,25 @@ def _report_observability(store: DatasetStore, ids: set[str]) -> None:
         print(f"warning: only {100 * summary['pooled_fraction']:.0f} % of the pixels with ground truth show their "
               f"scene above the camera's floor (< {100 * WARN_BELOW:.0f} %): the water hides most of it; "
               "bring the scene nearer (--range-m, --visibility) or use clearer water", file=sys.stderr)
+
+
+def _set_aside_damage(store: DatasetStore, ids: set[str], verify: bool, progress: bool) -> None:
+    """Before resuming, check what the planned samples' lines list (sizes; sha256 with --verify): damaged
+    samples are moved to .damaged/ (nothing deleted) and rendered again, said in one line."""
+    from .io.store import DAMAGED, damaged_samples, read_manifest
+
+    damaged = damaged_samples(store.root, [line for line in read_manifest(store.root) if line["id"] in ids], verify)
+    if not damaged:
+        return
+    try:
+        store.set_aside(damaged)
+    except OSError as exc:
+        raise InputError(f"cannot move damaged samples aside in {store.root}: {exc.strerror or exc}") from None
+    if progress:
+        first = sorted(damaged)[0]
+        print(f"{len(damaged)} damaged sample{'s' if len(damaged) > 1 else ''} ({first}: {damaged[first]}"
+              f"{', ...' if len(damaged) > 1 else ''}) moved to {store.root / DAMAGED}; rendering again",
+              file=sys.stderr)
 
 
 def _require_ray() -> None:

@@ -300,6 +300,38 @@ def test_a_null_break_px_and_a_manifest_folder_are_one_line(tmp_path, capsys):
     assert len(err) == 1 and "manifest.jsonl is not a file" in err[0]
 
 
+def test_a_rerun_notices_damage_and_renders_it_again_keeping_the_evidence(tmp_path, capsys):
+    """issue 27, D4: truncated or deleted files (sizes), or changed bytes (--verify): moved aside, re-rendered."""
+    from aquastereo.cli import main
+
+    out = tmp_path / "ds"
+    args = ["generate", "--out", str(out), "--num", "3", *FAST]
+    assert main(args) == 0
+    samples = out / "samples"
+    original = {p.relative_to(samples): p.read_bytes() for p in samples.rglob("*") if p.is_file()}
+    png = samples / "000001" / "left.png"
+    png.write_bytes(png.read_bytes()[:100])  # truncated
+    (samples / "000000" / "valid.png").unlink()  # deleted
+    flipped = samples / "000002" / "disparity.pfm"
+    data = bytearray(flipped.read_bytes())
+    data[-1] ^= 0xFF  # same size, other bytes: only --verify sees it
+    flipped.write_bytes(bytes(data))
+    capsys.readouterr()
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "2 damaged samples (000000: valid.png is missing, ...) moved to" in err
+    assert main(args + ["--verify"]) == 0
+    assert "1 damaged sample (000002: disparity.pfm does not match its sha256) moved to" in capsys.readouterr().err
+    now = {p.relative_to(samples): p.read_bytes() for p in samples.rglob("*") if p.is_file()}
+    assert now == original  # rendered again, the same bytes
+    aside = sorted(p.name.split(".")[0] for p in (out / ".damaged").iterdir())
+    assert aside == ["000000", "000001", "000002"]
+    for folder in (out / ".damaged").iterdir():
+        assert json.loads((folder / "manifest-line.json").read_text())["id"] == folder.name.split(".")[0]
+    assert len(list(out.glob("manifest.jsonl.bak-*"))) == 2
+    assert main(["check", str(out)]) == 0
+
+
 def test_more_workers_than_cpus_is_a_warning(tmp_path):
     many = str((os.cpu_count() or 1) + 1)
     r = run_cli("generate", "--out", str(tmp_path / "ds"), "--num", "1", "--workers", many, *FAST)

@@ -179,6 +179,18 @@ def test_an_edited_meta_json_is_moved_aside_not_taken_as_the_record(tmp_path):
     assert state is ClaimState.CLAIMED
 
 
+def test_a_store_inside_another_is_refused(tmp_path):
+    """issue 27, D6: one line, nothing created inside the outer dataset."""
+    root = tmp_path / "ds"
+    store = DatasetStore.open(root, {"k": 1}, {})
+    _commit(store, "000000", b"a")
+    before = _tree(root)
+    for inner in (root / "samples" / "inner", root / "samples" / "000000" / "x", root / "elsewhere"):
+        with pytest.raises(InputError, match=f"inside the dataset {root}"):
+            DatasetStore.open(inner, {"k": 1}, {})
+    assert _tree(root) == before
+
+
 def test_duplicate_lines_are_refused_and_repaired_to_one(tmp_path):
     root = tmp_path / "ds"
     store = DatasetStore.open(root, {"k": 1}, {})

@@ -222,6 +222,30 @@ def make_line(sample_id: str, meta: dict[str, Any], meta_sha256: str, meta_bytes
     return _finite(line)
 
 
+def damaged_samples(root: Path, lines: list[dict[str, Any]], verify: bool = False) -> dict[str, str]:
+    """Samples whose files are not what their manifest lines list: missing, another size, or (``verify``)
+    another sha256. Returns ``{id: what is wrong}``."""
+    out = {}
+    for line in lines:
+        for name, rec in sorted((line.get("files") or {}).items()):
+            if not isinstance(rec, dict) or not isinstance(rec.get("path"), str):
+                out[line["id"]] = f"its manifest line lists {name} without a path"
+                break
+            path = root / rec["path"]
+            try:
+                size = path.stat().st_size
+            except OSError:
+                out[line["id"]] = f"{name} is missing"
+                break
+            if isinstance(rec.get("bytes"), int) and size != rec["bytes"]:
+                out[line["id"]] = f"{name} is {size} bytes, its line says {rec['bytes']}"
+                break
+            if verify and sha256_file(path) != rec.get("sha256"):
+                out[line["id"]] = f"{name} does not match its sha256"
+                break
+    return out
+
+
 def line_from_folder(folder: Path) -> tuple[dict[str, Any] | None, str]:
     """Re-derive a sample's manifest line from its folder: (line, "") if every file checks out, else (None, why)."""
     meta_path = folder / META
@@ -316,6 +340,9 @@ class DatasetStore:
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise InputError(f"output {root} exists and is not a folder")
+        outer = next((p for p in root.absolute().parents if (p / DATASET_JSON).is_file()), None)
+        if outer is not None:  # its samples/ or bookkeeping would hold a foreign dataset
+            raise InputError(f"output {root} is inside the dataset {outer}: choose a folder outside it")
         cls._refuse_foreign(root)  # before anything is created in someone else's folder
         store = cls(root, info)
         try:
@@ -413,6 +440,35 @@ class DatasetStore:
 
     def completed_ids(self) -> set[str]:
         return set(self.refresh())
+
+    def set_aside(self, damaged: dict[str, str]) -> list[Path]:
+        """Take damaged samples out of the store, keeping every byte: their manifest lines leave the
+        manifest (the old one is backed up), their folders move to ``.damaged/`` with the line and why.
+
+        ``damaged`` maps sample ids to what is wrong. Done under the manifest lock, so writers appending
+        meanwhile wait and are kept. Returns where the folders went.
+        """
+        moved = []
+        with self.manifest_lock():
+            path = self.root / MANIFEST
+            scan = scan_manifest(self.root)
+            gone = {line["id"]: line for line in scan.lines if line["id"] in damaged}
+            if gone:
+                _backup(path)
+                data = path.read_bytes().splitlines(keepends=True)
+                kept = [raw for number, raw in enumerate(data, 1)
+                        if number not in {n for n, line in zip(scan.numbers, scan.lines) if line["id"] in gone}]
+                atomic_write_bytes(path, b"".join(kept))
+            for sid, why in damaged.items():
+                folder = self.root / SAMPLES / sid
+                if folder.is_dir():
+                    dest = self._move_aside(folder, why)
+                    if sid in gone:
+                        (dest / "manifest-line.json").write_text(dumps_strict(gone[sid]) + "\n")
+                    moved.append(dest)
+        self._done, self._offset = set(), 0
+        self.refresh()
+        return moved
 
     def append(self, line: dict[str, Any]) -> None:
         """Append one manifest line under the lock: the sample is complete once this returns."""
