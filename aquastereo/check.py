@@ -16,7 +16,7 @@ from .errors import InputError
 from .geometry import lr_consistency
 from .io.images import read_image, read_mask
 from .io.pfm import read_pfm
-from .io.store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, read_dataset_json,
+from .io.store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, read_dataset_json, rebuild_dataset_json,
                     repair_manifest, scan_manifest, sha256_file, unlisted_folders)
 
 REQUIRED = ("left.png", "right.png", "disparity.pfm", "valid.png")
@@ -251,6 +251,9 @@ def _check_leftovers(root: Path, seen: set[str], info: dict[str, Any], listed: i
 def repair_dataset(root: str | Path) -> list[str]:
     """Rebuild the manifest (``check --repair``); returns what was done, one line each."""
     root = Path(root)
+    said = []
+    if not (root / DATASET_JSON).exists() and (root / SAMPLES).is_dir():
+        said.append(rebuild_dataset_json(root))
     if not (root / DATASET_JSON).is_file():
         raise InputError(f"{root} is not an AquaStereo dataset (no {DATASET_JSON})")
     read_dataset_json(root)
@@ -259,8 +262,8 @@ def repair_dataset(root: str | Path) -> list[str]:
     except OSError as exc:
         raise InputError(f"cannot repair {root}: {exc.strerror or exc}") from None
     if backup is None:
-        return ["repair: the manifest needs no repair"]
-    out = [f"repair: kept {len(plan.keep)} lines, re-derived {len(plan.add)} from their folders; "
+        return said + ["repair: the manifest needs no repair"]
+    out = said + [f"repair: kept {len(plan.keep)} lines, re-derived {len(plan.add)} from their folders; "
            f"the old manifest is {backup.name}"]
     out += [f"repair: dropped {d}" for d in plan.drop]
     out += [f"repair: {u}" for u in plan.unowned]

@@ -332,6 +332,27 @@ def test_a_rerun_notices_damage_and_renders_it_again_keeping_the_evidence(tmp_pa
     assert main(["check", str(out)]) == 0
 
 
+def test_a_lost_dataset_json_is_rebuilt_from_the_samples(tmp_path, capsys):
+    """issue 27, D5: check --repair writes dataset.json from the samples' records; the set resumes and grows."""
+    from aquastereo.cli import main
+
+    out = tmp_path / "ds"
+    args = ["generate", "--out", str(out), "--num", "2", *FAST]
+    assert main(args) == 0
+    identity = json.loads((out / "dataset.json").read_text())["identity"]
+    (out / "dataset.json").unlink()
+    assert main(["check", str(out)]) == 2
+    capsys.readouterr()
+    assert main(["check", str(out), "--repair"]) == 0
+    assert "rebuilt dataset.json from the records of 2 samples" in capsys.readouterr().out
+    rebuilt = json.loads((out / "dataset.json").read_text())
+    assert rebuilt["identity"] == identity and rebuilt["num_samples"] == 2
+    assert main(args) == 0
+    assert "0 rendered by this run" in capsys.readouterr().err
+    assert main(["generate", "--out", str(out), "--num", "3", *FAST]) == 0
+    assert len((out / "manifest.jsonl").read_text().splitlines()) == 3
+
+
 def test_more_workers_than_cpus_is_a_warning(tmp_path):
     many = str((os.cpu_count() or 1) + 1)
     r = run_cli("generate", "--out", str(tmp_path / "ds"), "--num", "1", "--workers", many, *FAST)

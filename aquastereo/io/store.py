@@ -318,9 +318,10 @@ def claim_holder(path: Path) -> str | None:
 class DatasetStore:
     """A dataset folder opened for writing (use :meth:`open`)."""
 
-    def __init__(self, root: Path, info: dict[str, Any]) -> None:
+    def __init__(self, root: Path, info: dict[str, Any], identity: dict[str, Any] | None = None) -> None:
         self.root = Path(root)
         self.info = info
+        self.identity = identity  # recorded in every sample's meta.json: dataset.json can be rebuilt from them
         self._done: set[str] = set()
         self._offset = 0
 
@@ -344,7 +345,7 @@ class DatasetStore:
         if outer is not None:  # its samples/ or bookkeeping would hold a foreign dataset
             raise InputError(f"output {root} is inside the dataset {outer}: choose a folder outside it")
         cls._refuse_foreign(root)  # before anything is created in someone else's folder
-        store = cls(root, info)
+        store = cls(root, info, identity)
         try:
             root.mkdir(parents=True, exist_ok=True)
             # Everything from here on runs under the manifest lock, so writers
@@ -566,6 +567,8 @@ class DatasetStore:
         partial.mkdir(parents=True)
         for name, data in sorted(files.items()):
             write_durable(partial / name, data)
+        if self.identity is not None:
+            meta = dict(meta, dataset={"format_version": FORMAT_VERSION, "identity": self.identity})
         record, meta_bytes = sample_meta(dict(meta, id=sid), files)
         write_durable(partial / META, meta_bytes)
         fsync_dir(partial)
@@ -605,6 +608,35 @@ def read_dataset_json(root: Path) -> dict[str, Any]:
 
 
 # --- repair ---------------------------------------------------------------------------------
+
+
+def rebuild_dataset_json(root: Path) -> str:
+    """Write a lost ``dataset.json`` from the samples' own records (each meta.json holds the dataset's
+    format and identity); refused when no sample holds one or when they disagree. Returns what was done."""
+    records = {}
+    samples = root / SAMPLES
+    for meta_path in sorted(samples.glob(f"*/{META}")) if samples.is_dir() else []:
+        try:
+            meta = json.loads(meta_path.read_bytes())
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+            continue
+        if isinstance(meta, dict) and isinstance(meta.get("dataset"), dict):
+            records[meta_path.parent.name] = meta["dataset"]
+    if not records:
+        raise InputError(f"{root} has no {DATASET_JSON}, and no sample records the dataset it belongs to "
+                         "(samples written before they did): it cannot be rebuilt")
+    kinds = {dumps_strict(r) for r in records.values()}  # dumps_strict sorts keys
+    if len(kinds) > 1:
+        raise InputError(f"{root} has no {DATASET_JSON}, and its samples record {len(kinds)} different datasets: "
+                         "not guessing which")
+    record = dict(next(iter(records.values())), num_samples=len(records),
+                  rebuilt=f"by check --repair from {len(records)} samples' meta.json "
+                          "(the command and package versions of the original run are not recorded there)")
+    with DatasetStore(root, {}).manifest_lock():
+        if (root / DATASET_JSON).exists():
+            return f"repair: {DATASET_JSON} is there already"
+        atomic_write_bytes(root / DATASET_JSON, (dumps_strict(record, indent=2) + "\n").encode())
+    return f"repair: rebuilt {DATASET_JSON} from the records of {len(records)} samples"
 
 
 @dataclass
