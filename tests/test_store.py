@@ -191,6 +191,29 @@ def test_a_store_inside_another_is_refused(tmp_path):
     assert _tree(root) == before
 
 
+def test_repair_waits_for_no_writer_and_writers_read_a_repaired_manifest_anew(tmp_path):
+    """issue 27, D7: a repair is refused while a claim is held; a writer sees the repaired file whole."""
+    root = tmp_path / "ds"
+    writer = DatasetStore.open(root, {"k": 1}, {})
+    _commit(writer, "000000", b"a")
+    _commit(writer, "000001", b"b")
+    state, claim = writer.claim("000002")  # rendering
+    assert state is ClaimState.CLAIMED
+    (root / "manifest.jsonl").write_text((root / "manifest.jsonl").read_text() + "garbage\n")
+    with pytest.raises(InputError, match="being rendered now"):
+        repair_dataset(root)
+    writer.release(claim, remove=True)
+    assert writer.completed_ids() == {"000000", "000001"}
+    # a repair that makes the file longer than the writer had read (a lost line re-derived)
+    lines = (root / "manifest.jsonl").read_text().splitlines(keepends=True)
+    (root / "manifest.jsonl").write_text(lines[1])  # 000000's line lost, plus the garbage gone
+    writer.refresh()
+    repair_dataset(root)
+    assert writer.completed_ids() == {"000000", "000001"}
+    _commit(writer, "000002", b"c")
+    assert sorted(x["id"] for x in read_manifest(root)) == ["000000", "000001", "000002"]
+
+
 def test_duplicate_lines_are_refused_and_repaired_to_one(tmp_path):
     root = tmp_path / "ds"
     store = DatasetStore.open(root, {"k": 1}, {})

@@ -324,6 +324,7 @@ class DatasetStore:
         self.identity = identity  # recorded in every sample's meta.json: dataset.json can be rebuilt from them
         self._done: set[str] = set()
         self._offset = 0
+        self._inode: int | None = None  # the manifest file read so far (a repair replaces it: read it anew)
 
     # -- opening ------------------------------------------------------------------------------
 
@@ -423,9 +424,10 @@ class DatasetStore:
         if not path.exists():
             return self._done
         with open(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            if size < self._offset:  # rewritten by a repair: read it again
-                self._done, self._offset = set(), 0
+            stat = os.fstat(f.fileno())
+            size = stat.st_size
+            if size < self._offset or stat.st_ino != self._inode:  # replaced by a repair: read it again
+                self._done, self._offset, self._inode = set(), 0, stat.st_ino
             f.seek(self._offset)
             chunk = f.read(size - self._offset)
         end = chunk.rfind(b"\n") + 1
@@ -722,9 +724,28 @@ def unlisted_folders(root: Path, listed: set[str]) -> tuple[list[dict[str, Any]]
     return added, unowned
 
 
+def live_writers(root: Path) -> list[str]:
+    """The claims held now by live processes (``"id (holder)"``): samples being rendered."""
+    claims = root / CLAIMS
+    held = []
+    for path in sorted(claims.iterdir()) if claims.is_dir() else []:
+        holder = claim_holder(path)
+        if holder is not None:
+            held.append(f"{path.name} ({holder})")
+    return held
+
+
 def repair_manifest(root: Path) -> tuple[RepairPlan, Path | None]:
-    """Rebuild the manifest from intact lines and intact folders; the old file is kept as a backup."""
+    """Rebuild the manifest from intact lines and intact folders; the old file is kept as a backup.
+
+    Refused while writers render into the store (their claims are held): a repair and writers exclude
+    each other (writers that start during it wait for the manifest lock, and read the new file anew).
+    """
     store = DatasetStore(root, {})
+    held = live_writers(root)
+    if held:
+        raise InputError(f"{root}: {len(held)} sample(s) are being rendered now ({held[0]}{', ...' if len(held) > 1 else ''}); "
+                         "repair when the writers have finished")
     with store.manifest_lock():
         plan = plan_repair(root)
         path = root / MANIFEST
