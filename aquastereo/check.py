@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
-from .geometry import lr_consistency
 from .io.images import read_image, read_mask
 from .io.pfm import read_pfm
 from .io.store import (CLAIMS, DATASET_JSON, PARTIAL, SAMPLES, claim_holder, read_dataset_json, rebuild_dataset_json,
@@ -200,6 +199,8 @@ def _check_sample(root: Path, line: dict[str, Any], report: CheckReport, recompu
     span[2] += int(valid.sum())
     span[3] += valid.size
     if recompute_lr:
+        from .geometry import lr_consistency  # torch comes with it: only when the LR measure is recomputed
+
         lr = lr_consistency(read_image(root / line["files"]["left.png"]["path"]),
                             read_image(root / line["files"]["right.png"]["path"]), disp, valid).to_dict()
         recorded = line.get("lr_consistency") or {}

@@ -252,6 +252,20 @@ def test_bad_flags_are_refused_before_the_heavy_imports(tmp_path):
     assert r.stdout.strip() == "2 []", r.stdout + r.stderr
 
 
+def test_check_and_help_start_without_the_heavy_imports(tmp_path):
+    """issue 27: check looks at the folder, and --help answers, before torch or colour-science is imported."""
+    code = ("import sys; from aquastereo.cli import main;"
+            f"rc = main(['check', {str(tmp_path / 'nothing')!r}]);"
+            "heavy = [m for m in ('torch', 'mitsuba', 'colour', 'ray') if m in sys.modules];"
+            "print(rc, heavy)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.stdout.strip() == "2 []", r.stdout + r.stderr
+    code = ("import sys; from aquastereo.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit: pass\n"
+            "print([m for m in ('torch', 'mitsuba', 'colour', 'ray') if m in sys.modules])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr
+
+
 def test_executor_ray_without_ray_says_how_to_install(tmp_path):
     code = ("import sys; sys.modules['ray'] = None; from aquastereo.cli import main;"
             f"sys.exit(main(['generate', '--out', {str(tmp_path / 'x')!r}, '--renderer', 'analytic',"

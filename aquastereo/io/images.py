@@ -5,11 +5,17 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-import colour
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from ..errors import InputError
+
+
+def _colour():
+    """colour-science, imported when a transfer function is first needed (it takes about 1.5 s)."""
+    import colour
+
+    return colour
 
 
 def srgb_to_linear(image: np.ndarray) -> np.ndarray:
@@ -23,12 +29,12 @@ def srgb_to_linear(image: np.ndarray) -> np.ndarray:
     codes = _eight_bit_codes(image)
     if codes is not None:
         return _decode_table()[codes]
-    return np.asarray(colour.cctf_decoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
+    return np.asarray(_colour().cctf_decoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
 
 
 @lru_cache(maxsize=1)
 def _decode_table() -> np.ndarray:
-    table = np.asarray(colour.cctf_decoding(np.arange(256, dtype=np.float32) / np.float32(255), function="sRGB"),
+    table = np.asarray(_colour().cctf_decoding(np.arange(256, dtype=np.float32) / np.float32(255), function="sRGB"),
                        dtype=np.float32)
     table.flags.writeable = False
     return table
@@ -49,7 +55,7 @@ def _eight_bit_codes(image: np.ndarray) -> np.ndarray | None:
 
 def linear_to_srgb(image: np.ndarray) -> np.ndarray:
     """Scene-linear to display sRGB in [0, 1], clipping out-of-gamut values."""
-    return np.asarray(colour.cctf_encoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
+    return np.asarray(_colour().cctf_encoding(np.clip(image, 0.0, 1.0), function="sRGB"), dtype=np.float32)
 
 
 def linear_to_srgb8(image: np.ndarray) -> np.ndarray:
@@ -79,7 +85,7 @@ def _encode_table() -> tuple[np.ndarray, np.ndarray]:
     """Per float32 bucket of [0, 1]: the code at its lowest value, and the linear value from which the next
     code starts (float32, the smallest one at or past the boundary; inf past the last code)."""
     # Where code k + 1 starts: the decoding of (k + 0.5) / 255, through colour-science in float64.
-    edges = np.asarray(colour.cctf_decoding((np.arange(255) + 0.5) / 255, function="sRGB"), dtype=np.float64)
+    edges = np.asarray(_colour().cctf_decoding((np.arange(255) + 0.5) / 255, function="sRGB"), dtype=np.float64)
     edges32 = edges.astype(np.float32)
     edges32 = np.where(edges32 < edges, np.nextafter(edges32, np.float32(np.inf)), edges32)  # x >= e exactly
     lowest = (np.arange((np.float32(1.0).view(np.uint32) >> _BUCKET_SHIFT) + 1, dtype=np.uint32)
