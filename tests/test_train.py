@@ -50,6 +50,19 @@ def test_train_config_rejects_unknown_fields(tmp_path):
     assert loss_limits(cfg, "kitti15") == (192.0,) * 4 and loss_limits(cfg, "sceneflow") == (192, 384, 700, 700)
 
 
+def test_a_field_of_the_wrong_kind_is_named():
+    """issue 27: 'steps: many' names the field, not Python's comparison; a distill key misspelt comes first."""
+    from aquastereo.distill.trainer import DistillConfig
+
+    with pytest.raises(InputError, match="steps must be a whole number, got 'many'"):
+        TrainConfig.from_dict({"train": ["procedural:64x96:2"], "steps": "many"})
+    with pytest.raises(InputError, match="lr must be a number, got 'fast'"):
+        TrainConfig.from_dict({"train": ["procedural:64x96:2"], "lr": "fast"})
+    assert TrainConfig.from_dict({"train": ["procedural:64x96:2"], "lr": 1}).lr == 1
+    with pytest.raises(InputError, match="unknown fields: techer"):
+        DistillConfig.from_dict({"techer": "teacher.safetensors", "train": ["procedural:64x96:2"]})
+
+
 def test_augment_keeps_geometry_consistent():
     g = torch.Generator().manual_seed(0)
     left, right = torch.rand(3, 80, 120), torch.rand(3, 80, 120)

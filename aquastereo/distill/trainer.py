@@ -130,6 +130,12 @@ class DistillConfig(TrainConfig):
         if not isinstance(data, dict):
             raise InputError(f"{where}: expected a mapping of fields")
         data = dict(data)
+        import dataclasses
+
+        known = {f.name for f in dataclasses.fields(cls)} | {"student_init"}
+        unknown = sorted(set(data) - known)
+        if unknown:  # before the teacher is looked for: a misspelt key is the first thing to say
+            raise InputError(f"{where}: unknown fields: {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         data["perturb"] = PerturbConfig.from_dict(data.get("perturb"), f"{where}: perturb")
         teacher = data.get("teacher")
         if not teacher:

@@ -123,6 +123,14 @@ class TrainConfig:
         for key in ("train", "val"):
             if isinstance(data.get(key), str):
                 data[key] = [data[key]]
+        for f in dataclasses.fields(cls):  # a number given as something else is named, field and value
+            default, value = f.default, data.get(f.name)
+            if (f.name not in data or value is None or isinstance(default, bool)
+                    or not isinstance(default, (int, float))):
+                continue
+            whole = isinstance(default, int)
+            if isinstance(value, bool) or not isinstance(value, int if whole else (int, float)):
+                raise InputError(f"{where}: {f.name} must be a {'whole ' if whole else ''}number, got {value!r}")
         try:
             return cls(**data)
         except TypeError as exc:
