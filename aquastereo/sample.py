@@ -104,7 +104,7 @@ class StereoSample:
         self.right = _as_rgb(self.right, "right")
         if self.left.shape != self.right.shape:
             raise InputError(
-                f"left and right images differ in size: {self.left.shape[1]}x{self.left.shape[0]}"
+                f"{self.id}: left and right images differ in size: {self.left.shape[1]}x{self.left.shape[0]}"
                 f" vs {self.right.shape[1]}x{self.right.shape[0]}"
             )
         disp = np.asarray(self.disparity, dtype=np.float32)

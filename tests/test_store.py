@@ -214,6 +214,23 @@ def test_repair_waits_for_no_writer_and_writers_read_a_repaired_manifest_anew(tm
     assert sorted(x["id"] for x in read_manifest(root)) == ["000000", "000001", "000002"]
 
 
+def test_links_and_a_claims_file_are_named(tmp_path):
+    """issue 27: a dangling link, a link loop, a .claims that is a file: one line each, not 'File exists'."""
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    with pytest.raises(InputError, match="which does not exist"):
+        DatasetStore.open(tmp_path / "dangling", {"k": 1}, {})
+    with pytest.raises(InputError, match="loops"):
+        DatasetStore.open(tmp_path / "loop", {"k": 1}, {})
+    root = tmp_path / "ds"
+    DatasetStore.open(root, {"k": 1}, {})
+    (root / ".claims").rmdir()
+    (root / ".claims").write_text("mine")
+    with pytest.raises(InputError, match=r"\.claims is a file where the store keeps a folder"):
+        DatasetStore.open(root, {"k": 1}, {})
+    assert (root / ".claims").read_text() == "mine"
+
+
 def test_duplicate_lines_are_refused_and_repaired_to_one(tmp_path):
     root = tmp_path / "ds"
     store = DatasetStore.open(root, {"k": 1}, {})

@@ -32,6 +32,7 @@ ignored by readers and cut off by the next append.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
@@ -340,6 +341,16 @@ class DatasetStore:
         dataset.json (it never shrinks).
         """
         root = Path(root)
+        if root.is_symlink() and not root.exists():  # exists() follows the link: a dangling one or a loop
+            try:
+                root.resolve(strict=True)
+                why = "a link to nothing"
+            except RuntimeError:  # Python < 3.13 says a loop so
+                why = "a symbolic link that loops"
+            except OSError as exc:
+                why = ("a symbolic link that loops" if exc.errno == errno.ELOOP
+                       else f"a symbolic link to {os.readlink(root)}, which does not exist")
+            raise InputError(f"output {root} is {why}: give a folder, or remove the link")
         if root.exists() and not root.is_dir():
             raise InputError(f"output {root} exists and is not a folder")
         outer = next((p for p in root.absolute().parents if (p / DATASET_JSON).is_file()), None)
@@ -357,6 +368,8 @@ class DatasetStore:
                 else:
                     cls._refuse_foreign(root)
                 for sub in (SAMPLES, CLAIMS, PARTIAL):
+                    if (root / sub).exists() and not (root / sub).is_dir():
+                        raise InputError(f"{root / sub} is a file where the store keeps a folder: move it aside")
                     (root / sub).mkdir(exist_ok=True)
                 store._write_plan(identity, info)
         except OSError as exc:
