@@ -8,7 +8,7 @@
 # when given (--input real=squid:ROOT, or any loader spec with ground truth; "not run" without).
 # The rendered tests come from the training data's own light model: only the real column is an
 # independent test of whether the training data helps.
-#   aquastereo experiment run cpu-training-sets               (about 2 hours on 2 cores)
+#   aquastereo experiment run cpu-training-sets               (about 85 minutes on 2 cores)
 #   aquastereo experiment run cpu-training-sets --scale smoke (a minute: checks the pipeline)
 name: cpu-training-sets
 title: Clean vs rendered underwater training data, small preset on CPU
