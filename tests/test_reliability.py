@@ -243,27 +243,23 @@ def test_bad_run_flags(tmp_path, extra, word):
     assert not out.exists()
 
 
-def test_bad_flags_are_refused_before_the_heavy_imports(tmp_path):
-    code = ("import sys; from aquastereo.cli import main;"
-            f"rc = main(['generate', '--out', {str(tmp_path / 'x')!r}, '--scale', '0']);"
-            "heavy = [m for m in ('torch', 'mitsuba', 'colour', 'ray') if m in sys.modules];"
-            "print(rc, heavy)")
+def _exit_and_heavy_imports(argv: list[str]) -> str:
+    """Run ``main(argv)`` in a fresh interpreter: "EXIT [heavy modules imported]"."""
+    code = ("import sys; from aquastereo.cli import main\ntry:\n    rc = main(%r)\nexcept SystemExit as e:\n"
+            "    rc = e.code\nprint(rc, [m for m in ('torch', 'mitsuba', 'colour', 'ray') if m in sys.modules])"
+            % argv)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.stdout.strip() == "2 []", r.stdout + r.stderr
+    return r.stdout.strip().splitlines()[-1] if r.stdout.strip() else r.stderr
+
+
+def test_bad_flags_are_refused_before_the_heavy_imports(tmp_path):
+    assert _exit_and_heavy_imports(["generate", "--out", str(tmp_path / "x"), "--scale", "0"]) == "2 []"
 
 
 def test_check_and_help_start_without_the_heavy_imports(tmp_path):
     """issue 27: check looks at the folder, and --help answers, before torch or colour-science is imported."""
-    code = ("import sys; from aquastereo.cli import main;"
-            f"rc = main(['check', {str(tmp_path / 'nothing')!r}]);"
-            "heavy = [m for m in ('torch', 'mitsuba', 'colour', 'ray') if m in sys.modules];"
-            "print(rc, heavy)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.stdout.strip() == "2 []", r.stdout + r.stderr
-    code = ("import sys; from aquastereo.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit: pass\n"
-            "print([m for m in ('torch', 'mitsuba', 'colour', 'ray') if m in sys.modules])")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr
+    assert _exit_and_heavy_imports(["check", str(tmp_path / "nothing")]) == "2 []"
+    assert _exit_and_heavy_imports(["--help"]) == "0 []"
 
 
 def test_executor_ray_without_ray_says_how_to_install(tmp_path):
