@@ -379,8 +379,8 @@ class _Physical:
     gain: float | None = None
     repaired: dict[str, int] = field(default_factory=lambda: {"left": 0, "right": 0})
     d_right: np.ndarray | None = None
-    left_direct: np.ndarray | None = None  # the unscattered direct (scene) signal, exposed as the images are
-    right_direct: np.ndarray | None = None
+    left_unscattered: np.ndarray | None = None  # the unscattered direct (scene) signal, exposed as the images are
+    right_unscattered: np.ndarray | None = None
 
 
 def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondition, optics, render_seed: int) -> _Physical:
@@ -439,7 +439,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
     # The display images are the 8-bit codes written (left.png, right.png), as floats k / 255.
     left_s, right_s = (as_float(linear_to_srgb8(x)) for x in (left_x, right_x))
     return _Physical(left_s, right_s, left_x, right_x, right_valid, settings, timings, gain, repaired,
-                     left_direct=exposed[0], right_direct=exposed[1])
+                     left_unscattered=exposed[0], right_unscattered=exposed[1])
 
 
 def _refine(config: GenerateConfig, item: PlannedSample, src: StereoSample, cond: WaterCondition, phys: _Physical,
@@ -476,13 +476,13 @@ def _observability(config: GenerateConfig, phys: _Physical, disp: np.ndarray, va
 
     noise = CameraNoise()
     margin = DEFAULT_MARGIN if config.observable_margin is None else config.observable_margin
-    if phys.left_direct is None:
+    if phys.left_unscattered is None:
         rec = record(valid, valid, margin, noise, "none (diffusion mode: no physical render); the mask is valid.png")
         rec["fraction"] = None
         return valid, rec
     maps = [view_observable(total, direct, margin, noise)
-            for total, direct in ((phys.left_x, phys.left_direct), (phys.right_x, phys.right_direct))]
-    phys.left_direct = phys.right_direct = None
+            for total, direct in ((phys.left_x, phys.left_unscattered), (phys.right_x, phys.right_unscattered))]
+    phys.left_unscattered = phys.right_unscattered = None
     observable = pair_observable(valid, disp, *maps)
     how = "the unscattered direct signal J exp(-c r) of the render's surfaces and ranges"
     if config.data_mode == "hybrid":

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -52,13 +53,16 @@ def placement_draws(seed: int, index: int) -> tuple[float, float]:
     design, so that over any prefix of a set the two are spread evenly and show no chance correlation
     (independent draws of 32 pairs do, by about 1/sqrt(32)); a pair's draws do not depend on the set's size.
     """
+    u = _halton_points(seed, 1 << max(6, int(index).bit_length()))[index]
+    return float(u[0]), float(u[1])
+
+
+@lru_cache(maxsize=8)
+def _halton_points(seed: int, count: int) -> np.ndarray:
+    """The first ``count`` points of ``seed``'s sequence (a prefix does not depend on ``count``), made once."""
     from scipy.stats import qmc
 
-    seq = qmc.Halton(d=2, scramble=True, seed=np.random.default_rng([seed, 0x5CA1E]))
-    if index:
-        seq.fast_forward(index)
-    u = seq.random(1)[0]
-    return float(u[0]), float(u[1])
+    return qmc.Halton(d=2, scramble=True, seed=np.random.default_rng([seed, 0x5CA1E])).random(count)
 
 
 def parse_interval(text: str, flag: str) -> tuple[float, float]:
