@@ -200,8 +200,8 @@ def test_a_random_set_shows_its_scenes_and_no_shortcut(tmp_path):
     d = np.concatenate(disparity)
     assert abs(spearmanr(np.concatenate(veil_fraction), d).statistic) <= 0.3
     # Within a pair range and disparity are one function (z = fx b / d): pooled, the pairs' own baselines and
-    # ranges loosen it (before: exactly -1 over every set). At 32 pairs the pooled value still moves with the
-    # draw of waters: -0.44, -0.22, -0.13, -0.11 for seeds 0-3 (see the README).
+    # ranges loosen it (it would be -1 with one rig and water). At 32 pairs the pooled value still moves with the
+    # draw of waters: -0.22, -0.44, -0.11, -0.13 for seeds 0-3 (benchmarks/results/observability.md).
     assert abs(spearmanr(np.concatenate(ranges), d).statistic) < 0.5
     # the one-to-one map is gone: pairs at similar ranges have disparities that differ many times over
     per_pair = np.array(per_pair)
