@@ -247,8 +247,9 @@ def _add_evaluate(sub) -> None:
                    help="middlebury-motorcycle | NAME:ROOT with NAME one of sceneflow, kitti12, kitti15, "
                         "middlebury, eth3d, uwstereo, flsea, squid, tartanair, aquastereo")
     p.add_argument("--protocol", default=None,
-                   help="paper (alias uwstereo), kitti, kitti-noc, middlebury, eth3d, sceneflow, all-pixels, noc "
-                        "(default: the dataset's own)")
+                   help="paper (the authors' rule for the dataset: paper-uwstereo, paper-kitti, paper-sceneflow, "
+                        "paper-middlebury, paper-eth3d), kitti, kitti-noc, middlebury, eth3d, sceneflow, all-pixels, "
+                        "noc (default: the dataset's own)")
     p.add_argument("--out", default=None, help="result JSON path (default: evaluation/<method>-<dataset>.json); "
                                                ".md, .csv and .timing.json are written beside it")
     p.add_argument("--limit", type=int, default=None, help="evaluate only the first N pairs")
@@ -260,7 +261,7 @@ def _add_evaluate(sub) -> None:
 
 
 def _run_evaluate(args) -> int:
-    from .stereo.evaluate import EvaluateConfig, result_table, run_evaluate
+    from .stereo.evaluate import EvaluateConfig, describe_run, result_table, run_evaluate
 
     options = {}
     for item in args.option:
@@ -274,6 +275,7 @@ def _run_evaluate(args) -> int:
     result, paths = run_evaluate(config)
     for warning in result.get("warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
+    print("\n".join(describe_run(result)))
     print(result_table(result), end="")
     print(f"protocol {result['protocol']['name']}; wrote {', '.join(str(p) for p in paths)}")
     return 0

@@ -10,7 +10,7 @@ All in one process, on this machine:
 3. the student distilled from it (variant ``supervised``: L_feat + 0.2 K L_sup, K
    perturbed counterparts) and, with the same budget (steps, batch, lr, start from
    the teacher), a supervised-only student (variant ``none``);
-4. all three evaluated with the evaluation harness (protocol ``paper``) on the
+4. all three evaluated with the evaluation harness (protocol ``all-pixels``, KITTI's D1) on the
    held-out underwater pairs, and on the held-out clean pairs.
 
 Also timed, each against its baseline in the same process: perturbation throughput
@@ -58,7 +58,7 @@ def evaluate_checkpoint(path: Path, spec: str) -> dict:
     from aquastereo.stereo.methods import open_method
     from aquastereo.stereo.protocols import get_protocol
 
-    result, timing = evaluate(open_method(str(path)), open_dataset(spec), get_protocol("paper"), progress=False)
+    result, timing = evaluate(open_method(str(path)), open_dataset(spec), get_protocol("all-pixels"), progress=False)
     return {"epe": result["total"]["epe"], "d1": result["total"]["d1"], "pairs": result["total"]["n"]}
 
 

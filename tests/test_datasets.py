@@ -450,7 +450,7 @@ def test_uwstereo_release_with_its_split_lists(tmp_path):
     for which, text in lines.items():
         (root / f"all_{which}.txt").write_text("\n".join(text) + "\n")
     ds = open_dataset(f"uwstereo:{root}")
-    assert ds.info["split_list"] == "all_test.txt" and len(ds) == 4
+    assert ds.info["split_list"].endswith("UWStereo/all_test.txt") and len(ds) == 4
     assert ds.splits == ["Coral", "Default", "Industry", "Ship"]
     s = ds[0]  # Coral, k = 1, n = 1
     want = _disp() + 2
@@ -459,7 +459,10 @@ def test_uwstereo_release_with_its_split_lists(tmp_path):
     assert len(open_dataset(f"uwstereo:{root}", split_list="train")) == 4
     assert len(open_dataset(f"uwstereo:{root}", split_list="none")) == 8
     (root / "all_test.txt").write_text("just one path.png\n")
-    with pytest.raises(InputError, match="all_test.txt:1: expected 'left right disparity'"):
+    with pytest.raises(InputError, match="all_test.txt:1 names .*just, which is not there"):
+        open_dataset(f"uwstereo:{root}")
+    (root / "all_test.txt").write_text("a.png b.png\n")
+    with pytest.raises(InputError, match="all_test.txt:1: expected 3 fields 'left right disparity', got 2"):
         open_dataset(f"uwstereo:{root}")
 
 
@@ -554,13 +557,16 @@ def test_squid_release_pairs_by_order_and_reads_a_struct_export(tmp_path):
     scipy.io.savemat(s1 / "distanceFromCamera.mat", {"dist_map_l": dist, "dist_map_r": dist * 1.1})
     (site / "image_set_02").mkdir()
     scipy.io.savemat(site / "image_set_02" / "xyzPoints.mat", {"xyzPoints": np.zeros((h, w, 3))})
-    _h5mat(site / "stereoParams0.5.mat", {"stereoParams": "stereoParameters"})
-    with pytest.raises(InputError, match=r"stereoParameters object.*toStruct\(stereoParams\)"):
+    for name in ("LFT_3390resizedUndistort.tif", "RGT_3397resizedUndistort.tif"):
+        cv2.imwrite(str(site / "image_set_02" / name), (rng.random((h, w, 3)) * 65535).astype(np.uint16))
+    _h5mat(site / "stereoParams0.5.mat", {"stereoParams": "stereoParameters"})  # an object with no properties
+    with pytest.raises(InputError, match=r"MATLAB objects that mat-io could not read.*toStruct\(stereoParams\)"):
         open_dataset(f"squid:{tmp_path / 'SQUID'}")
     _rig_mat(site / "stereoParams0.5_struct.mat", baseline_mm=250.0, matlab=True)
     ds = open_dataset(f"squid:{tmp_path / 'SQUID'}")
-    assert [e.id for e in ds.entries] == ["Satil/image_set_01"]
-    assert ds.info["skipped"] == ["Satil/image_set_02 (no distanceFromCamera.mat)"]
+    assert [e.id for e in ds.entries] == ["Satil/image_set_01", "Satil/image_set_02"]
+    with pytest.raises(InputError, match="xyzPoints holds no finite point in front of the camera"):
+        ds[1]
     s = ds[0]
     assert s.meta["distortion"].startswith("none") and "dist_map_l" in s.meta["ground_truth"]
     assert np.isnan(s.disparity[0, 0])

@@ -28,9 +28,9 @@ def sgbm_motorcycle():
 
 def test_sgbm_on_motorcycle_under_paper_protocol(sgbm_motorcycle):
     r = sgbm_motorcycle
-    assert r["protocol"]["name"] == "paper" and r["protocol"]["max_disp"] == 192.0
+    assert r["protocol"]["name"] == "paper-uwstereo" and r["protocol"]["max_disp"] == 192.0
     assert r["total"]["epe"] <= 2.0, r["total"]
-    assert r["total"]["d1"] <= 12.0, r["total"]
+    assert r["total"]["bad3.0"] <= 12.0, r["total"]
     assert r["environment"]["opencv"] and r["method"]["opencv"] == r["environment"]["opencv"]
     assert 0.0 < r["holes"]["method_holes_pct_mean"] < 100.0 and "background" in r["holes"]["treatment"]
     assert r["samples"][0]["id"] == "motorcycle" and r["samples"][0]["n_valid"] > 100000
@@ -62,7 +62,7 @@ def _store_with_predictions(tmp_path, fmt="pfm", offset=4.0):
 def test_predictions_dir_scores_known_errors(tmp_path):
     store, pred = _store_with_predictions(tmp_path)
     r, _ = evaluate(open_method(f"predictions:{pred}"), open_dataset(f"aquastereo:{store}"),
-                    get_protocol("paper"), progress=False)
+                    get_protocol("all-pixels"), progress=False)
     # valid.png drops column 0: 12 x 19 counted pixels, row 0 (19 px) off by 4 px.
     n = 12 * 19
     assert [s["id"] for s in r["samples"]] == ["s0", "s1"] and r["samples"][0]["n_valid"] == n
@@ -166,7 +166,9 @@ def test_cli_evaluate_and_bad_input(tmp_path, capsys):
                "--protocol", "uwstereo", "--out", str(out), "--no-progress"])
     assert rc == 0
     printed = capsys.readouterr().out
-    assert "| Method | Coral EPE | Coral D1 | Ship EPE | Ship D1 | Total EPE | Total D1 |" in printed
+    assert "| Method | Coral EPE | Coral bad-3.0 | Ship EPE | Ship bad-3.0 | Total EPE | Total bad-3.0 |" in printed
+    assert "dataset aquastereo:" in printed and "2 pairs evaluated of 2" in printed
+    assert "protocol paper-uwstereo: counts finite ground truth" in printed and "err > 3 px" in printed
     data = json.loads(out.read_text())
     assert {"method", "dataset", "protocol", "splits", "total", "samples"} <= set(data)
     assert (tmp_path / "res" / "results.md").exists() and (tmp_path / "res" / "results.csv").exists()
@@ -197,7 +199,8 @@ def test_a_models_wrong_sign_output_is_scored_not_refused():
         def predict(self, sample):
             return Prediction(-np.nan_to_num(sample.disparity, nan=1.0))
 
-    result, _ = evaluate(Backwards(), open_dataset("middlebury-motorcycle"), get_protocol("paper"), progress=False)
+    result, _ = evaluate(Backwards(), open_dataset("middlebury-motorcycle"), get_protocol("all-pixels"),
+                         progress=False)
     assert result["total"]["d1"] == pytest.approx(100.0)
     assert result["total"]["epe"] > 10
 

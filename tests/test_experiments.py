@@ -125,14 +125,14 @@ def test_seeds_give_mean_and_spread_and_a_claim_inside_the_spread_is_within_nois
     from aquastereo.experiments.runner import evaluate_conclusions, seed_cell
 
     spec = parse_spec(tiny_spec(), "spec")
-    a = seed_cell([{"epe": 1.0, "d1": 10.0, "n": 1}, {"epe": 2.0, "d1": 20.0, "n": 1}, {"epe": 3.0, "d1": 30.0, "n": 1}])
+    a = seed_cell([{"epe": 1.0, "bad3.0": 10.0, "n": 1}, {"epe": 2.0, "bad3.0": 20.0, "n": 1}, {"epe": 3.0, "bad3.0": 30.0, "n": 1}])
     assert a["epe"] == pytest.approx(2.0) and a["spread"]["epe"] == pytest.approx(1.0)  # sqrt(((1)^2+0+1)/2)
-    assert a["d1"] == pytest.approx(20.0) and a["spread"]["d1"] == pytest.approx(10.0) and len(a["seeds"]) == 3
+    assert a["bad3.0"] == pytest.approx(20.0) and a["spread"]["bad3.0"] == pytest.approx(10.0) and len(a["seeds"]) == 3
     assert "not_run" in seed_cell([{"epe": 1.0, "n": 1}, {"not_run": "missing input x"}])
 
     def verdict(b_epe):
-        b = seed_cell([{"epe": b_epe - 1, "d1": 0.0, "n": 1}, {"epe": b_epe, "d1": 0.0, "n": 1},
-                       {"epe": b_epe + 1, "d1": 0.0, "n": 1}])
+        b = seed_cell([{"epe": b_epe - 1, "bad3.0": 0.0, "n": 1}, {"epe": b_epe, "bad3.0": 0.0, "n": 1},
+                       {"epe": b_epe + 1, "bad3.0": 0.0, "n": 1}])
         return evaluate_conclusions(spec, {"A": {"UW": a}, "B": {"UW": b}}, {"UW": "real"})[0]
 
     # spreads 1 and 1 combine to sqrt(2) = 1.414: B worse by 1.5 holds, by 1.0 is within noise, by -1.5 does not
@@ -165,7 +165,7 @@ def test_run_caches_steps_reruns_only_what_changed_and_reports_deterministically
     path = write(tmp_path, tiny_spec())
     assert main(["experiment", "run", str(path), "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
-    assert set(results["cells"]["A"]["UW"]) == {"epe", "d1", "n"}
+    assert set(results["cells"]["A"]["UW"]) == {"epe", "bad3.0", "n"}  # protocol paper: the authors' bad-3.0
     assert "missing input elsewhere" in results["cells"]["A"]["Far"]["not_run"]
     assert results["cells"]["SGBM"]["UW"]["epe"] > 0
     assert results["conclusions"][0]["verdict"] in ("holds", "does not hold")
@@ -200,7 +200,7 @@ def test_run_caches_steps_reruns_only_what_changed_and_reports_deterministically
     assert main(["experiment", "report", str(out)]) == 0
     assert (out / "report.md").read_bytes() == first
     csv = (out / "report.csv").read_text().splitlines()
-    assert csv[0] == "row,source,column,epe,d1,note" and any(l.startswith("A,paper,UW,1.0,2.0") for l in csv)
+    assert csv[0] == "row,source,column,epe,bad3.0,note" and any(l.startswith("A,paper,UW,1.0,2.0") for l in csv)
     assert "\\begin{tabular}" in (out / "report.tex").read_text()
 
 

@@ -78,11 +78,16 @@ def test_batched_equals_per_image():
 
 def test_protocol_pixel_selection():
     gt = np.array([[0.0, 0.5, 191.9, 192.0, 300.0, nan]], dtype=np.float32)
-    paper = get_protocol("paper")
+    paper = get_protocol("paper-kitti")  # the authors' validate_kitti: d > 0 and |d| < 192
     assert counted_mask(gt, paper).tolist() == [[False, True, True, False, False, False]]
+    # the authors' validate_UWStereo: every value with |d| < 192, zero and negative included
+    uw = counted_mask(np.array([[0.0, -5.0, 191.9, -192.0, nan]], dtype=np.float32), get_protocol("paper"))
+    assert uw.tolist() == [[True, True, True, False, False]]
     assert counted_mask(gt, get_protocol("kitti")).tolist() == [[False, True, True, True, True, False]]
     sf = counted_mask(np.array([[-10.0, 191.0, -192.0]], dtype=np.float32), get_protocol("sceneflow"))
     assert sf.tolist() == [[True, True, False]]
+    psf = counted_mask(np.array([[-10.0, 767.0, -768.0, 0.0]], dtype=np.float32), get_protocol("paper-sceneflow"))
+    assert psf.tolist() == [[True, True, False, True]]
     valid = np.array([[True, False, True, True, True, True]])
     assert counted_mask(gt, paper, valid=valid).tolist() == [[False, False, True, False, False, False]]
     noc = np.array([[True, True, False, True, True, True]])
@@ -90,8 +95,8 @@ def test_protocol_pixel_selection():
 
 
 def test_protocols_are_named_data():
-    assert get_protocol("uwstereo") is get_protocol("paper")
-    for name in ("paper", "kitti", "middlebury", "eth3d", "sceneflow"):
+    assert get_protocol("uwstereo") is get_protocol("paper") is get_protocol("paper-uwstereo")
+    for name in ("paper-uwstereo", "kitti", "middlebury", "eth3d", "sceneflow"):
         d = PROTOCOLS[name].to_dict()
         assert d["name"] == name and {"max_disp", "region", "averaging", "outlier_abs", "outlier_rel"} <= set(d)
     assert get_protocol("kitti").averaging == "pixel"
@@ -107,7 +112,9 @@ def test_the_outlier_key_says_what_the_number_is():
         d1 = proto.outlier_abs == 3.0 and proto.outlier_rel == 0.05
         assert (proto.outlier_key == "d1") == d1 and (proto.outlier_name == "D1") == d1, name
         assert proto.to_dict()["outlier_key"] == proto.outlier_key
-    assert get_protocol("uwstereo").outlier_key == "d1" and get_protocol("kitti").outlier_key == "d1"
+    assert get_protocol("kitti").outlier_key == "d1"
+    # the authors' code counts err > 3 px alone (the paper's text says max(3 px, 5 %)): bad-3.0, not D1
+    assert get_protocol("paper").outlier_key == "bad3.0" and get_protocol("paper-kitti").outlier_key == "bad3.0"
     assert get_protocol("middlebury").outlier_key == "bad2.0" and get_protocol("middlebury").outlier_name == "bad-2.0"
     assert get_protocol("eth3d").outlier_key == "bad1.0"
     with pytest.raises(InputError, match="'d1' and the name 'D1' are for KITTI's D1"):
@@ -247,3 +254,55 @@ def test_fill_background_like_the_kitti_devkit():
     assert out[0].tolist() == [5.0, 5.0, 3.0, 3.0, 3.0, 3.0]
     assert out[2].tolist() == [1.0, 1.0, 8.0, 8.0, 9.0, 2.0]
     assert out[1].tolist() == out[0].tolist()  # an empty row takes the nearest filled row
+
+
+def test_paper_resolves_to_the_authors_rule_per_dataset():
+    """``paper`` is what the authors' evaluate_stereo.py does for each dataset."""
+    from aquastereo.stereo.protocols import resolve_protocol
+
+    want = {"uwstereo": "paper-uwstereo", "kitti15": "paper-kitti", "kitti12": "paper-kitti",
+            "sceneflow": "paper-sceneflow", "middlebury": "paper-middlebury", "eth3d": "paper-eth3d"}
+    for dataset, name in want.items():
+        assert resolve_protocol("paper", dataset).name == name
+    flsea = resolve_protocol("paper", "flsea")
+    assert flsea.name == "paper-uwstereo" and "evaluates no flsea" in flsea.source
+    assert resolve_protocol("kitti", "uwstereo").name == "kitti"  # a named rule is used as it is
+    mb, eth = resolve_protocol("paper", "middlebury"), resolve_protocol("paper", "eth3d")
+    assert (mb.outlier_abs, mb.region, eth.outlier_abs, eth.region) == (2.0, "noc", 1.0, "noc")
+    d = get_protocol("paper").to_dict()
+    assert d["outlier_averaging"] == "pixel" and d["averaging"] == "image" and d["negative_gt"] == "count"
+    assert "|d_gt| < 192" in d["mask"] and "err > 3 px" in d["outlier"] and "pooled" in d["outlier"]
+
+
+def test_paper_averages_epe_per_image_and_pools_outliers():
+    """Two images, hand-counted: EPE is the mean of the per-image means, bad-3.0 the pooled pixel share."""
+    from aquastereo.stereo.evaluate import evaluate
+    from aquastereo.stereo.datasets.base import Dataset, Entry
+    from aquastereo.sample import Calibration, StereoSample
+
+    calib = Calibration(fx=10.0, fy=10.0, cx=1.5, cy=0.0, baseline=1.0)
+    gts = [np.full((1, 4), 10.0, np.float32), np.full((2, 4), 10.0, np.float32)]
+    errs = [np.array([[4.0, 0, 0, 0]]), np.zeros((2, 4))]  # image 1: one outlier of 4, image 2: none
+
+    def loader(i):
+        img = np.zeros(gts[i].shape + (3,), np.float32)
+        return lambda: StereoSample(left=img, right=img, disparity=gts[i], calibration=calib, source="t")
+
+    class Off:
+        name = "off"
+
+        def predict(self, sample):
+            from aquastereo.stereo.method import Prediction
+
+            i = 0 if sample.disparity.shape[0] == 1 else 1
+            return Prediction((sample.disparity + errs[i]).astype(np.float32), {})
+
+        def to_dict(self):
+            return {"name": "off"}
+
+    ds = Dataset("uwstereo", "uwstereo:test", [Entry("a", "Coral", loader(0)), Entry("b", "Coral", loader(1))])
+    result, _ = evaluate(Off(), ds, get_protocol("paper"), progress=False)
+    assert result["total"]["epe"] == pytest.approx((1.0 + 0.0) / 2)  # per image: 4/4 and 0/8
+    assert result["total"]["bad3.0"] == pytest.approx(100.0 / 12)  # pooled: 1 of 12 pixels
+    per_image = evaluate(Off(), ds, get_protocol("all-pixels"), progress=False)[0]
+    assert per_image["total"]["d1"] == pytest.approx((25.0 + 0.0) / 2)

@@ -149,7 +149,7 @@ def test_wrong_files_are_refused_with_what_they_look_like(tmp_path, release):
         (["aquastereo-reference-vitb", src], "DINOv2 vits14 but aquastereo-reference-vitb is ViT-B/14: "
                                              "use aquastereo-reference"),
         (["igev++", src], "the AquaStereo authors' release, not official IGEV++"),
-        (["aquastereo-reference", pickled], "holds Python objects besides tensors"),
+        (["aquastereo-reference", pickled], "its pickle names math.cos, which is not allowed here"),
     ]
     for args, words in cases:
         out = tmp_path / "out.safetensors"

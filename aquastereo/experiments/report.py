@@ -109,7 +109,8 @@ def _spread_lines(spec: Spec, results: dict[str, Any]) -> list[str]:
         got = [cells.get(row.label, {}).get(c.name, {}) for c in spec.columns]
         if not any("spread" in g for g in got):
             continue
-        text = [(f"{_fmt(g['epe'])} ± {_fmt(g['spread']['epe'])} / {_fmt(g[key], 1)} ± {_fmt(g['spread'][key], 1)}"
+        text = [(f"{_fmt(g.get('epe'))} ± {_fmt(g['spread'].get('epe'))} / {_fmt(g.get(key), 1)} ± "
+                 f"{_fmt(g['spread'].get(key), 1)}"
                  if "spread" in g else "-") for g in got]
         lines.append(f"| {row.label} | " + " | ".join(text) + " |")
     return lines

@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import InputError
 from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, input_names, refs
 
-CODE_VERSION = 8  # bump when a step's meaning changes, so old caches are not reused (8: the scene scale set against the water, per-pair procedural baselines, the observable mask; 2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile; 5: the Mitsuba mesh's skirt; 6: the forward spread held back by nearer surfaces; 7: 8-bit sRGB codes nearest the float64 encoding, procedural scenes 8-bit)
+CODE_VERSION = 9  # bump when a step's meaning changes, so old caches are not reused (9: protocol paper is the authors' rule per dataset, bad-3.0; 8: the scene scale set against the water, per-pair procedural baselines, the observable mask; 2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile; 5: the Mitsuba mesh's skirt; 6: the forward spread held back by nearer surfaces; 7: 8-bit sRGB codes nearest the float64 encoding, procedural scenes 8-bit)
 
 
 def stable_hash(obj: Any) -> str:
@@ -291,7 +291,7 @@ class Runner:
         from ..stereo.datasets import open_dataset
         from ..stereo.evaluate import evaluate
         from ..stereo.methods import open_method
-        from ..stereo.protocols import get_protocol
+        from ..stereo.protocols import get_protocol, resolve_protocol
 
         data = self.steps[dataset]
         if data.not_run:
@@ -323,8 +323,13 @@ class Runner:
             if self.strict:
                 raise
             return {"not_run": str(exc)}
-        self.log(f"experiment: evaluating {subject} on {dataset} ({len(ds)} pairs, protocol {self.spec.protocol})")
-        result, _ = evaluate(method, ds, protocol, limit=self.spec.limit, progress=self.progress)
+        rule = resolve_protocol(self.spec.protocol, ds.name)  # paper: the authors' rule for this dataset
+        if rule.outlier_key != outlier:
+            raise InputError(f"table protocol {self.spec.protocol} reports {outlier} but dataset {dataset} "
+                             f"({ds.name}) is counted under {rule.name}, which reports {rule.outlier_key}: "
+                             "give the table one protocol whose outlier test fits all its columns")
+        self.log(f"experiment: evaluating {subject} on {dataset} ({len(ds)} pairs, protocol {rule.name})")
+        result, _ = evaluate(method, ds, rule, limit=self.spec.limit, progress=self.progress)
 
         def cell(v: dict[str, Any]) -> dict[str, Any]:
             return {"epe": v["epe"], outlier: v[outlier], "n": v["n"]}
@@ -453,9 +458,11 @@ def upgrade_cells(record: dict[str, Any], outlier_key: str) -> dict[str, Any]:
 
     Records written before protocols declared their key hold every outlier
     rate under ``d1``; under a protocol whose key is another (``bad2.0``) the
-    value moves to that key. Anything else is returned as it is.
+    value moves to that key. Anything else is returned as it is. ``bad3.0`` is
+    not upgraded: it is the key of the paper's rules, and a ``d1`` written under
+    the name ``paper`` before (CODE_VERSION < 9) was KITTI's D1, another test.
     """
-    if outlier_key == "d1" or not isinstance(record, dict):
+    if outlier_key in ("d1", "bad3.0") or not isinstance(record, dict):
         return record
     if "d1" in record and outlier_key not in record and ("epe" in record or "n" in record):
         record = {(outlier_key if k == "d1" else k): v for k, v in record.items()}

@@ -5,8 +5,10 @@ The JSON holds ``method``, ``dataset``, ``protocol`` (its full definition),
 epe, KEY, n_valid, ...}]`` in dataset order. ``n`` counts images with at least
 one counted pixel; ``pixels`` counts pixels. ``KEY`` is the protocol's
 ``outlier_key`` (also in the JSON's ``protocol``) and holds its outlier rate
-in percent: ``d1`` for KITTI's D1 (paper/uwstereo, kitti, sceneflow, ...),
-``bad2.0`` under middlebury, ``bad1.0`` under eth3d. Results written before
+in percent: ``d1`` for KITTI's D1 (kitti, sceneflow, ...), ``bad3.0`` under
+the paper's rules (``paper`` resolves per dataset to the authors' rule,
+:func:`~.protocols.resolve_protocol`), ``bad2.0`` under middlebury, ``bad1.0``
+under eth3d. Results written before
 protocols declared the key hold the rate under ``d1`` whatever the test
 (:func:`~.protocols.stored_outlier_key` reads both). Totals are computed over
 all images of all splits with the protocol's averaging (not as a mean of the
@@ -36,7 +38,7 @@ from ..geometry import occlusion_mask
 from .datasets import Dataset, open_dataset
 from .methods import Method, open_method
 from .metrics import ImageStats, counted_mask, fill_background, image_stats, reduce_stats
-from .protocols import Protocol, get_protocol, stored_outlier_key
+from .protocols import Protocol, resolve_protocol, stored_outlier_key
 from .tables import latex_table, markdown_table, rows_from_results
 
 DIGITS = 6
@@ -80,6 +82,8 @@ def score_sample(pred: np.ndarray, sample, protocol: Protocol) -> tuple[ImageSta
                          f"ground truth {gt.shape[1]}x{gt.shape[0]}")
     # The sign convention of user files is checked where they are read (predictions:DIR);
     # a model's own output is scored as it is, however wrong (e.g. early in training).
+    if protocol.negative_gt == "count" and sample.meta.get("gt_released") is not None:
+        gt = np.asarray(sample.meta["gt_released"], dtype=np.float32)  # negative values as released
     noc, noc_source = None, None
     if protocol.region == "noc":
         if sample.meta.get("noc") is not None:
@@ -124,6 +128,9 @@ def _cat(stats: list[ImageStats]) -> ImageStats:
 def _summary(stats: list[ImageStats], protocol: Protocol) -> dict[str, Any]:
     s = _cat(stats)
     out = reduce_stats(s, protocol.averaging, protocol.outlier_key)
+    if protocol.outlier_averaging not in (None, protocol.averaging):  # e.g. EPE per image, outliers pooled
+        rates = reduce_stats(s, protocol.outlier_averaging, protocol.outlier_key)
+        out = {**out, protocol.outlier_key: rates[protocol.outlier_key], "bad": rates["bad"]}
     return {"epe": out["epe"], protocol.outlier_key: out[protocol.outlier_key], "n": int((s.n > 0).sum()),
             "pixels": int(s.n.sum()), "bad": out["bad"]}
 
@@ -168,7 +175,7 @@ def evaluate(method: Method, dataset: Dataset, protocol: Protocol, limit: int | 
                         "numpy": np.__version__},
         "splits": {k: _summary(v, protocol) for k, v in per_split.items()},
         "total": _summary(all_stats, protocol),
-        "total_rule": f"over all {len(records)} images of all splits, '{protocol.averaging}' averaging",
+        "total_rule": f"over all {len(records)} images of all splits: {protocol.outlier_rule()}",
         "holes": {
             "method_holes_pct_mean": float(np.mean(method_info["hole_pct"])) if method_info else None,
             "prediction_holes_pct_mean": float(np.mean([r["pred_holes_pct"] for r in records])),
@@ -184,6 +191,25 @@ def evaluate(method: Method, dataset: Dataset, protocol: Protocol, limit: int | 
     timing = {"pairs": len(records), "wall_s": wall, "method_s": t_method,
               "pairs_per_s": len(records) / wall if wall > 0 else None}
     return _round_all(result), timing
+
+
+def describe_run(result: dict[str, Any]) -> list[str]:
+    """What was read and how it was counted, in lines for people: the dataset's split or list, its
+    resolution, what was skipped, the pair count, the protocol's mask and outlier test."""
+    d, p = result["dataset"], result["protocol"]
+    n = len(result["samples"])
+    where = [f"{k.replace('_', ' ')} {d[k]}" for k in ("split_list", "list_paths_relative_to", "resolution")
+             if d.get(k) is not None]
+    lines = [f"dataset {d['spec']}: {n} pair{'s' if n != 1 else ''} evaluated of {d['size']}"
+             + (f" ({'; '.join(where)})" if where else "")]
+    skipped = d.get("skipped") or []
+    for item in skipped[:5]:
+        lines.append(f"note: {d['name']}: skipped {item}")
+    if len(skipped) > 5:
+        lines.append(f"note: {d['name']}: ... and {len(skipped) - 5} more skipped (listed in the result JSON)")
+    lines.append(f"protocol {p['name']}: counts {p.get('mask', '?')}; {p.get('outlier', '')}"
+                 + (f" [{p['source']}]" if p.get("source") else ""))
+    return lines
 
 
 def _slug(text: str) -> str:
@@ -230,7 +256,7 @@ def write_results(result: dict[str, Any], timing: dict[str, Any], out: Path) -> 
 def run_evaluate(config: EvaluateConfig) -> tuple[dict[str, Any], list[Path]]:
     """Resolve names, evaluate, write files. Bad input raises InputError."""
     dataset = open_dataset(config.dataset, config=config.config, **config.dataset_options)
-    protocol = get_protocol(config.protocol or dataset.default_protocol)
+    protocol = resolve_protocol(config.protocol or dataset.default_protocol, dataset.name)
     method = open_method(config.method)
     if config.limit is not None and config.limit < 1:
         raise InputError(f"--limit must be at least 1, got {config.limit}")

@@ -91,6 +91,11 @@ class SGBMMethod(Method):
 
     def predict(self, sample: StereoSample) -> Prediction:
         nd = self._num_disp(sample)
+        width = sample.left.shape[1]
+        if width - nd <= self.block // 2:  # OpenCV refuses such a search with an exception
+            raise InputError(f"sgbm: {getattr(sample, 'id', None) or 'the pair'} is {width} px wide, too narrow for num_disp={nd} and "
+                             f"block={self.block} (needs width > num_disp + block/2): pass sgbm:num_disp=N with a "
+                             "smaller multiple of 16")
         ch = 3
         mode = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH,
                 "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY}[self.mode]
@@ -161,9 +166,11 @@ def _check_readable(path: Path) -> None:
 
             load_file(str(path))
         else:
-            import torch
+            from .models.weights import load_torch_file
 
-            torch.load(str(path), map_location="cpu", weights_only=True)
+            load_torch_file(path)
+    except InputError:
+        raise
     except Exception as exc:  # torch/safetensors raise many types for a damaged file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if "Weights only load failed" in str(exc):  # torch's advice (weights_only=False) would run the file's code

@@ -6,10 +6,24 @@ so a number can always be traced back to the exact counting rule behind it.
 Pixel selection, in order: ground truth finite; inside the sample's ``valid``
 mask when the protocol uses it; ``min_disp < d_gt`` (or ``|d_gt|``);
 ``d_gt < max_disp`` (strict); outside occlusions when ``region == "noc"``.
+Loaders turn negative ground truth into NaN; a protocol with
+``negative_gt="count"`` scores the ground truth as released instead (negative
+values included) where the loader kept it (``meta["gt_released"]``).
 
 Averaging: ``"image"`` takes EPE and outlier rate per image, then the mean of
 the per-image values; ``"pixel"`` pools all counted pixels of the set (sum of
-errors over sum of pixels), as the KITTI devkit does.
+errors over sum of pixels), as the KITTI devkit does. ``outlier_averaging``
+sets the outlier rate's own rule where it differs from the EPE's.
+
+``paper`` is not one rule: the authors' ``evaluate_stereo.py`` (qz-wei/AquaStereo)
+counts differently per dataset, and :func:`resolve_protocol` picks the rule for
+the dataset at hand (``paper-uwstereo``, ``paper-kitti``, ``paper-sceneflow``,
+``paper-middlebury``, ``paper-eth3d``). Their code scores an outlier as
+``err > 3 px`` alone, although the paper's text defines D1 as
+``err > max(3 px, 5 %)``; these rules follow the code (the tables' numbers came
+from it) and so report ``bad-3.0``, not D1. Datasets their code does not
+evaluate (FLSea, SQUID, TartanAir, this project's stores) get the UWStereo rule,
+the paper's underwater one, and the result says so.
 
 The outlier rate is stored in results under the protocol's ``outlier_key``:
 ``d1`` only for KITTI's D1 (``err > 3 px`` and ``err > 5 %`` of ``|d_gt|``),
@@ -56,6 +70,10 @@ class Protocol:
             the smaller neighbour, extrapolated at the borders) and reports
             how many were filled; ``"reject"`` refuses such predictions.
         bad_taus: extra bad-tau thresholds reported beside EPE and the outlier rate.
+        negative_gt: ``"exclude"`` (negative ground truth is unknown) or ``"count"``
+            (scored as released, where the loader kept it).
+        outlier_averaging: the outlier rate's averaging when it differs from ``averaging``.
+        source: where the rule comes from (a benchmark's devkit, the authors' code).
     """
 
     name: str
@@ -72,8 +90,15 @@ class Protocol:
     averaging: str = "image"
     fill_holes: str = "background"
     bad_taus: tuple[float, ...] = (1.0, 2.0, 3.0)
+    negative_gt: str = "exclude"
+    outlier_averaging: str | None = None
+    source: str = ""
 
     def __post_init__(self) -> None:
+        if self.negative_gt not in ("exclude", "count"):
+            raise InputError(f"protocol {self.name}: negative_gt must be 'exclude' or 'count'")
+        if self.outlier_averaging not in (None, "image", "pixel"):
+            raise InputError(f"protocol {self.name}: outlier_averaging must be 'image' or 'pixel'")
         if self.region not in ("all", "noc"):
             raise InputError(f"protocol {self.name}: region must be 'all' or 'noc', got {self.region!r}")
         if self.averaging not in ("image", "pixel"):
@@ -94,7 +119,32 @@ class Protocol:
         d = dataclasses.asdict(self)
         d["bad_taus"] = list(self.bad_taus)
         d["outlier_unit"] = "percent of counted pixels"
+        d["outlier_averaging"] = self.outlier_averaging or self.averaging
+        d["mask"] = self.mask_rule()
+        d["outlier"] = self.outlier_rule()
         return d
+
+    def mask_rule(self) -> str:
+        """Which pixels count, in words (printed by evaluate, recorded in every result)."""
+        v = "|d_gt|" if self.abs_disp else "d_gt"
+        parts = ["finite ground truth" + (" (negative values as released)" if self.negative_gt == "count" else "")]
+        if self.min_disp != float("-inf"):
+            parts.append(f"{v} > {self.min_disp:g}")
+        if self.max_disp is not None:
+            parts.append(f"{v} < {self.max_disp:g}")
+        if self.use_valid_mask:
+            parts.append("inside the sample's valid mask")
+        if self.region == "noc":
+            parts.append("non-occluded")
+        return ", ".join(parts)
+
+    def outlier_rule(self) -> str:
+        test = f"err > {self.outlier_abs:g} px" + ("" if self.outlier_rel is None else
+                                                    f" and err > {100 * self.outlier_rel:g} % of |d_gt|")
+        avg = {"image": "per image, then averaged", "pixel": "pooled over all pixels"}
+        epe, out = self.averaging, self.outlier_averaging or self.averaging
+        return (f"{self.outlier_name} = {test}; EPE {avg[epe]}, {self.outlier_name} {avg[out]}" if epe != out
+                else f"{self.outlier_name} = {test}; {avg[epe]}")
 
 
 def stored_outlier_key(protocol: Protocol | dict[str, Any] | None) -> str:
@@ -120,12 +170,49 @@ def register_protocol(protocol: Protocol, *aliases: str) -> Protocol:
     return protocol
 
 
+AUTHORS = "qz-wei/AquaStereo evaluate_stereo.py"
 register_protocol(Protocol(
-    name="paper",
-    description="UWStereo-style (the paper's tables): valid ground truth with 0 < d < 192, "
-                "D1 = err > 3 px and > 5 %, EPE and D1 per image then averaged over images",
-    max_disp=192.0, min_disp=0.0, region="all", averaging="image",
+    name="paper-uwstereo",
+    description="the paper's UWStereo rule (authors' validate_UWStereo): every ground truth value with "
+                "|d| < 192, negative values included; bad-3.0 = err > 3 px; EPE per image then averaged, "
+                "bad-3.0 pooled over all counted pixels",
+    max_disp=192.0, min_disp=float("-inf"), abs_disp=True, negative_gt="count", region="all",
+    outlier_abs=3.0, outlier_rel=None, outlier_name="bad-3.0", outlier_key="bad3.0",
+    averaging="image", outlier_averaging="pixel", source=f"{AUTHORS} validate_UWStereo (commit 1ada227)",
 ), "uwstereo")
+register_protocol(Protocol(
+    name="paper-kitti",
+    description="the paper's KITTI rule (authors' validate_kitti): ground truth d > 0 and |d| < 192; "
+                "bad-3.0 = err > 3 px; EPE per image then averaged, bad-3.0 pooled",
+    max_disp=192.0, min_disp=0.0, region="all", outlier_abs=3.0, outlier_rel=None, outlier_name="bad-3.0",
+    outlier_key="bad3.0", averaging="image", outlier_averaging="pixel", source=f"{AUTHORS} validate_kitti",
+))
+register_protocol(Protocol(
+    name="paper-sceneflow",
+    description="the paper's SceneFlow rule (authors' validate_sceneflow): |d| < 768; bad-3.0 = err > 3 px; "
+                "EPE per image then averaged (theirs: per batch of 8), bad-3.0 pooled",
+    max_disp=768.0, min_disp=float("-inf"), abs_disp=True, use_valid_mask=False, region="all",
+    outlier_abs=3.0, outlier_rel=None, outlier_name="bad-3.0", outlier_key="bad3.0",
+    averaging="image", outlier_averaging="pixel", source=f"{AUTHORS} validate_sceneflow",
+))
+register_protocol(Protocol(
+    name="paper-middlebury",
+    description="the paper's Middlebury rule (authors' validate_middlebury): non-occluded pixels "
+                "(mask0nocc = 255) with ground truth; bad-2.0 = err > 2 px; per image then averaged",
+    region="noc", outlier_abs=2.0, outlier_rel=None, outlier_name="bad-2.0", outlier_key="bad2.0",
+    averaging="image", bad_taus=(0.5, 1.0, 2.0, 4.0), source=f"{AUTHORS} validate_middlebury",
+))
+register_protocol(Protocol(
+    name="paper-eth3d",
+    description="the paper's ETH3D rule (authors' validate_eth3d): non-occluded pixels with ground truth; "
+                "bad-1.0 = err > 1 px; per image then averaged",
+    region="noc", outlier_abs=1.0, outlier_rel=None, outlier_name="bad-1.0", outlier_key="bad1.0",
+    averaging="image", bad_taus=(0.5, 1.0, 2.0, 4.0), source=f"{AUTHORS} validate_eth3d",
+))
+# The dataset each of the authors' rules is for; other datasets get the UWStereo (underwater) rule.
+PAPER_RULES = {"uwstereo": "paper-uwstereo", "kitti15": "paper-kitti", "kitti12": "paper-kitti",
+               "sceneflow": "paper-sceneflow", "middlebury": "paper-middlebury", "eth3d": "paper-eth3d"}
+PAPER_DEFAULT = "paper-uwstereo"
 register_protocol(Protocol(
     name="kitti",
     description="KITTI 2012/2015 devkit: all pixels with ground truth (d > 0), D1 = err > 3 px and > 5 %, "
@@ -171,9 +258,24 @@ register_protocol(Protocol(
 
 
 def get_protocol(name: str) -> Protocol:
-    """The protocol called ``name`` (or an alias such as ``uwstereo``)."""
+    """The protocol called ``name`` (or an alias such as ``uwstereo``); ``paper`` without a dataset is the
+    paper's underwater (UWStereo) rule: use :func:`resolve_protocol` where the dataset is known."""
+    if name == "paper":
+        return PROTOCOLS[PAPER_DEFAULT]
     key = _ALIASES.get(name, name)
     if key not in PROTOCOLS:
-        known = sorted(set(PROTOCOLS) | set(_ALIASES))
+        known = sorted(set(PROTOCOLS) | set(_ALIASES) | {"paper"})
         raise InputError(f"unknown protocol {name!r}: use one of {', '.join(known)}")
     return PROTOCOLS[key]
+
+
+def resolve_protocol(name: str, dataset: str) -> Protocol:
+    """The protocol ``name`` for the dataset family ``dataset`` (``uwstereo``, ``kitti15``, ...):
+    ``paper`` becomes the authors' rule for that dataset, anything else is :func:`get_protocol`."""
+    if name != "paper":
+        return get_protocol(name)
+    if dataset in PAPER_RULES:
+        return PROTOCOLS[PAPER_RULES[dataset]]
+    rule = PROTOCOLS[PAPER_DEFAULT]
+    return dataclasses.replace(rule, source=f"{rule.source}; the authors' code evaluates no {dataset}, so the "
+                                            "paper's underwater (UWStereo) rule is applied")

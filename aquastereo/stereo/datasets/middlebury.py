@@ -2,7 +2,8 @@
 
 Layouts (from the benchmarks' pages)::
 
-    MiddEval3:  ROOT/[trainingQ|H|F/]<scene>/im0.png im1.png disp0GT.pfm calib.txt [mask0nocc.png]
+    MiddEval3:  [ROOT/MiddEval3/]trainingF|H|Q/<scene>/im0.png im1.png disp0GT.pfm calib.txt [mask0nocc.png]
+                (one resolution per dataset: ``resolution=F|H|Q``, default F when present)
     2014:       ROOT/<Scene>-perfect/im0.png im1.png disp0.pfm calib.txt
     ETH3D:      ROOT/<scene>/im0.png im1.png calib.txt [disp0GT.pfm mask0nocc.png]
                 with the ground truth either beside the images or in a sibling
@@ -50,11 +51,43 @@ def _scene_dirs(root: Path) -> list[tuple[str, Path]]:
     return out
 
 
-def open_middlebury(root=None, **_: object) -> Dataset:
-    """Middlebury scenes in the MiddEval3 or 2014 layout; ids are scene names (``Adirondack``)."""
+MB_RESOLUTIONS = ("F", "H", "Q")  # full, half, quarter: MiddEval3's trainingF, trainingH, trainingQ
+
+
+def _resolution_dirs(root: Path, resolution: str | None) -> tuple[list[tuple[str, Path]], str | None]:
+    """The scenes of one MiddEval3 resolution (``F``, ``H`` or ``Q``) and which one it is.
+
+    Without ``resolution``: ``F`` when present (the authors' default), else the largest present.
+    A folder without ``training<R>/`` levels holds one resolution as it is (``None``).
+    """
+    present = [r for r in MB_RESOLUTIONS if (root / f"training{r}").is_dir()]
+    if resolution is not None:
+        resolution = str(resolution).upper()
+        if resolution not in MB_RESOLUTIONS:
+            raise InputError(f"middlebury: resolution must be F, H or Q, got {resolution!r}")
+        if resolution not in present:
+            raise InputError(f"middlebury: resolution {resolution} is not in {root} (found "
+                             f"{', '.join('training' + r for r in present) or 'no trainingF/H/Q folder'})")
+    if not present:
+        return _scene_dirs(root), None
+    chosen = resolution or present[0]
+    folder = root / f"training{chosen}"
+    return [(folder.name, p) for p in sorted(folder.iterdir()) if (p / "im0.png").is_file()], chosen
+
+
+def open_middlebury(root=None, resolution: str | None = None, **_: object) -> Dataset:
+    """Middlebury scenes in the MiddEval3 or 2014 layout; ids are scene names (``Adirondack``).
+
+    ROOT may be ``MiddEval3/`` or the folder above it. MiddEval3 ships each scene at three
+    resolutions; one is evaluated per call (``resolution=F|H|Q``, default ``F`` when present) and
+    recorded, so totals never mix them.
+    """
     root = require_root(root, "middlebury", MB_EXPECTED)
+    if not any(root.glob("training?")) and (root / "MiddEval3").is_dir():
+        root = root / "MiddEval3"  # the authors' layout: ROOT/MiddEval3/training<R>/<scene>
     entries = []
-    for split, scene in _scene_dirs(root):
+    scenes, chosen = _resolution_dirs(root, resolution)
+    for split, scene in scenes:
         gt = scene / "disp0GT.pfm" if (scene / "disp0GT.pfm").is_file() else scene / "disp0.pfm"
         if not gt.is_file():
             continue
@@ -66,7 +99,11 @@ def open_middlebury(root=None, **_: object) -> Dataset:
         entries.append(Entry(sid, split, _loader(scene, gt, scene / "mask0nocc.png", "middlebury")))
     if not entries:
         raise layout_error("middlebury", root, MB_EXPECTED)
-    return Dataset("middlebury", f"middlebury:{root}", entries, default_protocol="middlebury")
+    info = {"resolution": chosen} if chosen else {}
+    present = [r for r in MB_RESOLUTIONS if (root / f"training{r}").is_dir()]
+    if len(present) > 1:
+        info["resolutions_present"] = present
+    return Dataset("middlebury", f"middlebury:{root}", entries, default_protocol="middlebury", info=info)
 
 
 def open_eth3d(root=None, gt: str | None = None, **_: object) -> Dataset:

@@ -2,12 +2,15 @@
 
 A rig is read from a MATLAB ``.mat`` file holding either OpenCV-style arrays
 (``K1 K2 D1 D2 R T``, or ``cameraMatrix1/2 distCoeffs1/2 R T``) or a MATLAB
-``stereoParameters`` struct saved with ``toStruct`` (``CameraParameters1/2``
-with ``IntrinsicMatrix`` or ``K``, ``RadialDistortion``,
-``TangentialDistortion``; ``RotationOfCamera2``, ``TranslationOfCamera2``).
-MATLAB's conventions are converted: transposed matrices, 1-based principal
-point. The translation unit is taken from ``translation_unit`` ("m" or "mm";
-"auto" reads more than 5 units as millimetres) and recorded.
+``stereoParameters``: the object itself as MATLAB saves it (v7 or v7.3; its
+stored properties are read with mat-io, no MATLAB needed) or a struct saved
+with ``toStruct`` (``CameraParameters1/2`` with ``IntrinsicMatrix`` or ``K``,
+``RadialDistortion``, ``TangentialDistortion``; ``RotationOfCamera2``,
+``TranslationOfCamera2``). MATLAB's conventions are converted: ``IntrinsicMatrix``
+is transposed, and both it and ``K`` hold a 1-based principal point (MATLAB's
+first pixel centre is (1, 1)). The translation unit is taken from
+``translation_unit`` ("m" or "mm"; "auto" reads more than 5 units as
+millimetres) and recorded.
 
 Depth follows the rotation: a rectified pixel's ray ``r = K_rect^-1 [u v 1]``
 is ``R1^T r`` in the raw camera, so ``z_rect = z_raw / (R1^T r)_z``. Range is
@@ -48,15 +51,16 @@ class StereoRig:
 
 def _matlab_camera(cam) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(cam, MatlabObject):
-        raise InputError(f"the camera {cam.name} is a MATLAB {cam.cls} object, which only MATLAB can read; {EXPORT_HINT}")
-    if hasattr(cam, "K"):
-        K = np.asarray(cam.K, dtype=np.float64)
+        raise InputError(f"the camera {cam.name} is a MATLAB {cam.cls} object whose properties could not be read; "
+                         f"{EXPORT_HINT}")
+    if hasattr(cam, "K"):  # MATLAB R2022b+: K = IntrinsicMatrix', still in MATLAB's 1-based pixel coordinates
+        K = np.asarray(cam.K, dtype=np.float64).reshape(3, 3).copy()
     elif hasattr(cam, "IntrinsicMatrix"):
-        K = np.asarray(cam.IntrinsicMatrix, dtype=np.float64).T.copy()
-        K[0, 2] -= 1.0  # MATLAB pixel centres are 1-based
-        K[1, 2] -= 1.0
+        K = np.asarray(cam.IntrinsicMatrix, dtype=np.float64).reshape(3, 3).T.copy()
     else:
         raise InputError("calibration struct camera has neither K nor IntrinsicMatrix")
+    K[0, 2] -= 1.0  # MATLAB pixel centres are 1-based
+    K[1, 2] -= 1.0
     radial = np.asarray(getattr(cam, "RadialDistortion", [0, 0]), dtype=np.float64).ravel()
     tangential = np.asarray(getattr(cam, "TangentialDistortion", [0, 0]), dtype=np.float64).ravel()
     k = np.zeros(3)
@@ -75,7 +79,7 @@ def _unit(T: np.ndarray, translation_unit: str) -> tuple[np.ndarray, str]:
 
 
 class MatlabObject:
-    """A MATLAB object (e.g. ``stereoParameters``) that only MATLAB can decode."""
+    """A MATLAB object whose stored properties could not be read (see :func:`read_mat`)."""
 
     def __init__(self, name: str, cls: str) -> None:
         self.name, self.cls = name, cls
@@ -83,6 +87,52 @@ class MatlabObject:
 
 EXPORT_HINT = ("export it as a struct in MATLAB: s = toStruct(stereoParams); "
                "save('stereoParams_struct.mat', '-struct', 's'); and put that file beside it")
+
+
+def _plain(value):
+    """mat-io's reading of a variable as plain Python: objects and structs as attribute namespaces.
+
+    A MATLAB object keeps its stored properties; a class that saves itself through ``saveobj``
+    (``stereoParameters``, ``cameraParameters``) stores one property, ``any``, holding what
+    ``saveobj`` returned, which is unwrapped. Nested objects are converted the same way.
+    """
+    from matio.utils.matclass import MatlabOpaque
+
+    if isinstance(value, MatlabOpaque):
+        props = value.properties if isinstance(value.properties, dict) else {}
+        if set(props) == {"any"}:
+            inner = _plain(props["any"])
+            return inner if isinstance(inner, SimpleNamespace) else SimpleNamespace(any=inner)
+        out = SimpleNamespace(**{k: _plain(v) for k, v in props.items()})
+        out.__matlab_class__ = value.classname
+        return out
+    if isinstance(value, np.ndarray) and value.dtype.names:
+        if value.size != 1:
+            return value
+        rec = value.reshape(-1)[0]
+        return SimpleNamespace(**{k: _plain(rec[k]) for k in value.dtype.names})
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        return _plain(value.reshape(-1)[0]) if value.size == 1 else value
+    return value
+
+
+def _read_objects(path: Path) -> dict[str, object]:
+    """Every variable of a .mat holding MATLAB objects, their stored properties read with mat-io."""
+    try:
+        import warnings
+
+        with warnings.catch_warnings():  # mat-io sets a pandas option on import, with a deprecation warning
+            warnings.simplefilter("ignore")
+            from matio import load_from_mat
+    except ImportError:
+        raise InputError(f"{path} holds MATLAB objects; reading them needs mat-io (pip install mat-io)") from None
+    try:
+        found = load_from_mat(str(path))
+    except Exception as exc:  # mat-io raises many types for layouts it does not know
+        raise InputError(f"{path} holds MATLAB objects that mat-io could not read "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}); "
+                         f"{EXPORT_HINT}") from None
+    return {k: _plain(v) for k, v in found.items() if not k.startswith("__")}
 
 
 def _h5_value(name: str, node):
@@ -122,9 +172,10 @@ def read_mat(path: str | Path) -> dict[str, object]:
     if is_h5:
         try:
             with h5py.File(str(path), "r") as f:
-                return {k: _h5_value(k, v) for k, v in f.items() if not k.startswith("#")}
+                out = {k: _h5_value(k, v) for k, v in f.items() if not k.startswith("#")}
         except OSError as exc:
             raise InputError(f"cannot read calibration {path}: {exc}") from None
+        return _read_objects(path) if _has_object(out) else out
     try:
         mat = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
     except NotImplementedError:  # v7.3 without h5py
@@ -132,12 +183,30 @@ def read_mat(path: str | Path) -> dict[str, object]:
     except (ValueError, OSError) as exc:
         raise InputError(f"cannot read calibration {path}: {exc}") from None
     out: dict[str, object] = {}
+    opaque = getattr(scipy.io.matlab, "MatlabOpaque", ())
     for k, v in mat.items():
         if k.startswith("__"):
             continue
-        opaque = getattr(scipy.io.matlab, "MatlabOpaque", ())
-        out[k] = MatlabObject(k, "object") if opaque and isinstance(v, opaque) else v
-    return out
+        # scipy does not decode MATLAB objects; mat-io reads their stored properties below
+        out[k] = MatlabObject(k, "object") if opaque and isinstance(v, opaque) else _from_scipy(v)
+    return _read_objects(path) if _has_object(out) else out
+
+
+def _from_scipy(value):
+    """scipy's structs (``mat_struct``) as attribute namespaces, like the other readers'."""
+    if hasattr(value, "_fieldnames"):
+        return SimpleNamespace(**{k: _from_scipy(getattr(value, k)) for k in value._fieldnames})
+    return value
+
+
+def _has_object(variables: dict[str, object]) -> bool:
+    def walk(v) -> bool:
+        if isinstance(v, MatlabObject):
+            return True
+        if isinstance(v, SimpleNamespace):
+            return any(walk(x) for x in vars(v).values())
+        return False
+    return any(walk(v) for v in variables.values())
 
 
 def _folder_variables(folder: Path) -> dict[str, object]:
@@ -147,8 +216,13 @@ def _folder_variables(folder: Path) -> dict[str, object]:
     for mat in sorted(folder.glob("*.mat")):
         found = read_mat(mat)
         if mat.stem in ("CameraParameters1", "CameraParameters2"):
+            # the camera is the variable named like the file, else the file's one struct or object
+            # whatever its name, else the file's own variables (IntrinsicMatrix, ... saved with -struct)
             inner = found.get(mat.stem)
-            merged[mat.stem] = inner if isinstance(inner, SimpleNamespace) else SimpleNamespace(**found)
+            if not isinstance(inner, SimpleNamespace):
+                structs = [v for v in found.values() if isinstance(v, SimpleNamespace)]
+                inner = structs[0] if len(structs) == 1 else SimpleNamespace(**found)
+            merged[mat.stem] = inner
             continue
         for k, v in found.items():
             if isinstance(v, SimpleNamespace) and hasattr(v, "RotationOfCamera2"):

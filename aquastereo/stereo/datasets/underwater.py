@@ -3,27 +3,43 @@
 None of these documents its on-disk layout precisely, so each loader checks
 what it finds against the layout written here and says what it expected.
 
-UWStereo (PFM disparity, PNG pairs). Either split lists, ``ROOT/<Split>.txt``
-or ``ROOT/lists/<Split>.txt`` (Coral, Default, Industry, Ship), one pair per
-line ``left right disparity`` relative to ROOT; or the folders as extracted,
-``ROOT/<...split name...>/.../{images/left,images/right,disparity}`` with
-matching stems, the split read from the path. UWStereo ships no calibration:
-samples carry a nominal one and say so (``meta["calibration"] = "nominal"``).
+UWStereo (PFM disparity, PNG pairs). The release keeps its split lists
+``all_test.txt`` / ``all_train.txt`` in ``uwstereo/`` and names paths inside
+``uwstereo/UWScene/``; ROOT may be either folder. A list line is three
+whitespace-separated paths, ``left right disparity`` (as the authors' loader
+splits it). Also read: per-split lists ``ROOT/<Split>.txt`` or
+``ROOT/lists/<Split>.txt`` (Coral, Default, Industry, Ship), and the folders
+as extracted, ``.../<...split name...>/.../{images/left,images/right,disparity}``
+with matching stems, the split read from the path. Every list line is checked
+when the dataset opens. UWStereo ships no calibration: samples carry a nominal
+one and say so (``meta["calibration"] = "nominal"``). Negative ground truth,
+which the authors' evaluation counts, is kept as released in
+``meta["gt_released"]`` for protocol ``paper-uwstereo``.
 
 FLSea stereo (raw TIFF pairs + calibration .mat + left depth in metres).
 ``ROOT/<...canyon...|...rock...>/...`` holding ``LFT/*.tif`` and ``RGT/*.tif``
 (or ``left/`` ``right/``) with the same names (``LFT``/``RGT`` swapped in the
 file name where present), left depth in a sibling ``depth/`` folder as
-``<left stem>*.tif``, and one calibration ``*.mat`` in the folder or above.
-The pair is rectified with the calibration; the depth is carried into the
-rectified camera and then converted, ``d = f_rect * B / z``.
+``<left stem>*.tif`` or the release's ``<seq>/depth/LFT/`` (folders under a
+``depth`` folder are depth maps, never image pairs), and the calibration: the
+release's ``calibration/calibration/CameraParameters{1,2}.mat`` +
+``ExtrinsicParameters.mat`` (each variable found whatever its name) or one
+``*.mat`` in the folder or above. The pair is rectified with the calibration;
+the depth is carried into the rectified camera and then converted,
+``d = f_rect * B / z``. Left-image folders that cannot be paired are listed in
+``info["skipped"]`` with the reason.
 
-SQUID (Berman et al. 2020). ``ROOT/<Site>/`` (Katzaa, Michmoret, Nachsholim,
-Satil) holding ``LFT_*.tif`` and ``RGT_*.tif`` pairs, left distance maps in a
-folder whose name starts with ``distance`` (``LFT_*.mat`` with one 2-D array,
-or ``.tif``), in metres along the ray, and a stereo calibration ``*.mat`` in
-the site folder (or its ``calib*/`` folder). Range becomes planar depth in the
-rectified camera before disparity.
+SQUID (Berman et al. 2020). The release: ``ROOT/<Site>/image_set_NN/`` with one
+``LFT_*`` and one ``RGT_*`` TIFF (the ``resizedUndistort`` ones where raw ones
+lie beside them) and ``distanceFromCamera.mat`` (``dist_map_l``, metres along
+the ray) or, where that is missing, ``xyzPoints.mat`` (H x W x 3 points in the
+calibration's unit, used only if they project onto the left image's own
+pixels); and ``<Site>/stereoParams*.mat``, MATLAB's ``stereoParameters``
+object as released (read with mat-io) or a struct export. Also read:
+``ROOT/<Site>/`` with ``LFT_*.tif``/``RGT_*.tif`` pairs and left distance maps
+in a folder whose name starts with ``distance`` (``LFT_*.mat`` with one 2-D
+array, or ``.tif``). Range becomes planar depth in the rectified camera before
+disparity.
 """
 
 from __future__ import annotations
@@ -43,11 +59,14 @@ from .rectify import (load_rig, read_mat, read_tiff, rectification, rectified_de
                       rectified_depth_from_range, remap_image, to_rgb01)
 
 UW_SPLITS = {"coral": "Coral", "default": "Default", "industry": "Industry", "ship": "Ship"}
-UW_EXPECTED = ("ROOT/all_test.txt|all_train.txt (lines 'left right disparity', paths relative to ROOT), "
-               "ROOT/<Split>.txt or ROOT/lists/<Split>.txt, or folders "
+UW_EXPECTED = ("the release: uwstereo/all_test.txt, all_train.txt (lines 'left right disparity', paths relative "
+               "to uwstereo/UWScene/) with ROOT = uwstereo or uwstereo/UWScene; or ROOT/<Split>.txt or "
+               "ROOT/lists/<Split>.txt; or folders "
                "ROOT/<coral reef|default|industry|ship split ...>/.../images/left, images/right, disparity/*.pfm")
 UW_RELEASE_LISTS = {"test": "all_test.txt", "train": "all_train.txt"}
-# A list line: three paths that may contain spaces ("coral reef/coral/images/left/x.png").
+UW_SCENE_FOLDER = "UWScene"  # the release's lists sit beside it and name paths inside it
+# A list line with spaces inside its paths ("coral reef/coral/images/left/x.png"), read only when the
+# whitespace split does not give three fields and these three paths exist.
 _UW_LINE = re.compile(r"^\s*(.+?\.(?:png|jpe?g))\s+(.+?\.(?:png|jpe?g))\s+(.+?\.(?:pfm|png))\s*$", re.IGNORECASE)
 
 
@@ -59,21 +78,63 @@ def _uw_split(text: str) -> str | None:
     return None
 
 
-def _uw_list_entries(root: Path, lst: Path, split_from_list: str | None) -> list[Entry]:
-    entries = []
+def _uw_lines(lst: Path) -> list[tuple[int, list[str]]]:
+    """(line number, [left, right, disparity]) of a list file; blank lines and '#' comments skipped."""
+    out = []
     for n, line in enumerate(lst.read_text().splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
-        m = _UW_LINE.match(line)
-        if m is None:
-            raise InputError(f"uwstereo: {lst}:{n}: expected 'left right disparity' (.png .png .pfm), "
-                             f"got {line.strip()!r}")
-        left, right, disp = (root / p.strip() for p in m.groups())
-        split = split_from_list or _uw_split(m.group(1))
+        fields = line.split()
+        if len(fields) != 3:
+            m = _UW_LINE.match(line)
+            fields = [g.strip() for g in m.groups()] if m else fields
+        out.append((n, fields))
+    return out
+
+
+def _uw_list_base(lst: Path, root: Path, lines: list[tuple[int, list[str]]]) -> Path:
+    """The folder a list's paths are relative to: the release's UWScene/ beside the list, the list's own
+    folder, or ROOT, whichever holds the first line's left image."""
+    candidates = []
+    for c in (lst.parent / UW_SCENE_FOLDER, lst.parent, root):
+        if c not in candidates:
+            candidates.append(c)
+    n, fields = lines[0]
+    for base in candidates:
+        if len(fields) == 3 and (base / fields[0]).is_file():
+            return base
+    return candidates[0] if candidates[0].is_dir() else root
+
+
+def _uw_list_entries(root: Path, lst: Path, split_from_list: str | None) -> tuple[list[Entry], Path]:
+    lines = _uw_lines(lst)
+    if not lines:
+        raise InputError(f"uwstereo: {lst} names no pairs")
+    base = _uw_list_base(lst, root, lines)
+    entries = []
+    for n, fields in lines:
+        if len(fields) != 3:
+            raise InputError(f"uwstereo: {lst}:{n}: expected 3 fields 'left right disparity', got {len(fields)}: "
+                             f"{' '.join(fields)!r}")
+        left, right, disp = (base / f for f in fields)
+        for p in (left, right, disp):
+            if not p.is_file():
+                raise InputError(f"uwstereo: {lst}:{n} names {p}, which is not there (paths are read relative "
+                                 f"to {base})")
+        split = split_from_list or _uw_split(fields[0])
         if split is None:
-            raise InputError(f"uwstereo: {lst}:{n}: no split (coral, default, industry, ship) in {m.group(1)!r}")
-        entries.append(Entry(f"{split}/{Path(m.group(1)).stem}", split, _uw_loader(left, right, disp)))
-    return entries
+            raise InputError(f"uwstereo: {lst}:{n}: no split (coral, default, industry, ship) in {fields[0]!r}")
+        entries.append(Entry(f"{split}/{Path(fields[0]).stem}", split, _uw_loader(left, right, disp)))
+    return entries, base
+
+
+def _uw_release_lists(root: Path) -> dict[str, Path]:
+    """The release's all_test.txt / all_train.txt: in ROOT, or beside ROOT when ROOT is UWScene/."""
+    for folder in (root, root.parent):
+        found = {k: folder / v for k, v in UW_RELEASE_LISTS.items() if (folder / v).is_file()}
+        if found and (folder == root or root.name == UW_SCENE_FOLDER):
+            return found
+    return {}
 
 
 def open_uwstereo(root=None, split_list: str = "auto", **_: object) -> Dataset:
@@ -86,30 +147,32 @@ def open_uwstereo(root=None, split_list: str = "auto", **_: object) -> Dataset:
     if split_list not in ("auto", "none", *UW_RELEASE_LISTS):
         raise InputError(f"uwstereo: split_list must be auto, test, train or none, got {split_list!r}")
     entries: list[Entry] = []
-    used = "folders"
-    release = {k: root / v for k, v in UW_RELEASE_LISTS.items() if (root / v).is_file()}
+    used, base = "folders (every pair found)", None
+    release = _uw_release_lists(root)
     per_split = [p for d in (root, root / "lists", root / "splits") if d.is_dir()
                  for p in sorted(d.glob("*.txt")) if _uw_split(p.stem)]
     if split_list in UW_RELEASE_LISTS and split_list not in release:
-        raise InputError(f"uwstereo: split_list={split_list} needs {root / UW_RELEASE_LISTS[split_list]}, "
-                         "which is not there")
+        raise InputError(f"uwstereo: split_list={split_list} needs {UW_RELEASE_LISTS[split_list]} in {root} "
+                         f"(or beside it when ROOT is {UW_SCENE_FOLDER}/), which is not there")
     if split_list != "none" and release:
         key = "test" if split_list == "auto" else split_list
         if key not in release:
             raise InputError(f"uwstereo: {root} has {', '.join(p.name for p in release.values())} but no "
                              f"{UW_RELEASE_LISTS[key]}; pass split_list=train or split_list=none")
-        entries = _uw_list_entries(root, release[key], None)
-        used = release[key].name
+        entries, base = _uw_list_entries(root, release[key], None)
+        used = str(release[key])
     elif split_list != "none" and per_split:
         for lst in per_split:
-            entries += _uw_list_entries(root, lst, _uw_split(lst.stem))
-        used = ", ".join(p.name for p in per_split)
+            found, base = _uw_list_entries(root, lst, _uw_split(lst.stem))
+            entries += found
+        used = ", ".join(str(p) for p in per_split)
     else:
-        for disp_dir in sorted(root.rglob("disparity")):
-            base = disp_dir.parent
-            split = _uw_split(base.relative_to(root).as_posix())
-            left_dir = next((d for d in (base / "images" / "left", base / "left") if d.is_dir()), None)
-            right_dir = next((d for d in (base / "images" / "right", base / "right") if d.is_dir()), None)
+        scene = root / UW_SCENE_FOLDER if (root / UW_SCENE_FOLDER).is_dir() else root
+        for disp_dir in sorted(scene.rglob("disparity")):
+            base_dir = disp_dir.parent
+            split = _uw_split(base_dir.relative_to(scene).as_posix())
+            left_dir = next((d for d in (base_dir / "images" / "left", base_dir / "left") if d.is_dir()), None)
+            right_dir = next((d for d in (base_dir / "images" / "right", base_dir / "right") if d.is_dir()), None)
             if split is None or left_dir is None or right_dir is None:
                 continue
             for disp in sorted(disp_dir.glob("*.pfm")):
@@ -119,7 +182,10 @@ def open_uwstereo(root=None, split_list: str = "auto", **_: object) -> Dataset:
         raise layout_error("uwstereo", root, UW_EXPECTED)
     order = list(UW_SPLITS.values())
     entries.sort(key=lambda e: (order.index(e.split), e.id))
-    return Dataset("uwstereo", f"uwstereo:{root}", entries, default_protocol="paper", info={"split_list": used})
+    info = {"split_list": used}
+    if base is not None:
+        info["list_paths_relative_to"] = str(base)
+    return Dataset("uwstereo", f"uwstereo:{root}", entries, default_protocol="paper", info=info)
 
 
 def _uw_loader(left: Path, right: Path, disp: Path):
@@ -127,14 +193,17 @@ def _uw_loader(left: Path, right: Path, disp: Path):
         for p in (left, right, disp):
             if not p.is_file():
                 raise InputError(f"uwstereo: missing {p}")
-        d = read_pfm(disp)
-        if d.ndim == 3:
-            d = d[..., 0]
-        d, gt_masked = clean_ground_truth(d, str(disp))
+        raw = read_pfm(disp)
+        if raw.ndim == 3:
+            raw = raw[..., 0]
+        d, gt_masked = clean_ground_truth(raw, str(disp))
         l_img = read_image(left)
+        meta = {"calibration": "nominal (UWStereo ships none)", "gt_masked": gt_masked}
+        if gt_masked["negative"]:  # the authors' evaluation counts these: kept for protocol paper-uwstereo
+            meta["gt_released"] = np.where(np.isfinite(raw), raw, np.nan).astype(np.float32)
         return StereoSample(left=l_img, right=read_image(right), disparity=d,
                             calibration=nominal_calibration(l_img.shape[1], l_img.shape[0]),
-                            source=f"uwstereo:{left}", meta={"calibration": "nominal (UWStereo ships none)", "gt_masked": gt_masked})
+                            source=f"uwstereo:{left}", meta=meta)
     return load
 
 
@@ -145,6 +214,7 @@ FL_EXPECTED = ("ROOT/<canyon...|rock_garden...>/imgs/LFT/*.tif, imgs/RGT/*.tif, 
                "(or depth/ beside LFT/) and ROOT/calibration/calibration/{CameraParameters1,CameraParameters2,"
                "ExtrinsicParameters}.mat (or a calibration *.mat in the folder or above)")
 _TIF = ("*.tif", "*.tiff")
+_FL_DEPTH_FOLDERS = {"depth", "depths", "lft_depth", "depth_left"}
 
 
 def _find_up(start: Path, root: Path, pattern: str, exclude: str | None = None) -> Path | None:
@@ -176,32 +246,45 @@ def _flsea_calibration(base: Path, root: Path) -> Path | None:
 def open_flsea(root=None, translation_unit: str = "auto", **_: object) -> Dataset:
     """FLSea stereo, rectified on load; splits Canyon and Rock; ids ``<Split>/<path>/<stem>``."""
     root = require_root(root, "flsea", FL_EXPECTED)
-    entries = []
+    entries, skipped = [], []
     for left_dir in sorted(p for p in root.rglob("*") if p.is_dir() and p.name.lower() in ("lft", "left")):
         base = left_dir.parent
+        rel_parts = [part.lower() for part in left_dir.relative_to(root).parts[:-1]]
+        if any(part in _FL_DEPTH_FOLDERS for part in rel_parts):
+            continue  # the release's <seq>/depth/LFT holds depth maps, not images
         split = next((v for k, v in FL_SPLITS.items() if k in base.relative_to(root.parent).as_posix().lower()), None)
         right_dir = next((base / n for n in ("RGT", "rgt", "right", "Right") if (base / n).is_dir()), None)
         depth_dir = next((d for d in [base / n for n in ("depth", "Depth", "LFT_depth", "depth_left")]
                           + [base.parent / "depth" / left_dir.name]  # the release: <seq>/imgs/LFT, <seq>/depth/LFT
                           if d.is_dir()), None)
         if split is None or right_dir is None or depth_dir is None:
+            why = ("no canyon or rock in its path" if split is None else
+                   "no RGT/right folder beside it" if right_dir is None else
+                   "no depth folder (depth/ beside it or ../depth/LFT)")
+            skipped.append(f"{left_dir.relative_to(root)} ({why})")
             continue
         calib = _flsea_calibration(base, root)
         if calib is None:
             raise layout_error("flsea", root, FL_EXPECTED, f"pairs in {base} but no calibration: neither "
                                "calibration/calibration/CameraParameters1.mat ... nor a *.mat there or above")
+        unpaired = 0
         for left in sorted(f for pat in _TIF for f in left_dir.glob(pat)):
             right = next((right_dir / n for n in _right_name(left.name) if (right_dir / n).is_file()), None)
             depth = next(iter(sorted(f for pat in _TIF for f in depth_dir.glob(f"{left.stem}*{pat[1:]}"))), None)
             if right is None or depth is None:
+                unpaired += 1
                 continue
             rel = base.relative_to(root).as_posix()
             sid = f"{split}/{rel}/{left.stem}" if rel != "." else f"{split}/{left.stem}"
             entries.append(Entry(sid, split, _raw_loader("flsea", left, right, depth, calib, "depth",
                                                          translation_unit)))
+        if unpaired:
+            skipped.append(f"{unpaired} image(s) in {left_dir.relative_to(root)} without a right image or depth map")
     if not entries:
-        raise layout_error("flsea", root, FL_EXPECTED)
-    return Dataset("flsea", f"flsea:{root}", entries, default_protocol="paper")
+        raise layout_error("flsea", root, FL_EXPECTED, (f"left-image folders it could not pair: {'; '.join(skipped[:3])}"
+                                                        if skipped else None))
+    return Dataset("flsea", f"flsea:{root}", entries, default_protocol="paper",
+                   info={"skipped": skipped} if skipped else {})
 
 
 def _raw_loader(name: str, left: Path, right: Path, gt: Path, calib_path: Path, kind: str, unit: str,
@@ -214,20 +297,57 @@ def _raw_loader(name: str, left: Path, right: Path, gt: Path, calib_path: Path, 
         if l_raw.shape[:2] != r_raw.shape[:2]:
             raise InputError(f"{name}: {left.name} and {right.name} differ in size")
         h, w = l_raw.shape[:2]
-        field = _read_field(gt, field_key)
+        field = (_range_from_points(gt, rig, h, w, name) if kind == "points" else _read_field(gt, field_key))
         if field.shape != (h, w):
             raise InputError(f"{name}: {gt} is {field.shape[1]}x{field.shape[0]}, the images {w}x{h}")
         rect = rectification(rig, w, h)
         z = (rectified_depth_from_depth(field, rect) if kind == "depth"
-             else rectified_depth_from_range(field, rect))
+             else rectified_depth_from_range(field, rect))  # range maps and point clouds (as their range)
         disp = depth_to_disparity(z, rect.calibration)
         return StereoSample(
             left=to_rgb01(remap_image(l_raw, rect.map_left)), right=to_rgb01(remap_image(r_raw, rect.map_right)),
             disparity=disp, calibration=rect.calibration, source=f"{name}:{left}",
             meta={"rectified_from": str(calib_path), "translation_unit": rig.translation_unit,
-                  "ground_truth": f"left {kind} (m) {gt.name}" + (f" [{field_key}]" if field_key else ""),
+                  "ground_truth": (f"left range (m) = |xyzPoints| of {gt.name}, in the calibration's unit "
+                                   f"({rig.translation_unit}), on the left image grid" if kind == "points" else
+                                   f"left {kind} (m) {gt.name}" + (f" [{field_key}]" if field_key else "")),
                   "distortion": "none (images already undistorted)" if undistorted else "from the calibration"})
     return load
+
+
+def _range_from_points(path: Path, rig, h: int, w: int, name: str) -> np.ndarray:
+    """Range in metres from a MATLAB ``xyzPoints`` cloud (H x W x 3, the calibration's unit, camera 1's frame).
+
+    The cloud is used only when it lies on the left image's own grid: each point must project through the
+    left camera (``K1``, the images being undistorted) onto the pixel that holds it. A cloud on MATLAB's
+    rectified grid (another crop and rotation) fails that test and is refused, never resampled by guess.
+    """
+    mat = read_mat(path)
+    arrays = [v for k, v in sorted(mat.items(), key=lambda kv: kv[0] != "xyzPoints")
+              if isinstance(v, np.ndarray) and v.ndim == 3 and v.shape[2] == 3 and np.issubdtype(v.dtype, np.number)]
+    if not arrays:
+        raise InputError(f"{name}: {path}: expected xyzPoints, an H x W x 3 array of 3-D points")
+    xyz = np.asarray(arrays[0], dtype=np.float64)
+    if xyz.shape[:2] != (h, w):
+        raise InputError(f"{name}: {path}: xyzPoints is {xyz.shape[1]}x{xyz.shape[0]}, the left image {w}x{h}: "
+                         "the cloud is on another grid (MATLAB's rectified view?); export distanceFromCamera.mat")
+    ok = np.isfinite(xyz).all(axis=2) & (xyz[..., 2] > 0)
+    if not ok.any():
+        raise InputError(f"{name}: {path}: xyzPoints holds no finite point in front of the camera")
+    v, u = np.nonzero(ok)
+    p = xyz[v, u]
+    K = rig.K1
+    pu = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 1] * p[:, 1] / p[:, 2] + K[0, 2]
+    pv = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
+    miss = float(np.median(np.hypot(pu - u, pv - v)))
+    if miss > 1.0:
+        raise InputError(f"{name}: {path}: xyzPoints do not project onto their own pixels through the left "
+                         f"camera (median {miss:.1f} px off): they are not on the left image grid (MATLAB's "
+                         "rectified frame?); export distanceFromCamera.mat (dist_map_l) instead")
+    scale = 1e-3 if rig.translation_unit == "mm" else 1.0
+    rng = np.full((h, w), np.nan, np.float32)
+    rng[ok] = (np.linalg.norm(p, axis=1) * scale).astype(np.float32)
+    return rng
 
 
 def _read_field(path: Path, key: str | None = None) -> np.ndarray:
@@ -256,7 +376,8 @@ def _read_field(path: Path, key: str | None = None) -> np.ndarray:
 # --- SQUID -----------------------------------------------------------------------------------
 
 SQ_EXPECTED = ("ROOT/<Site>/image_set_NN/LFT_<n>resizedUndistort.tif, RGT_<m>resizedUndistort.tif, "
-               "distanceFromCamera.mat (dist_map_l) with <Site>/stereoParams*.mat exported as a struct; or "
+               "distanceFromCamera.mat (dist_map_l) or xyzPoints.mat, with <Site>/stereoParams*.mat (the MATLAB "
+               "object as released, or a struct export); or "
                "ROOT/<Site>/ with LFT_*.tif, RGT_*.tif, left distance maps in distance*/LFT_*.mat|tif and a "
                "calibration *.mat in the site folder or its calib*/ folder")
 
@@ -264,6 +385,13 @@ SQ_EXPECTED = ("ROOT/<Site>/image_set_NN/LFT_<n>resizedUndistort.tif, RGT_<m>res
 def _frame_number(path: Path) -> int:
     m = re.search(r"_(\d+)", path.name)
     return int(m.group(1)) if m else -1
+
+
+def _squid_view(image_set: Path, prefix: str) -> list[Path]:
+    """The images of one camera in a SQUID image set: the undistorted ones when there are also raw ones."""
+    found = sorted(image_set.glob(f"{prefix}*.tif*"), key=_frame_number)
+    undistorted = [p for p in found if "undistort" in p.name.lower()]
+    return undistorted or found
 
 
 def _site_calibration(site: Path, unit: str) -> Path:
@@ -296,19 +424,21 @@ def open_squid(root=None, translation_unit: str = "auto", **_: object) -> Datase
             continue
         calib = _site_calibration(site, translation_unit)
         for image_set in release_sets:  # one capture per set; the cameras number their frames separately
-            lefts = sorted(image_set.glob("LFT_*.tif*"), key=_frame_number)
-            rights = sorted(image_set.glob("RGT_*.tif*"), key=_frame_number)
-            dist = image_set / "distanceFromCamera.mat"
-            if not dist.is_file():
-                skipped.append(f"{site.name}/{image_set.name} (no distanceFromCamera.mat)")
-                continue
+            dist, points = image_set / "distanceFromCamera.mat", image_set / "xyzPoints.mat"
+            if not dist.is_file() and not points.is_file():
+                raise InputError(f"squid: {image_set}: no distance map in any known form (expected "
+                                 "distanceFromCamera.mat with dist_map_l, or xyzPoints.mat)")
+            lefts, rights = _squid_view(image_set, "LFT_"), _squid_view(image_set, "RGT_")
             if len(lefts) != 1 or len(rights) != 1:
-                raise InputError(f"squid: {image_set}: expected one LFT_* and one RGT_* image beside "
-                                 f"distanceFromCamera.mat, found {len(lefts)} and {len(rights)}")
-            entries.append(Entry(f"{site.name}/{image_set.name}", site.name,
-                                 _raw_loader("squid", lefts[0], rights[0], dist, calib, "range", translation_unit,
-                                             undistorted="undistort" in lefts[0].name.lower(),
-                                             field_key="dist_map_l")))
+                skipped.append(f"{site.name}/{image_set.name} ({len(lefts)} LFT_* and {len(rights)} RGT_* images: "
+                               "cannot tell which pair the distance map belongs to)")
+                continue
+            undistorted = "undistort" in lefts[0].name.lower()
+            loader = (_raw_loader("squid", lefts[0], rights[0], dist, calib, "range", translation_unit,
+                                  undistorted=undistorted, field_key="dist_map_l") if dist.is_file() else
+                      _raw_loader("squid", lefts[0], rights[0], points, calib, "points", translation_unit,
+                                  undistorted=undistorted))
+            entries.append(Entry(f"{site.name}/{image_set.name}", site.name, loader))
         for left in sorted(p for p in site.rglob("LFT_*.tif*") if not p.parent.name.lower().startswith("distance")
                            and not p.parent.name.startswith("image_set_")):
             right = left.with_name(left.name.replace("LFT_", "RGT_", 1))

@@ -2,6 +2,11 @@
 
 Only files the user names are read: ``.safetensors`` through safetensors,
 anything else through ``torch.load(weights_only=True)``. Nothing is fetched.
+A training checkpoint that also pickles its optimiser or scheduler objects (the
+AquaStereo authors' ``train.py`` under torch 2.0 stores OneCycleLR's state with
+a bound method in it) is read by the same weights-only unpickler with a short,
+fixed list of those globals replaced by inert stand-ins (:data:`TRAINING_STATE`):
+nothing from the file is ever called; any other global is refused by name.
 Errors are one line naming the file, what it should hold, and the keys that
 did not match.
 """
@@ -17,6 +22,63 @@ from torch import nn
 from ...errors import InputError
 
 _WRAPPERS = ("model_state", "state_dict", "model", "module")
+
+
+class _Inert:
+    """Stands in for a pickled optimiser or scheduler object: takes its state, keeps none, runs nothing."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        pass
+
+    def __setstate__(self, state) -> None:
+        pass
+
+
+def _inert_getattr(obj, name):  # a pickled bound method: (getattr, (obj, name)); never looked up
+    return f"<method {name}>"
+
+
+def _plain_defaultdict(*args):  # the optimiser's per-parameter state: a plain dict, no factory called
+    return {}
+
+
+_OPTIMISERS = ("adamw.AdamW", "adam.Adam", "sgd.SGD", "rmsprop.RMSprop")
+_SCHEDULERS = ("OneCycleLR", "StepLR", "MultiStepLR", "ExponentialLR", "CosineAnnealingLR",
+               "CosineAnnealingWarmRestarts", "LinearLR", "ConstantLR", "PolynomialLR", "ReduceLROnPlateau")
+# (stand-in, the global it replaces): what a training checkpoint's optimiser/scheduler state may name
+TRAINING_STATE = ([(_Inert, f"torch.optim.{n}") for n in _OPTIMISERS]
+                  + [(_Inert, f"torch.optim.lr_scheduler.{n}") for n in _SCHEDULERS]
+                  + [(_inert_getattr, "builtins.getattr"), (_plain_defaultdict, "collections.defaultdict"), dict])
+
+
+def load_torch_file(path: str | Path):
+    """A ``torch.save`` file read with ``weights_only=True``; a training checkpoint whose optimiser or
+    scheduler objects were pickled is read with those as inert stand-ins (:data:`TRAINING_STATE`)."""
+    try:
+        return torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:
+        if "Weights only load failed" not in str(exc):
+            raise
+    return _load_training_checkpoint(Path(path))
+
+
+def _load_training_checkpoint(path: Path):
+    """``torch.load(weights_only=True)`` with :data:`TRAINING_STATE` allowed as inert stand-ins."""
+    import re
+
+    try:
+        with torch.serialization.safe_globals(TRAINING_STATE):
+            return torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:
+        text = str(exc)
+        m = re.search(r"[Uu]nsupported (?:global: )?GLOBAL ([\w.]+)", text)
+        if m:
+            raise InputError(f"{path}: its pickle names {m.group(1)}, which is not allowed here (only tensors and "
+                             "the optimiser/scheduler state of a training checkpoint are read); if you trust the "
+                             "file, keep only its weights with: python -c \"import torch; c = torch.load("
+                             f"'{path}', weights_only=False); torch.save(c.get('model_state', c), 'weights.pth')\"") \
+                from None
+        raise  # damaged or foreign: the caller names the file in its own words
 
 
 def _short(keys: Iterable[str], limit: int = 6) -> str:
@@ -39,15 +101,11 @@ def read_state_dict(path: str | Path, what: str) -> dict[str, torch.Tensor]:
 
             state = load_file(str(path))
         else:
-            state = torch.load(str(path), map_location="cpu", weights_only=True)
+            state = load_torch_file(path)
+    except InputError:
+        raise
     except Exception as exc:  # torch and safetensors raise many types for a damaged or foreign file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        if "Weights only load failed" in str(exc):
-            raise InputError(
-                f"{path} holds Python objects besides tensors (e.g. a pickled optimizer or scheduler), which are "
-                "not unpickled here; if you trust the file, keep only its weights with: python -c \"import torch; "
-                f"c = torch.load('{path}', weights_only=False); torch.save(c.get('model_state', c), "
-                "'weights.pth')\"") from None
         raise InputError(f"cannot read {what} from {path}: {first[:200]}") from None
     for _ in range(3):
         if isinstance(state, dict):
