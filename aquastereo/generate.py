@@ -323,6 +323,47 @@ def plan(config: GenerateConfig, source_size: int | None) -> list[PlannedSample]
     return out
 
 
+#: What a prompt draws (WaterCondition field, how it is said): a sweep holds these at the draw unless flags set them.
+PROMPT_DRAWS = (("water_type", "water {}"), ("depth_m", "depth {:.2f} m"), ("turbidity", "turbidity {:.2f}"),
+                ("lights", "lights {}"), ("sun_zenith_deg", "sun at {:.1f} deg"), ("g", "g {:.3f}"))
+
+
+def held_by_prompt(config: GenerateConfig, items: list[PlannedSample], limit: int = 3) -> list[str]:
+    """One line per source sample (the first ``limit``) naming what a sweep holds from a prompt's draw.
+
+    A sweep varies what it names and holds everything else; what the flags do not set, a prompt draws
+    once per source sample, and every value of the sweep gets that draw. Nothing to say without sweeps
+    or without a prompt.
+    """
+    if not config.sweeps or config.prompt is None:
+        return []
+    from .media.condition import sweep_field
+
+    swept = {sweep_field(parse_sweep(text)[0]) for text in config.sweeps}
+    fixed = set(config.explicit())
+    shown = [(name, fmt) for name, fmt in PROMPT_DRAWS if name not in swept and name not in fixed]
+    if not shown:
+        return []
+    lines, seen = [], set()
+    for it in items:
+        if it.base_index in seen:
+            continue
+        seen.add(it.base_index)
+        if len(seen) > limit:
+            lines.append(f"note: ... and {len({i.base_index for i in items}) - limit} more samples, each with its "
+                         "own draw (recorded in each sample's meta.json)")
+            break
+        c = it.condition
+        held = ", ".join(fmt.format(getattr(c, name)) for name, fmt in shown)
+        lines.append(f"note: the sweep holds what prompt {c.prompt_id} drew for sample {it.base_index}: {held} "
+                     f"(set {', '.join(_FLAG_OF[n] for n, _ in shown if n in _FLAG_OF)} to choose)")
+    return lines
+
+
+_FLAG_OF = {"water_type": "--water", "depth_m": "--depth-m", "turbidity": "--turbidity", "lights": "--lights",
+            "g": "--g"}
+
+
 def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
     """Python's and the packages' versions ("not installed" where absent); ``extra`` adds names."""
     names = ["aquastereo", "numpy", "torch", "mitsuba", "drjit", "jerlov", "colour-science", "trimesh",
@@ -938,6 +979,8 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     store = DatasetStore.open(config.out, config.identity(), info)
     if progress:
         _announce_provenance(items)
+        for line in held_by_prompt(config, items):
+            print(line, file=sys.stderr)
         if config.refine is not None:
             from .diffusion.weights import is_random
 

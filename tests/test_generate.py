@@ -328,3 +328,21 @@ def test_one_worker_builds_the_next_samples_light_model_while_it_renders(tmp_pat
     assert asked == [(2.0, 40.0)]  # the second sample's, while the first rendered; nothing after the last
     metas = [json.loads((out / "samples" / f"{i:06d}" / "meta.json").read_text()) for i in range(2)]
     assert [m["condition"]["sun_zenith_deg"] for m in metas] == [20.0, 40.0]
+
+
+def test_a_sweep_names_what_it_holds_from_a_prompts_draw():
+    """``--sweep water=...`` with a random prompt holds the prompt's depth, turbidity, sun and g: it says so."""
+    from aquastereo.generate import GenerateConfig, held_by_prompt, plan
+
+    cfg = GenerateConfig(out="x", num=2, prompt="random", sweeps=["water=I,II,1C"])
+    items = plan(cfg, None)
+    lines = held_by_prompt(cfg, items)
+    assert len(lines) == 2 and all(line.startswith("note: the sweep holds what prompt ") for line in lines)
+    c = items[0].condition
+    assert f"depth {c.depth_m:.2f} m" in lines[0] and f"turbidity {c.turbidity:.2f}" in lines[0]
+    assert f"sun at {c.sun_zenith_deg:.1f} deg" in lines[0] and "water " not in lines[0]  # swept: not held
+    assert all(it.condition.depth_m == c.depth_m for it in items[:3])  # the three water values share the draw
+    fixed = GenerateConfig(out="x", num=1, prompt="random", depth_m=5.0, sweeps=["water=I,II"])
+    assert "depth" not in held_by_prompt(fixed, plan(fixed, None))[0]
+    assert held_by_prompt(GenerateConfig(out="x", num=1, prompt="random"), plan(cfg, None)) == []
+    assert held_by_prompt(GenerateConfig(out="x", num=1, water="II", sweeps=["turbidity=1,2"]), items) == []
