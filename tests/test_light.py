@@ -219,13 +219,18 @@ def test_light_model_agrees_with_volumetric_mitsuba_on_a_plane():
 
     Direct part within 5 %, total within 5 %, veil within 12 % (channel means; the Mitsuba side
     is not bit-reproducible with LLVM). In front of a wall the model's shading of the forward-
-    scattered light is an approximation (media.light): its veil is a few % brighter here, up to
-    ~11 % in blue for a view twice as wide.
+    scattered light is an approximation (media.light): its veil is brighter here, most in blue
+    (Mitsuba / model 0.96 / 0.89 / 0.91 at Mitsuba seed 3). Both sides are converged further than
+    their defaults, so that the test sees the model and not the noise: at 512 spp Mitsuba's own red
+    veil varies by +-8 % between seeds, and the default light model's veil by 1-3 % between random
+    streams (benchmarks/sweep_smoothness.py); hence 2048 spp and four times the photons.
     """
+    from aquastereo.media.light import PHOTONS
     from aquastereo.render.analytic import render_pair_analytic
 
-    cal, d, tex, opt, light = _striped_view_in_ii(np.full((24, 32), 3.0))
-    m = _volumetric(tex, d, cal, opt, light, 512)
+    cal, d, tex, opt, _ = _striped_view_in_ii(np.full((24, 32), 3.0))
+    light = light_for(opt, 5.0, 30.0, photons=4 * PHOTONS)
+    m = _volumetric(tex, d, cal, opt, light, 2048)
     a = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=light)
     inner = (slice(3, -3), slice(3, -3))
     passes = m.settings["passes"]["left"]
@@ -327,3 +332,23 @@ def test_a_near_box_takes_only_the_far_light_scattered_in_front_of_it():
     np.testing.assert_allclose(box_now, 1.0, atol=0.11)
     np.testing.assert_allclose(ratio(a.direct, on_wall), 1.0, atol=0.04)
     assert np.all(box_free < box_now - 0.03), (box_free, box_now)
+
+
+def test_neighbouring_conditions_draw_the_same_random_numbers():
+    """Common random numbers: a 2 % turbidity step raises the veil and the diffuse light in every channel,
+    even with few photons (with a fresh draw per condition the noise at this count is larger than the step)."""
+    from aquastereo.render.analytic import render_pair_analytic
+
+    h, w = 8, 12
+    cal = Calibration(fx=12.0, fy=12.0, cx=5.5, cy=3.5, baseline=0.1)
+    tex = np.full((h, w, 3), 0.3, np.float32)
+    d = np.full((h, w), cal.fx * cal.baseline / 3.0, np.float32)
+    veils, diffuse = [], []
+    for turbidity in (1.0, 1.02, 1.04):
+        opt = resolve_optics(WaterCondition(water_type="II", depth_m=5.0, turbidity=turbidity))
+        light = light_for(opt, 5.0, 30.0, photons=1 << 12, paths=1 << 7)
+        a = render_pair_analytic(tex, tex, d, cal, opt, depth_m=5.0, light=light)
+        veils.append(a.veil[0].mean((0, 1)))
+        diffuse.append(light.diffuse_share)
+    assert (np.diff(veils, axis=0) > 0).all(), veils
+    assert (np.diff(diffuse, axis=0) > 0).all(), diffuse

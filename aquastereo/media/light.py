@@ -94,7 +94,8 @@ VEIL_RANGES_M = np.array([0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24
 #: Russian roulette: below this share of the starting weight a photon survives with p = 0.1.
 ROULETTE_WEIGHT, ROULETTE_SURVIVAL = 1e-3, 0.1
 MAX_STEPS = 4000
-#: Base seed of the walks; each condition's seed is derived from its optics, so results are reproducible.
+#: Base seed of the walks. Every condition draws the same streams (common random numbers), so results are
+#: reproducible and neighbouring conditions differ by their optics, not by their draws.
 LIGHT_SEED = 0x11647
 DIRECT_MODELS = ("forward", "beam")
 
@@ -351,12 +352,20 @@ def open_water_field(
     # crosses as a difference array along depth (row n_d: below the table, dropped).
     part = np.zeros((n_d + 1) * n_bins)
     steps = np.zeros((n_d + 2) * n_bins)
-    walk = (c, albedo, g, sun_dir, depth_m, photons, rng, dz, n_d)
-    down, flights = _field_walk(part, steps, *walk)
+    # Each batch draws from its own child stream, so batch k sees the same random numbers in every
+    # condition (common random numbers: neighbouring conditions give neighbouring fields).
+    streams = rng.spawn(FIELD_MAX_BATCHES)
+    walk = (c, albedo, g, sun_dir, depth_m, photons)
+    down, flights = _field_walk(part, steps, *walk, streams[0], dz, n_d)
     # Clear water costs few flights per photon but leaves the field noisy: more batches, up to a budget.
-    batches = int(np.clip(FIELD_FLIGHTS_PER_PHOTON * photons // max(flights, 1), 1, FIELD_MAX_BATCHES))
-    for _ in range(batches - 1):
-        down += _field_walk(part, steps, *walk)[0]
+    # The count is fractional, its last batch weighted by the fraction, so it changes continuously.
+    batches = float(np.clip(FIELD_FLIGHTS_PER_PHOTON * photons / max(flights, 1), 1, FIELD_MAX_BATCHES))
+    for k in range(1, int(math.ceil(batches))):
+        share = min(batches - k, 1.0)
+        p_k, s_k = np.zeros_like(part), np.zeros_like(steps)
+        down += share * _field_walk(p_k, s_k, *walk, streams[k], dz, n_d)[0]
+        part += share * p_k
+        steps += share * s_k
     down /= batches
     part /= batches
     steps /= batches
@@ -603,14 +612,15 @@ SPREAD_TAU = np.concatenate([[0.0], np.geomspace(1e-3, 200.0, 72)])
 
 @lru_cache(maxsize=64)
 def _unit_spread(albedo: float, g: float, photons: int) -> np.ndarray:
-    """:func:`forward_spread` for c = 1 on :data:`SPREAD_TAU` by first collision (seeded by albedo and g),
+    """:func:`forward_spread` for c = 1 on :data:`SPREAD_TAU` by first collision (the same stream for every
+    albedo and g),
     (len(tau), len(tau), n_bins).
 
     Lengths scale with 1/c and angles do not, so the spread of any c at range
     r is this one at optical depth c r: one walk serves every band and
     condition of the same albedo and phase function.
     """
-    rng = np.random.default_rng(_seed_of("spread", albedo, g, photons))
+    rng = np.random.default_rng(_seed_of("spread", photons))  # one stream for all albedos: common random numbers
     return forward_spread(1.0, albedo, g, photons, rng, ranges=SPREAD_TAU, by_first=True)[1]
 
 
@@ -809,9 +819,9 @@ class InWaterLight:
             tan_y = np.linspace(key[1], key[2], ny)
             grid = np.stack(np.broadcast_arrays(tan_x[None, :], tan_y[:, None], np.ones((1, 1))), axis=-1)
             grid = grid / np.linalg.norm(grid, axis=-1, keepdims=True)
-            rng = np.random.default_rng([self.seed, *(int(round(k / q)) + 100_000 for k in key)])
             values = np.zeros((ny, nx, len(VEIL_RANGES_M) + 1, 3))
-            for band in range(3):
+            for band in range(3):  # each band its own stream, the same in every condition
+                rng = np.random.default_rng([self.seed, band, *(int(round(k / q)) + 100_000 for k in key)])
                 ms = multiple_scattering_veil(grid.reshape(-1, 3), VEIL_RANGES_M, self.paths, rng,
                                               self.fields[band], key)
                 values[..., band] = ms.reshape(ny, nx, -1) * self.surface_irradiance[band]
@@ -1192,9 +1202,9 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
     c = np.asarray(optics.c, dtype=np.float64)
     b = np.asarray(optics.b, dtype=np.float64)
     albedo = np.asarray(optics.albedo, dtype=np.float64)
-    seed = _seed_of(tuple(c.round(12)), tuple(albedo.round(12)), round(optics.g, 12), depth_m, sun_zenith_deg,
-                    photons, paths)
-    rng = np.random.default_rng(seed)
+    # Common random numbers: every condition draws the same streams (one per band), so a small change of
+    # the water changes the light model by that change, not by a new Monte Carlo draw.
+    seed = _seed_of("common", photons, paths)
     sun = sun_direction(sun_zenith_deg)
     ed = np.zeros(3)
     ed_diffuse = np.zeros(3)
@@ -1207,7 +1217,7 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
         spreads = [pool.submit(spread_for, c[band], albedo[band], optics.g, SPREAD_PHOTONS) for band in range(3)]
         for band in range(3):
             ed[band], ed_diffuse[band], field_ = open_water_field(c[band], albedo[band], optics.g, sun, depth_m,
-                                                                  photons, rng)
+                                                                  photons, np.random.default_rng([seed, band]))
             fields.append(field_)
         for band in range(3):
             before[..., band] = spreads[band].result()
