@@ -261,3 +261,36 @@ def test_denoise_reduces_error_without_leaking_across_range_edge():
     same_range = np.full((h, w), 3.0)
     out_tex = denoise(noisy, same_range, guide_image=tex)
     np.testing.assert_allclose(out_tex[:, 19].mean(axis=0), truth[0, 19], atol=0.03)
+
+
+@pytest.mark.parametrize("variant", _variants())
+def test_right_view_disocclusion_shows_the_source_right_image_not_water(variant):
+    """With the source's right image, the right view's disocclusion (beside the box) and its border beyond
+    the left view are a surface at the background continued, textured from that image; the valid mask
+    keeps its meaning (those pixels stay invalid) and the left view is unchanged where it sees the box.
+    (LLVM: the surface pass's own camera rays tell the patch's samples apart; scalar: a second AOV pass.)"""
+    select_variant(variant)
+    cal, d, _ = _stepped_scene()
+    h, w = d.shape
+    left = np.full((h, w, 3), 0.5, np.float32)
+    right = np.full((h, w, 3), 0.5, np.float32)
+    right[..., 0] = 0.9  # the right image's own texture: red, so its pixels are told apart
+    kw = dict(spp=16, aov_spp=16, denoise=False)
+    bare = render_pair(left, d, cal, optics(), **kw)
+    out = render_pair(left, d, cal, optics(), right_linear=right, **kw)
+    rows = slice(18, 33)
+    assert np.isnan(bare.right_range[rows, 34:36]).all()  # without it: water through the disocclusion
+    assert (out.right_coverage[rows, 33:37] >= 0.99).all() and (out.right_coverage[rows, 55:63] >= 0.99).all()
+    # at the background continued (the farther neighbour's depth, 1 % behind): the wall's, not the box's
+    ys = np.arange(h, dtype=np.float64)[rows]
+    z_wall = cal.fx * cal.baseline / (6.0 + 0.05 * 46 + 0.03 * ys)
+    np.testing.assert_allclose(out.right_range[rows, 35], 1.01 * z_wall * ray_norm(h, w, cal)[rows, 35], rtol=0.03)
+    # its light is the right image's (red), seen through the same water as the wall beside it
+    patch, wall = out.right_linear[rows, 34:37].mean((0, 1)), out.right_linear[rows, 44:47].mean((0, 1))
+    np.testing.assert_allclose(patch[0] / wall[0], 0.9 / 0.5, rtol=0.1)
+    np.testing.assert_allclose(patch[1:] / wall[1:], 1.0, rtol=0.1)
+    np.testing.assert_array_equal(out.right_valid, bare.right_valid)  # never counted as seen by both views
+    np.testing.assert_allclose(out.left_linear[20:30, 28:42].mean((0, 1)), bare.left_linear[20:30, 28:42].mean((0, 1)),
+                               rtol=0.02)
+    rec = out.settings["right_patch"]
+    assert rec["faces"] > 0 and rec["disoccluded_pixels"] > 0 and bare.settings["right_patch"] is None

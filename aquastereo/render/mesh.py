@@ -26,7 +26,8 @@ a crack: with the crack, the Middlebury Motorcycle at 185 x 125 px showed
 open water in 12 % of its pixels' area, and the surface light scattered
 towards the camera was 5 % short). From the right camera the skirt is a strip
 one left pixel wide at the background's depth: the rest of a disocclusion
-still opens onto water, as nothing the left camera saw lies there. (A back layer,
+holds nothing the left camera saw; :func:`right_view_patch` puts the source
+right image's surface there. (A back layer,
 the background continued behind the foreground out to 10 degrees off its
 edges, was tried and left out: in Jerlov II it raised the surface light
 reaching the camera by 1.5 % but darkened the path-traced veil by 7 % in
@@ -173,3 +174,112 @@ def _skirt(cut: np.ndarray, vertices: np.ndarray, uv: np.ndarray, pixel_yx: np.n
     faces[face, corner] = len(vertices) + np.arange(len(v))
     vertices = np.concatenate([vertices, vertices[v] * (far_depth[face] / z[v])[:, None]])
     return (vertices, np.concatenate([uv, uv[far_vertex[face]]]), np.concatenate([pixel_yx, pixel_yx[v]]), faces)
+
+
+#: Segments of the left surface wider than this many right pixels also get the patch behind them.
+PATCH_SPAN = 1.5
+#: The patch lies this factor farther along the right camera's rays than the depth it continues, so
+#: that where it meets the left mesh (the pixels around a disocclusion) the left mesh is in front.
+PATCH_BEHIND = 1.01
+
+
+def right_view_patch(disparity: np.ndarray, calib: Calibration, ratio: float = 1.1,
+                     grazing_deg: float = 85.0) -> trimesh.Trimesh | None:
+    """What the right camera sees that the left does not, as a mesh textured from the source RIGHT image.
+
+    The right view's disocclusions (and its border beyond the left view) hold nothing of the left
+    mesh: rendered from it alone they open onto water, although the source's right image shows a
+    surface there. This patch puts that surface back: one vertex per right pixel of the
+    disocclusions and the pixels around them, on the right camera's ray at the depth the analytic
+    renderer gives them (the right disparity rasterised from the left, its holes filled from the
+    farther neighbour along the row: the background continued), in the LEFT camera frame (the
+    right camera sits at ``x = baseline``). Faces that reach a pixel the left mesh covers pass the
+    left mesh's cut tests; faces wholly inside a disocclusion are kept. Seen from the left camera
+    the patch lies behind the foreground that hides it.
+
+    Returns None when the right view has no disocclusion. ``mesh.visual.uv`` maps each vertex to
+    its own pixel centre in the right image; ``mesh.metadata["patch_pixels"]`` counts the
+    disoccluded right pixels.
+    """
+    from ..geometry import fill_disparity_holes, right_view_disparity
+
+    d_left = fill_disparity_holes(disparity)
+    d_right, _ = right_view_disparity(d_left, max_ratio=ratio, doffs=calib.doffs)
+    if np.isfinite(d_right).all():
+        return None
+    filled = fill_disparity_holes(d_right)
+    # Where the patch goes: the disocclusions, and the steep surfaces (segments over PATCH_SPAN right
+    # pixels), which the left mesh may leave open from the right camera. The patch lies at the
+    # background's depth, so where the left mesh does cover a pixel it hides the patch.
+    steep, _ = right_view_disparity(d_left, max_ratio=ratio, max_span=PATCH_SPAN, doffs=calib.doffs)
+    hole = ~np.isfinite(steep)
+    h, w = hole.shape
+    # The holes and one pixel around them, so the patch meets the left mesh without a crack.
+    near = hole.copy()
+    near[1:] |= hole[:-1]
+    near[:-1] |= hole[1:]
+    near[:, 1:] |= near[:, :-1].copy()
+    near[:, :-1] |= near[:, 1:].copy()
+    # Each patch pixel at the farthest depth around it: the pixels around a disocclusion on the
+    # foreground's side go back to the background, behind the foreground's edge, so the patch reaches
+    # under that edge without a crack (and is hidden where the foreground covers it).
+    from scipy.ndimage import minimum_filter
+
+    farthest = minimum_filter(filled.astype(np.float64), size=3, mode="nearest")
+    with np.errstate(divide="ignore", invalid="ignore"):  # PATCH_BEHIND: never in front of the left mesh
+        z = PATCH_BEHIND * calib.fx * calib.baseline / (farthest + calib.doffs)
+    use = near & np.isfinite(z) & (z > 0)
+    if not use.any():
+        return None
+    ys, xs = np.nonzero(use)
+    zz = z[ys, xs]
+    cx_right = calib.cx + calib.doffs
+    vertices = np.stack([(xs - cx_right) * zz / calib.fx + calib.baseline, (ys - calib.cy) * zz / calib.fy, zz], 1)
+    index = np.full((h, w), -1, dtype=np.int64)
+    index[use] = np.arange(len(ys))
+    faces = _grid_faces(index, np.where(use, z, np.nan))
+    if len(faces):
+        # Faces wholly inside a disocclusion are the background continued (its fill may step between
+        # rows) and stay; a face reaching a pixel the left mesh covers passes the left mesh's cuts.
+        inside = hole[ys, xs][faces].all(axis=1)
+        faces = faces[inside | _kept(faces, vertices - [calib.baseline, 0.0, 0.0], ratio, grazing_deg)]
+    if len(faces) == 0:
+        return None
+    uv = np.stack([(xs + 0.5) / w, 1.0 - (ys + 0.5) / h], axis=1)
+    patch = trimesh.Trimesh(vertices=vertices, faces=faces, visual=trimesh.visual.TextureVisuals(uv=uv),
+                            process=False, validate=False)
+    patch.metadata["patch_pixels"] = int(hole.sum())
+    return patch
+
+
+def with_right_patch(mesh: trimesh.Trimesh, patch: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The left mesh and the right-view patch as one mesh over a two-image texture atlas: the left
+    image in the atlas's left half, the right image in its right half (``u`` halved, the patch's
+    shifted by one half). The metadata of the left mesh is kept, with the patch's face count."""
+    uv_left = np.asarray(mesh.visual.uv, dtype=np.float64).copy()
+    uv_patch = np.asarray(patch.visual.uv, dtype=np.float64).copy()
+    uv_left[:, 0] *= 0.5
+    uv_patch[:, 0] = 0.5 + 0.5 * uv_patch[:, 0]
+    n = len(mesh.vertices)
+    both = trimesh.Trimesh(
+        vertices=np.concatenate([mesh.vertices, patch.vertices]),
+        faces=np.concatenate([mesh.faces, np.asarray(patch.faces) + n]),
+        visual=trimesh.visual.TextureVisuals(uv=np.concatenate([uv_left, uv_patch])),
+        process=False, validate=False)
+    both.metadata.update(mesh.metadata)
+    both.metadata["left_faces"] = int(len(mesh.faces))
+    both.metadata["right_patch_faces"] = int(len(patch.faces))
+    both.metadata["right_patch_pixels"] = int(patch.metadata.get("patch_pixels", 0))
+    return both
+
+
+def without_right_patch(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The left mesh of :func:`with_right_patch`'s result (its faces come first), same vertices and UVs."""
+    n = mesh.metadata.get("left_faces")
+    if n is None:
+        return mesh
+    out = trimesh.Trimesh(vertices=mesh.vertices, faces=np.asarray(mesh.faces)[:n],
+                          visual=trimesh.visual.TextureVisuals(uv=np.asarray(mesh.visual.uv)),
+                          process=False, validate=False)
+    out.metadata.update({k: v for k, v in mesh.metadata.items() if not k.startswith(("left_faces", "right_patch"))})
+    return out

@@ -113,7 +113,7 @@ from ..media.optics import WaterOptics
 from ..sample import Calibration
 from ..stage import report
 from .denoise import denoise_pass
-from .mesh import disparity_to_mesh
+from .mesh import disparity_to_mesh, right_view_patch, with_right_patch, without_right_patch
 from .surface_light import SurfaceLight, render_surface_light, vectorised_variant
 from .variant import select_variant
 
@@ -352,7 +352,8 @@ def build_view_scenes(
 
     Args:
         mesh: from :func:`disparity_to_mesh` (left camera frame).
-        texture: H x W x 3 scene-linear clean LEFT image (the mesh's UVs map into it).
+        texture: H x W x 3 scene-linear clean LEFT image (the mesh's UVs map into it), or H x 2W x 3,
+            the left and right images side by side, for a mesh with the right-view patch.
         calib: intrinsics, baseline and ``doffs`` (the right principal point is ``cx + doffs``).
         height, width: image size.
         optics: the resolved water optics.
@@ -383,7 +384,7 @@ def build_view_scenes(
     if not 0.0 <= sun_zenith_deg < 90.0:
         raise InputError(f"sun zenith must be in [0, 90) degrees, got {sun_zenith_deg}")
     texture = np.asarray(texture, dtype=np.float32)
-    if texture.shape != (height, width, 3):
+    if texture.shape not in ((height, width, 3), (height, 2 * width, 3)):  # the left image, or left | right
         raise InputError(f"texture has shape {texture.shape}, expected {(height, width, 3)}")
     select_variant()
     view_index = 0 if view == "left" else 1
@@ -460,7 +461,8 @@ _LAST_SURFACE_SCENE: list = []
 
 def render_surface_pass(scene: dict[str, Any] | Any, calib: Calibration, view: str, height: int, width: int,
                         optics: WaterOptics, spp: int, seed: int, max_depth: int,
-                        timings: dict[str, float] | None = None, first_hits: bool = False) -> SurfaceLight:
+                        timings: dict[str, float] | None = None, first_hits: bool = False,
+                        split_u: bool = False) -> SurfaceLight:
     """The surface pass of one view: :mod:`.surface_light` in vectorised variants, else volpath.
 
     Both solve the transfer of the surface's emitted light through the medium
@@ -486,7 +488,7 @@ def render_surface_pass(scene: dict[str, Any] | Any, calib: Calibration, view: s
     t0 = time.perf_counter()
     out = render_surface_light(scene, 0.0 if view == "left" else float(calib.baseline), cam.fx, cam.fy, cam.cx,
                                cam.cy, height, width, spp, seed, c, b, float(optics.g), max_depth,
-                               first_hits=first_hits)
+                               first_hits=first_hits, split_u=split_u)
     if timings is not None:
         timings["mi_render"] = timings.get("mi_render", 0.0) + time.perf_counter() - t0
     out.radiance = _fill_non_finite(out.radiance)
@@ -638,6 +640,7 @@ def render_pair(
     light: InWaterLight | None = None,
     keep_passes: bool = False,
     denoiser: str = "auto",
+    right_linear: np.ndarray | None = None,
 ) -> PairRender:
     """Render the left and right views of the lifted left disparity through the water.
 
@@ -665,6 +668,9 @@ def render_pair(
         light: the light model; made from ``optics``, ``depth_m``, ``sun_zenith_deg`` when omitted.
         keep_passes: keep each pass's image per view in ``settings["passes"]`` (benchmarks).
         denoiser: "auto" (OIDN when installed), "oidn" or "bilateral" (see :mod:`.denoise`).
+        right_linear: the source's H x W x 3 scene-linear clean right image. When given, what the right
+            camera sees and the left does not (disocclusions, the border beyond the left view) is a
+            surface textured from it (:func:`~aquastereo.render.mesh.right_view_patch`), not open water.
 
     Returns:
         :class:`PairRender`.
@@ -677,6 +683,15 @@ def render_pair(
 
     t0 = time.perf_counter()
     mesh = disparity_to_mesh(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg, skirt=mesh_skirt)
+    texture = left_linear
+    if right_linear is not None:
+        right_linear = np.asarray(right_linear, dtype=np.float32)
+        if right_linear.shape != left_linear.shape:
+            raise InputError(f"right image has shape {right_linear.shape}, the left {left_linear.shape}")
+        patch = right_view_patch(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg)
+        if patch is not None:  # one mesh over a two-image atlas: the left image, then the right
+            mesh = with_right_patch(mesh, patch)
+            texture = np.concatenate([left_linear, right_linear], axis=1)
     if veil == "volumetric" and "sun" in lights:
         surface_y(mesh, depth_m)  # refuses a scene that rises above the sea surface
     top = float(-np.min(mesh.vertices[:, 1])) if len(mesh.vertices) else 0.0
@@ -694,14 +709,14 @@ def render_pair(
     scene_args = dict(lights=lights, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power, spp=spp, seed=seed,
                       max_depth=max_depth, aov_spp=aov_spp, depth_m=depth_m, veil=veil, light=light)
     shared: dict[str, Any] = {}  # the surface scene, loaded once for both views
-    views = {view: _render_view(mesh, left_linear, calib, optics, view, scene_args, timings, shared)
+    views = {view: _render_view(mesh, texture, (h, w), calib, optics, view, scene_args, timings, shared)
              for view in ("left", "right")}
     del shared
     right_disp, right_valid = _right_view_check(views["right"], calib, rendered_disp)
 
     t0 = time.perf_counter()
     report("denoise and veil" if denoise else "veil")
-    textures = {"left": left_linear, "right": _sample_texture(left_linear, views["right"]["uv"])}
+    textures = {"left": left_linear, "right": _sample_texture(texture, views["right"]["uv"])}
     images, unscattered = {}, {}
     for view in views:  # the first view resolves an "auto" denoiser for the second and the record
         images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
@@ -791,6 +806,11 @@ def _pair_settings(variant: str, mesh, light: InWaterLight | None, calib: Calibr
         "mesh_ratio": float(mesh_ratio),
         "mesh_grazing_deg": float(mesh_grazing_deg),
         "mesh_skirt_faces": int(mesh.metadata.get("skirt_faces", 0)) if mesh_skirt else None,
+        "right_patch": ({"faces": int(mesh.metadata["right_patch_faces"]),
+                         "disoccluded_pixels": int(mesh.metadata["right_patch_pixels"]),
+                         "what": "the right view's disocclusions and border, textured from the source right image "
+                                 "at the background continued (render.mesh.right_view_patch)"}
+                        if "right_patch_faces" in mesh.metadata else None),
         "doffs": float(calib.doffs),
     }
 
@@ -814,8 +834,9 @@ def _checked_pair(left_linear, disparity, calib: Calibration, lights: str, veil:
     return disparity, left_linear
 
 
-def _render_view(mesh, left_linear: np.ndarray, calib: Calibration, optics: WaterOptics, view: str,
-                 scene_args: dict[str, Any], timings: dict[str, float], shared: dict[str, Any]) -> dict[str, Any]:
+def _render_view(mesh, texture: np.ndarray, size: tuple[int, int], calib: Calibration, optics: WaterOptics,
+                 view: str, scene_args: dict[str, Any], timings: dict[str, float],
+                 shared: dict[str, Any]) -> dict[str, Any]:
     """One view's radiance passes (raw) and its range / coverage / texture coordinates.
 
     In vectorised variants the surface pass's camera rays give the range,
@@ -823,10 +844,11 @@ def _render_view(mesh, left_linear: np.ndarray, calib: Calibration, optics: Wate
     surface scene loaded for the first view is used for the second
     (``shared``); otherwise the AOV pass renders them.
     """
-    h, w = left_linear.shape[:2]
+    h, w = size
+    atlas = texture.shape[1] == 2 * w  # the left image beside the right: the mesh carries the right-view patch
     spp, aov_spp, max_depth = scene_args["spp"], scene_args["aov_spp"], scene_args["max_depth"]
     t0 = time.perf_counter()
-    scenes = build_view_scenes(mesh, left_linear, calib, h, w, optics, view, **scene_args)
+    scenes = build_view_scenes(mesh, texture, calib, h, w, optics, view, **scene_args)
     timings["scene_build"] = timings.get("scene_build", 0.0) + time.perf_counter() - t0
     t0 = time.perf_counter()
     report(f"{view} view: Mitsuba {', '.join(n for n in scenes if n != 'aov')} ({spp} spp)")
@@ -840,18 +862,32 @@ def _render_view(mesh, left_linear: np.ndarray, calib: Calibration, optics: Wate
                     shared["surface"] = load_surface_scene(scene)
                 scene = shared["surface"]
             surface = render_surface_pass(scene, calib, view, h, w, optics, spp, seed, max_depth, timings,
-                                          first_hits=from_surface)
+                                          first_hits=from_surface, split_u=atlas)
             passes[name] = surface.radiance
         elif name != "aov":
             passes[name] = _render(scene, spp, timings)[..., :3]
     timings[f"render_{view}"] = time.perf_counter() - t0
     if from_surface:
-        return {"passes": passes, "range": surface.range_m, "coverage": surface.coverage, "uv": surface.uv}
+        return {"passes": passes, "range": surface.range_m, "coverage": surface.coverage, "uv": surface.uv,
+                "patch_share": surface.second_share if atlas else None,
+                "mesh_range": surface.first_range_m if atlas else None}
     t0 = time.perf_counter()
     aov = _render(scenes["aov"], aov_spp, timings, shape_index=1)
     range_m, coverage, uv = _decode_aov(aov, view_calibration(calib, view))
     timings["aov"] = timings.get("aov", 0.0) + time.perf_counter() - t0
-    return {"passes": passes, "range": range_m, "coverage": coverage, "uv": uv}
+    # the AOV pass gives the mean texture coordinate only: a pixel whose mean u lies in the atlas's right
+    # half is taken as the patch's
+    share = mesh_range = None
+    if atlas:  # the left mesh alone once more, for what the left mesh covers (the AOV averages samples)
+        t0 = time.perf_counter()
+        alone = dict(scenes["aov"], surface_mesh=mitsuba_mesh(without_right_patch(mesh), "surface_mesh",
+                                                              {"type": "diffuse"}))
+        mesh_range, mesh_coverage, _ = _decode_aov(_render(alone, aov_spp, timings, shape_index=1),
+                                                   view_calibration(calib, view))
+        share = np.clip(coverage - mesh_coverage, 0.0, 1.0).astype(np.float32)
+        timings["aov"] = timings.get("aov", 0.0) + time.perf_counter() - t0
+    return {"passes": passes, "range": range_m, "coverage": coverage, "uv": uv, "patch_share": share,
+            "mesh_range": mesh_range}
 
 
 def first_hits_give_aov(lights: str, spp: int, aov_spp: int) -> bool:
@@ -869,13 +905,15 @@ def _right_view_check(right: dict[str, Any], calib: Calibration, rendered_disp: 
     """The right view's rendered disparity, and where it is covered and agrees with the left's (``right_valid``)."""
     h, w = rendered_disp.shape
     norm = ray_norm(h, w, view_calibration(calib, "right"))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        right_z = right["range"] / norm
+    with np.errstate(divide="ignore", invalid="ignore"):  # the left mesh's range, without the patch's samples
+        right_z = (right["mesh_range"] if right.get("mesh_range") is not None else right["range"]) / norm
         right_disp = np.where(np.isfinite(right_z) & (right_z > 0),
                               calib.fx * calib.baseline / right_z - calib.doffs, np.nan)
     right_disp = right_disp.astype(np.float32)
     mismatch = right_view_consistency(rendered_disp, right_disp)
-    right_valid = (right["coverage"] >= 0.5) & np.isfinite(mismatch) & (mismatch <= VALID_TOLERANCE_PX)
+    # the right-view patch shows the source's right image, not a surface the left view lifted: not valid
+    covered = right["coverage"] - (right["patch_share"] if right.get("patch_share") is not None else 0.0)
+    right_valid = (covered >= 0.5) & np.isfinite(mismatch) & (mismatch <= VALID_TOLERANCE_PX)
     return right_disp, right_valid
 
 

@@ -75,12 +75,17 @@ class SurfaceLight:
     range_m: np.ndarray | None = None
     coverage: np.ndarray | None = None
     uv: np.ndarray | None = None
+    #: with ``split_u``: the share of samples whose first hit has ``u > 0.5`` (the second image of a
+    #: two-image texture atlas: the right-view patch of :func:`aquastereo.render.mesh.right_view_patch`)
+    second_share: np.ndarray | None = None
+    #: with ``split_u``: the mean range of the samples whose first hit has ``u <= 0.5`` (NaN where none)
+    first_range_m: np.ndarray | None = None
 
 
 def render_surface_light(scene, origin_x: float, fx: float, fy: float, cx: float, cy: float, height: int, width: int,
                          spp: int, seed: int, c: Sequence[float], b: Sequence[float], g: float,
                          max_depth: int = 16, rr_depth: int = RR_DEPTH, rr_threshold: float = RR_THRESHOLD,
-                         first_hits: bool = False) -> SurfaceLight:
+                         first_hits: bool = False, split_u: bool = False) -> SurfaceLight:
     """The surface pass of one view from a loaded Mitsuba scene (see :class:`SurfaceLight`).
 
     The camera sits at ``(origin_x, 0, 0)`` looking along +z (x right, y down),
@@ -94,11 +99,11 @@ def render_surface_light(scene, origin_x: float, fx: float, fy: float, cx: float
     return _render(scene, float(origin_x), float(fx), float(fy), float(cx), float(cy), int(height), int(width),
                    int(spp), int(seed), [float(v) for v in c], [float(v) for v in b], float(g),
                    int(max_depth) if max_depth >= 0 else 2**31 - 1, int(rr_depth), float(rr_threshold),
-                   bool(first_hits))
+                   bool(first_hits), bool(split_u))
 
 
 def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, depth_limit, rr_depth, rr_threshold,
-            first_hits):
+            first_hits, split_u=False):
     import drjit as dr
     import mitsuba as mi
 
@@ -108,6 +113,7 @@ def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, 
             black.range_m = np.full((height, width), np.nan, np.float32)
             black.coverage = np.zeros((height, width), np.float32)
             black.uv = np.full((height, width, 2), np.nan, np.float32)
+            black.second_share = np.zeros((height, width), np.float32) if split_u else None
         return black
     emitter = scene.emitters()[0]
     n = height * width * spp
@@ -128,6 +134,9 @@ def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, 
     if first_hits:
         glows, t, uv = first
         sums += [dr.block_sum(glows, spp), dr.block_sum(t, spp), dr.block_sum(uv[0], spp), dr.block_sum(uv[1], spp)]
+        if split_u:
+            second = uv[0] > 0.5
+            sums += [dr.block_sum(dr.select(second, glows, 0.0), spp), dr.block_sum(dr.select(second, t, 0.0), spp)]
     dr.eval(*sums)
     planes = [np.array(a, dtype=np.float64).reshape(height, width) for a in sums]
     result = SurfaceLight((np.stack(planes[:3], axis=2) / spp).astype(np.float32))
@@ -137,6 +146,12 @@ def _render(scene, origin_x, fx, fy, cx, cy, height, width, spp, seed, c, b, g, 
         result.range_m = (planes[4] * per_hit).astype(np.float32)
         result.coverage = (hits / spp).astype(np.float32)
         result.uv = (np.stack(planes[5:7], axis=2) * per_hit[..., None]).astype(np.float32)
+        if split_u:
+            result.second_share = (planes[7] / spp).astype(np.float32)
+            first_hits_n = hits - planes[7]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                result.first_range_m = np.where(first_hits_n > 0.5, (planes[4] - planes[8]) / first_hits_n,
+                                                np.nan).astype(np.float32)
     return result
 
 
