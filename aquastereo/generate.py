@@ -990,6 +990,14 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     _set_aside_damage(store, {it.id for it in items}, config.verify, progress)
     done = store.completed_ids() & {it.id for it in items}
     todo = len(items) - len(done)
+    if store.read_only:
+        if todo:
+            raise InputError(f"{store.root} is on a read-only file system and lacks {todo} of the {len(items)} "
+                             "planned samples: mount it writable, or give another --out")
+        if progress:
+            print(f"{len(items)} samples complete in {store.root} (read-only: nothing to write)", file=sys.stderr)
+            _report_observability(store, {it.id for it in items})
+        return store
     if done and progress:
         print(f"resuming: {len(done)} samples already complete, {todo} to go", file=sys.stderr)
     executor = make_executor(config, source, todo, ray_address) if todo else None  # a failed start: one line
@@ -1043,6 +1051,11 @@ def _set_aside_damage(store: DatasetStore, ids: set[str], verify: bool, progress
     damaged = damaged_samples(store.root, [line for line in read_manifest(store.root) if line["id"] in ids], verify)
     if not damaged:
         return
+    if store.read_only:
+        first = sorted(damaged)[0]
+        raise InputError(f"{store.root} is on a read-only file system and {len(damaged)} of its samples are "
+                         f"damaged ({first}: {damaged[first]}): mount it writable to set them aside and render "
+                         "them again")
     try:
         store.set_aside(damaged)
     except OSError as exc:

@@ -412,3 +412,41 @@ def test_check_reports_a_line_without_its_disparity_and_the_loader_a_missing_mas
     (out / "manifest.jsonl").write_text(json.dumps(line) + "\n")
     r = run_cli("check", str(out))
     assert r.returncode == 1 and "lists no disparity.pfm" in r.stdout and "missing valid.png" in r.stdout, r.stdout + r.stderr
+
+
+@pytest.fixture
+def read_only_mount(tmp_path):
+    """``(source, view)``: ``view`` shows ``source`` through a read-only bind mount (skipped where mounting
+    is not allowed, e.g. without root)."""
+    src, view = tmp_path / "src", tmp_path / "view"
+    src.mkdir()
+    view.mkdir()
+
+    def mount():
+        ok = subprocess.run(["mount", "--bind", str(src), str(view)], capture_output=True).returncode == 0
+        if ok and subprocess.run(["mount", "-o", "remount,bind,ro", str(view)], capture_output=True).returncode:
+            subprocess.run(["umount", str(view)], capture_output=True)
+            ok = False
+        if not ok:
+            pytest.skip("a read-only bind mount needs root and mount(8)")
+
+    yield src, view, mount
+    subprocess.run(["umount", str(view)], capture_output=True)
+
+
+def test_a_complete_dataset_on_a_read_only_mount_is_reused_and_nothing_is_written(read_only_mount, capsys):
+    src, view, mount = read_only_mount
+    assert main(["generate", "--out", str(src / "ds"), "--num", "2", *FAST]) == 0
+    before = sample_bytes(src / "ds")
+    mount()
+    capsys.readouterr()
+    assert main(["generate", "--out", str(view / "ds"), "--num", "2", *FAST]) == 0
+    assert "2 samples complete in" in capsys.readouterr().err
+    assert sample_bytes(src / "ds") == before
+    # more samples than it holds: one line, exit 2, nothing written
+    assert main(["generate", "--out", str(view / "ds"), "--num", "3", *FAST]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "read-only file system and lacks 1 of the 3 planned samples" in err[0]
+    report = check_dataset(view / "ds")
+    assert report.ok and report.samples == 2, report.problems
+    assert sample_bytes(src / "ds") == before

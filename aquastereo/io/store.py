@@ -326,6 +326,7 @@ class DatasetStore:
         self._done: set[str] = set()
         self._offset = 0
         self._inode: int | None = None  # the manifest file read so far (a repair replaces it: read it anew)
+        self.read_only = False  # opened on a read-only file system: it can be read, never written
 
     # -- opening ------------------------------------------------------------------------------
 
@@ -358,6 +359,13 @@ class DatasetStore:
             raise InputError(f"output {root} is inside the dataset {outer}: choose a folder outside it")
         cls._refuse_foreign(root)  # before anything is created in someone else's folder
         store = cls(root, info, identity)
+        if root.is_dir() and (root / DATASET_JSON).is_file() and _read_only_fs(root):
+            # A store on a read-only mount can still be checked and reused as it is: nothing is
+            # written (no lock, no plan); the caller refuses only if it has something to write.
+            cls._check_existing(root, identity)
+            store.read_only = True
+            store.refresh()
+            return store
         try:
             root.mkdir(parents=True, exist_ok=True)
             # Everything from here on runs under the manifest lock, so writers
@@ -376,6 +384,10 @@ class DatasetStore:
             raise InputError(f"cannot write to {root}: {exc.strerror or exc}") from None
         store.refresh()
         return store
+
+    def planned(self) -> int:
+        """The sample count dataset.json records."""
+        return int(read_dataset_json(self.root).get("num_samples") or 0)
 
     @staticmethod
     def _refuse_foreign(root: Path) -> None:
@@ -789,3 +801,12 @@ def _backup(path: Path) -> Path:
         fsync_dir(path.parent)
         return backup
     raise InputError(f"cannot name a backup of {path}: 9999 backups of this second exist")
+
+
+def _read_only_fs(root: Path) -> bool:
+    """Whether ``root`` lies on a file system mounted read-only (not merely a folder without write bits:
+    those stay an error when something is to be written)."""
+    try:
+        return bool(os.statvfs(root).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
