@@ -21,8 +21,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("aquastereo")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        from . import __version__
+
+        return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="aquastereo", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"aquastereo {_version()}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
     _add_info(sub)
@@ -121,6 +133,8 @@ def _run_prompts(args) -> int:
 def _add_generate(sub) -> None:
     p = sub.add_parser("generate", help="the main job: write an underwater stereo dataset")
     p.add_argument("--out", required=True, help="output dataset folder")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar and no notes; errors are still printed (one line, exit 2)")
     p.add_argument("--source", default="middlebury-motorcycle",
                    help="middlebury-motorcycle (default) | procedural[:HxW] | folder:PATH")
     p.add_argument("--pseudo-gt", default=None, metavar="METHOD",
@@ -201,7 +215,7 @@ def _run_generate(args) -> int:
         if getattr(args, flag) is not None:
             setattr(args, flag, getattr(args, flag) == "on")
     config = GenerateConfig.from_args(args, argv=sys.argv)
-    run_generate(config)
+    run_generate(config, progress=not args.no_progress)
     return 0
 
 

@@ -346,3 +346,17 @@ def test_a_sweep_names_what_it_holds_from_a_prompts_draw():
     assert "depth" not in held_by_prompt(fixed, plan(fixed, None))[0]
     assert held_by_prompt(GenerateConfig(out="x", num=1, prompt="random"), plan(cfg, None)) == []
     assert held_by_prompt(GenerateConfig(out="x", num=1, water="II", sweeps=["turbidity=1,2"]), items) == []
+
+
+def test_version_and_a_quiet_generate(tmp_path, capsys):
+    from aquastereo.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.startswith("aquastereo 0.")
+    out = tmp_path / "quiet"
+    assert main(["generate", "--out", str(out), "--source", "procedural:32x48", "--renderer", "analytic", "--num", "1",
+                 "--water", "II", "--depth-m", "5", "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and captured.out == ""  # nothing but the dataset
+    assert (out / "manifest.jsonl").read_text().count("\n") == 1

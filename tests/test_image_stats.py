@@ -9,7 +9,8 @@ from aquastereo.io.image_stats import image_stats, uciqe, uicm, uiconm, uiqm, ui
 def test_a_flat_grey_image_scores_zero():
     grey = np.full((32, 32, 3), 0.5)
     st = image_stats(grey)
-    assert abs(st["a_mean"]) < 0.01 and abs(st["b_mean"]) < 0.01  # the sRGB matrix rounds D65 slightly and st["rms_contrast"] == pytest.approx(0, abs=1e-9)
+    assert abs(st["a_mean"]) < 0.01 and abs(st["b_mean"]) < 0.01  # the sRGB matrix rounds D65 slightly
+    assert st["rms_contrast"] == pytest.approx(0, abs=1e-9)
     assert uciqe(grey) == pytest.approx(0, abs=1e-4)
     assert uicm(grey) == 0 and uism(grey) == 0 and uiconm(grey) == 0 and uiqm(grey) == 0
 

@@ -25,13 +25,30 @@ def water(c, albedo, g=0.9, sun=(0.5, 0.5, 0.5)) -> WaterOptics:
                        beta_d=c, beta_b=c, b_inf=(0.0, 0.0, 0.0), camera="test")
 
 
-def test_hg_sampling_matches_the_phase_function():
+@pytest.mark.parametrize("g", [-0.3, 0.0, 0.5, 0.9])
+def test_hg_sampling_matches_the_phase_function(g):
+    """A chi-squared test of the sampled cosines against the density ``2 pi p(cos)`` (as Mitsuba tests its
+    samplers): 40 bins, equal in probability, each's share integrated from the phase function itself."""
+    from scipy.integrate import quad
+    from scipy.optimize import brentq
+    from scipy.stats import chisquare
+
     rng = np.random.default_rng(0)
-    cos = sample_hg_cos(0.9, rng.random(200_000))
-    assert abs(cos.mean() - 0.9) < 0.003  # the mean cosine of HG is g
+    n, k = 200_000, 40
+    cos = sample_hg_cos(g, rng.random(n))
     # 2 pi int p d(cos) over [-1, 1] is 1
     x = np.linspace(-1, 1, 200_001)
-    assert abs(2 * math.pi * np.trapezoid(hg_phase(x, 0.9), x) - 1.0) < 1e-4
+    assert abs(2 * math.pi * np.trapezoid(hg_phase(x, g), x) - 1.0) < 1e-4
+    cdf = lambda t: quad(lambda m: 2 * math.pi * float(hg_phase(np.array([m]), g)[0]), -1.0, t,  # noqa: E731
+                         limit=200, points=[0.99] if g > 0.5 else None)[0]
+    edges = [-1.0] + [brentq(lambda t: cdf(t) - q / k, -1.0, 1.0, xtol=1e-12) for q in range(1, k)] + [1.0]
+    counts = np.histogram(cos, bins=edges)[0]
+    p_value = chisquare(counts, np.full(k, n / k)).pvalue
+    assert p_value > 1e-3, (g, p_value)
+    assert abs(cos.mean() - g) < 0.005  # the mean cosine of HG is g
+    # a sampler that returned g itself, or ignored g, fails the same test
+    for wrong in (np.full(n, g), sample_hg_cos(0.0 if g else 0.5, rng.random(n))):
+        assert chisquare(np.histogram(wrong, bins=edges)[0], np.full(k, n / k)).pvalue < 1e-6
 
 
 def test_without_scattering_the_light_is_the_beam_and_there_is_no_veil():

@@ -1,6 +1,7 @@
 """Fault injection for `generate`: many writers, interrupts, dead parents, damage, bad input late in a run, Ray."""
 
 import errno
+import importlib.util
 import json
 import os
 import re
@@ -226,11 +227,13 @@ def test_record_is_strict_json_with_the_seeds_used(tmp_path):
                                       "clean_right.png", "disparity.pfm", "valid.png", "observable.png"}
 
 
+_NO_RAY = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                             reason="Ray is not installed (pip install -e '.[ray]'): its address checks need it")
 BAD = [
     (["--executor", "dask"], "--executor"),
     (["--ray-address", "127.0.0.1:6379"], "--executor ray"),
-    (["--executor", "ray", "--ray-address", "127.0.0.1:1"], "127.0.0.1:1"),
-    (["--executor", "ray", "--ray-address", "nonsense"], "HOST:PORT"),
+    pytest.param(["--executor", "ray", "--ray-address", "127.0.0.1:1"], "127.0.0.1:1", marks=_NO_RAY),
+    pytest.param(["--executor", "ray", "--ray-address", "nonsense"], "HOST:PORT", marks=_NO_RAY),
     (["--scale", "0"], "--scale"),
 ]
 

@@ -247,7 +247,7 @@ class Runner:
             if done.is_file():
                 step.cached = True
                 return
-            args = ["generate", "--out", str(step.path)]
+            args = ["generate", "--out", str(step.path)] + ([] if self.progress else ["--no-progress"])
             for key, value in config["generate"].items():
                 flag = "--" + key.replace("_", "-")
                 if value is True:
