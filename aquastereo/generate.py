@@ -323,6 +323,24 @@ def plan(config: GenerateConfig, source_size: int | None) -> list[PlannedSample]
     return out
 
 
+#: Sweep parameters that a condition's lights leave without effect: (field, the lights that use it, why).
+_IDLE_UNLESS = {"spot_power": ("spot", "the lights are the sun alone"),
+                "sun_zenith_deg": ("sun", "the lights are the rig's spots alone")}
+
+
+def _refuse_idle_sweeps(config: GenerateConfig, items: list[PlannedSample]) -> None:
+    """A sweep over a parameter that no planned sample's render uses would write copies: refused."""
+    from .media.condition import sweep_field
+
+    for text in config.sweeps:
+        name = sweep_field(parse_sweep(text)[0])
+        if name in _IDLE_UNLESS:
+            uses, why = _IDLE_UNLESS[name]
+            if items and all(uses not in it.condition.lights for it in items):
+                raise InputError(f"--sweep {text}: {why} in every sample, so {name} changes nothing; "
+                                 f"choose lights that use it (--lights {'sun+spot'})")
+
+
 #: What a prompt draws (WaterCondition field, how it is said): a sweep holds these at the draw unless flags set them.
 PROMPT_DRAWS = (("water_type", "water {}"), ("depth_m", "depth {:.2f} m"), ("turbidity", "turbidity {:.2f}"),
                 ("lights", "lights {}"), ("sun_zenith_deg", "sun at {:.1f} deg"), ("g", "g {:.3f}"))
@@ -962,6 +980,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
 
     source = open_config_source(config)
     items = plan(config, source.size)
+    _refuse_idle_sweeps(config, items)
     _precheck_source(source, items)
     if config.veil == "volumetric" and source.size is not None:
         _check_sea_surface(source.get(0), items)

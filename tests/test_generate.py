@@ -360,3 +360,16 @@ def test_version_and_a_quiet_generate(tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.err == "" and captured.out == ""  # nothing but the dataset
     assert (out / "manifest.jsonl").read_text().count("\n") == 1
+
+
+@pytest.mark.parametrize("lights,sweep,why", [("sun", "spot_power=1,2", "the sun alone"),
+                                              ("spot", "sun_zenith_deg=10,20", "the rig's spots alone")])
+def test_a_sweep_the_render_ignores_exits_2_and_writes_nothing(tmp_path, capsys, lights, sweep, why):
+    from aquastereo.cli import main
+
+    out = tmp_path / "idle"
+    assert main(["generate", "--out", str(out), "--source", "procedural:32x48", "--renderer", "analytic",
+                 "--num", "1", "--water", "II", "--depth-m", "5", "--lights", lights, "--sweep", sweep]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and why in err[0] and "changes nothing" in err[0]
+    assert not out.exists()
