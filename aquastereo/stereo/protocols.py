@@ -195,20 +195,6 @@ register_protocol(Protocol(
     outlier_abs=3.0, outlier_rel=None, outlier_name="bad-3.0", outlier_key="bad3.0",
     averaging="image", outlier_averaging="pixel", source=f"{AUTHORS} validate_sceneflow",
 ))
-register_protocol(Protocol(
-    name="paper-middlebury",
-    description="the paper's Middlebury rule (authors' validate_middlebury): non-occluded pixels "
-                "(mask0nocc = 255) with ground truth; bad-2.0 = err > 2 px; per image then averaged",
-    region="noc", outlier_abs=2.0, outlier_rel=None, outlier_name="bad-2.0", outlier_key="bad2.0",
-    averaging="image", bad_taus=(0.5, 1.0, 2.0, 4.0), source=f"{AUTHORS} validate_middlebury",
-))
-register_protocol(Protocol(
-    name="paper-eth3d",
-    description="the paper's ETH3D rule (authors' validate_eth3d): non-occluded pixels with ground truth; "
-                "bad-1.0 = err > 1 px; per image then averaged",
-    region="noc", outlier_abs=1.0, outlier_rel=None, outlier_name="bad-1.0", outlier_key="bad1.0",
-    averaging="image", bad_taus=(0.5, 1.0, 2.0, 4.0), source=f"{AUTHORS} validate_eth3d",
-))
 # The dataset each of the authors' rules is for; other datasets get the UWStereo (underwater) rule.
 PAPER_RULES = {"uwstereo": "paper-uwstereo", "kitti15": "paper-kitti", "kitti12": "paper-kitti",
                "sceneflow": "paper-sceneflow", "middlebury": "paper-middlebury", "eth3d": "paper-eth3d"}
@@ -255,6 +241,14 @@ register_protocol(Protocol(
     description="non-occluded pixels with finite ground truth d > 0, D1 = err > 3 px and > 5 %, per image averaged",
     max_disp=None, min_disp=0.0, region="noc", averaging="image",
 ))
+
+
+# The authors count Middlebury and ETH3D as the benchmarks do: the same rules, named for the paper.
+for _bench, _title in (("middlebury", "Middlebury"), ("eth3d", "ETH3D")):
+    register_protocol(dataclasses.replace(
+        PROTOCOLS[_bench], name=f"paper-{_bench}", source=f"{AUTHORS} validate_{_bench}",
+        description=f"the paper's {_title} rule (authors' validate_{_bench}), the benchmark's own: "
+                    + PROTOCOLS[_bench].description.split(": ", 1)[1]))
 
 
 def get_protocol(name: str) -> Protocol:
