@@ -257,7 +257,19 @@ def _paper_row(tex: str, start: str) -> list[float]:
     return [float(x) for x in re.findall(r"\d+\.\d+", row)]
 
 
-@pytest.mark.skipif(not PAPER.is_file(), reason="the paper's LaTeX is not beside the repository")
+TABLES = Path(__file__).parent / "fixtures" / "paper_tables.tex"  # the paper's rows the specs transcribe
+
+
+def test_the_table_rows_kept_in_tests_are_the_papers():
+    """tests/fixtures/paper_tables.tex holds the paper's rows verbatim (checked where the paper is at hand)."""
+    if not PAPER.is_file():
+        pytest.skip(f"the paper's LaTeX is not at {PAPER}: the rows in {TABLES.name} are checked against it there")
+    tex = " ".join(PAPER.read_text().split())
+    for line in TABLES.read_text().splitlines():
+        if line.strip() and not line.startswith("%"):
+            assert " ".join(line.split()) in tex, line
+
+
 @pytest.mark.parametrize("spec_name, label, tex_start, columns", [
     ("table1-methods", "MonSter", r"MonSter~\cite{monster}", ["Coral", "Default", "Industry", "Ship", "Total"]),
     ("table1-methods", "AquaStereo", r"\textbf{AquaStereo (Ours)}", ["Coral", "Default", "Industry", "Ship", "Total"]),
@@ -268,16 +280,15 @@ def _paper_row(tex: str, start: str) -> list[float]:
     ("table6-feature-extractors", "ResNet + DINOv2", "ResNet + DINOv2", ["Total"]),
 ])
 def test_the_paper_numbers_in_the_specs_match_the_latex(spec_name, label, tex_start, columns):
-    tex = PAPER.read_text()
+    tex = TABLES.read_text()
     spec = load_spec(ROOT / "experiments" / f"{spec_name}.yaml")
     row = next(r for r in spec.rows if r.label == label)
     ours = [v for c in columns for v in row.paper[c]]
     assert _paper_row(tex, tex_start) == pytest.approx(ours)
 
 
-@pytest.mark.skipif(not PAPER.is_file(), reason="the paper's LaTeX is not beside the repository")
 def test_table2_and_table4_numbers_match_the_latex():
-    tex = PAPER.read_text()
+    tex = TABLES.read_text()
     t2 = load_spec(ROOT / "experiments" / "table2-training-sets.yaml")
     block = tex[tex.index(r"\label{tab:uwstereo-3datasets-total}"):]
     block = block[:block.index(r"\end{tabular}")]

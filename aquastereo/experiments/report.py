@@ -64,7 +64,7 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
     rows, columns, notes = _rows(spec, results)
     out = [f"# {spec.title}", "", f"Scale: {results['scale']}. Protocol: {spec.protocol}."]
     if spec.paper.get("table"):
-        out[-1] += f" Paper numbers: {spec.paper['table']} of the paper (`../shared/paper/`)."
+        out[-1] += f" Paper numbers: {spec.paper['table']} of the paper, as the spec transcribes them."
     name, key = _outlier(spec)
     out += ["", markdown_table(rows, columns, name, digits=spec.digits, bold_best=False, key=key).rstrip()]
     if spec.extra:
