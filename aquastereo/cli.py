@@ -1,7 +1,8 @@
-"""The ``aquastereo`` command: argument parsing and messages only.
+"""AquaStereo: physically controlled underwater stereo data, and the tools to measure stereo matchers on it.
 
 Every verb exits 0 on success and 2 on bad input, printing one line on
-stderr (``aquastereo: error: ...``) and never a traceback.
+stderr (``aquastereo: error: ...``) and never a traceback. This module parses
+arguments and prints messages; the work is done in the package.
 """
 
 from __future__ import annotations
@@ -49,7 +50,36 @@ def build_parser() -> argparse.ArgumentParser:
     _add_distill(sub)
     _add_experiment(sub)
     _add_import_weights(sub)
+    for action in sub._choices_actions:  # each verb's help: its one-line description, an example, exit codes
+        verb = sub.choices[action.dest]
+        verb.description = verb.description or action.help
+        example = f"example:\n  {EXAMPLES[action.dest]}\n\n" if action.dest in EXAMPLES else ""
+        verb.epilog = example + EXIT_CODES.get(action.dest, EXIT_CODES[None])
+        verb.formatter_class = argparse.RawDescriptionHelpFormatter
     return parser
+
+
+#: One example per verb, shown under its --help.
+EXAMPLES = {
+    "info": "aquastereo info --model igev",
+    "prompts": "aquastereo prompts show coastal-green-shallow-sunlit",
+    "generate": "aquastereo generate --out ds --num 8 --water 3C --sweep turbidity=0,0.5,1,2",
+    "check": "aquastereo check ds --stats",
+    "evaluate": "aquastereo evaluate --method sgbm --dataset uwstereo:/data/uwstereo --protocol paper",
+    "predict": "aquastereo predict --checkpoint runs/small/last.safetensors left.png right.png --out pred",
+    "train": "aquastereo train configs/train-small.yaml --resume",
+    "distill": "aquastereo distill configs/distill-small.yaml",
+    "experiment": "aquastereo experiment run cpu-training-sets --scale smoke --out runs/cpu",
+    "import-weights": "aquastereo import-weights igev++ sceneflow.pth igev-sceneflow.safetensors",
+}
+EXIT_CODES = {
+    None: "exit codes: 0 done; 2 bad input (one line on stderr, nothing half-written); 1 the run failed; "
+          "130 interrupted",
+    "check": "exit codes: 0 the dataset is intact; 1 a problem was found (each says what a repair would do); "
+             "2 bad input",
+    "generate": "exit codes: 0 done; 2 bad input (one line on stderr, nothing half-written); 1 the run failed; "
+                "130 interrupted (what finished is kept: rerun the same command to resume)",
+}
 
 
 def main(argv: list[str] | None = None) -> int:

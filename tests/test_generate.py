@@ -373,3 +373,14 @@ def test_a_sweep_the_render_ignores_exits_2_and_writes_nothing(tmp_path, capsys,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and why in err[0] and "changes nothing" in err[0]
     assert not out.exists()
+
+
+def test_every_verb_says_what_it_does_with_an_example_and_its_exit_codes(capsys):
+    from aquastereo.cli import EXAMPLES, build_parser
+
+    parser = build_parser()
+    verbs = parser._subparsers._group_actions[0].choices
+    assert set(verbs) == set(EXAMPLES)
+    for name, verb in verbs.items():
+        text = verb.format_help()
+        assert verb.description and "example:" in text and EXAMPLES[name] in text and "exit codes:" in text, name
