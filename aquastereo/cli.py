@@ -72,13 +72,12 @@ EXAMPLES = {
     "experiment": "aquastereo experiment run cpu-training-sets --scale smoke --out runs/cpu",
     "import-weights": "aquastereo import-weights igev++ sceneflow.pth igev-sceneflow.safetensors",
 }
+_EXIT = "exit codes: 0 done; 2 bad input (one line on stderr, nothing half-written); 1 the run failed; 130 interrupted"
 EXIT_CODES = {
-    None: "exit codes: 0 done; 2 bad input (one line on stderr, nothing half-written); 1 the run failed; "
-          "130 interrupted",
+    None: _EXIT,
     "check": "exit codes: 0 the dataset is intact; 1 a problem was found (each says what a repair would do); "
              "2 bad input",
-    "generate": "exit codes: 0 done; 2 bad input (one line on stderr, nothing half-written); 1 the run failed; "
-                "130 interrupted (what finished is kept: rerun the same command to resume)",
+    "generate": _EXIT + " (what finished is kept: rerun the same command to resume)",
 }
 
 

@@ -41,6 +41,12 @@ REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", 
 DIFFUSION_FLAGS = ("mode", "strength", "steps", "guidance", "noise", "lr_module", "cross_view")  # RefineSettings
 
 
+#: GenerateConfig fields that fix a condition field (flag ``--depth-m`` is field ``depth_m``); what a prompt
+#: would sample, these override.
+CONDITION_FLAGS = {"water": "water_type", "depth_m": "depth_m", "turbidity": "turbidity", "lights": "lights",
+                   "g": "g", "iop_source": "iop_source", "iops": "custom_iops"}
+
+
 @dataclass
 class GenerateConfig:
     """Everything that defines a generate run; saved, resolved, in dataset.json."""
@@ -224,9 +230,8 @@ class GenerateConfig:
     def explicit(self) -> dict[str, Any]:
         """The condition fields fixed by flags, which override what a prompt samples."""
         base = self.base_condition()
-        names = {"water": "water_type", "depth_m": "depth_m", "turbidity": "turbidity", "lights": "lights",
-                 "g": "g", "iop_source": "iop_source", "iops": "custom_iops"}
-        return {field_: getattr(base, field_) for flag, field_ in names.items() if getattr(self, flag) is not None}
+        return {field_: getattr(base, field_) for flag, field_ in CONDITION_FLAGS.items()
+                if getattr(self, flag) is not None}
 
     def sweep_grid(self) -> list[tuple[tuple[str, Any], ...]]:
         """Every combination of sweep values (one empty combination without sweeps)."""
@@ -373,13 +378,11 @@ def held_by_prompt(config: GenerateConfig, items: list[PlannedSample], limit: in
             break
         c = it.condition
         held = ", ".join(fmt.format(getattr(c, name)) for name, fmt in shown)
+        flags = [f"--{flag.replace('_', '-')}" for flag, field_ in CONDITION_FLAGS.items()
+                 if any(field_ == n for n, _ in shown)]
         lines.append(f"note: the sweep holds what prompt {c.prompt_id} drew for sample {it.base_index}: {held} "
-                     f"(set {', '.join(_FLAG_OF[n] for n, _ in shown if n in _FLAG_OF)} to choose)")
+                     f"(set {', '.join(flags)} to choose)")
     return lines
-
-
-_FLAG_OF = {"water_type": "--water", "depth_m": "--depth-m", "turbidity": "--turbidity", "lights": "--lights",
-            "g": "--g"}
 
 
 def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:

@@ -195,7 +195,8 @@ def test_flsea_camera_variable_found_whatever_its_name(tmp_path):
     scipy.io.savemat(cal / "ExtrinsicParameters.mat", {"RotationOfCamera2": np.eye(3),
                                                        "TranslationOfCamera2": [-100.0, 0, 0]})
     rig = load_rig(cal)
-    np.testing.assert_allclose(rig.K1, K) and np.testing.assert_allclose(rig.K2, K)
+    np.testing.assert_allclose(rig.K1, K)
+    np.testing.assert_allclose(rig.K2, K)
     assert rig.D1[0] == pytest.approx(0.01)
 
 
@@ -258,7 +259,8 @@ def test_squid_stereo_parameters_object_is_read_without_matlab(tmp_path, version
         loaded = scipy.io.loadmat(str(path))
         assert any(isinstance(v, scipy.io.matlab.MatlabOpaque) for k, v in loaded.items() if not k.startswith("__"))
     rig = load_rig(path)
-    np.testing.assert_allclose(rig.K1, K) and np.testing.assert_allclose(rig.K2, K)
+    np.testing.assert_allclose(rig.K1, K)
+    np.testing.assert_allclose(rig.K2, K)
     np.testing.assert_allclose(rig.R, np.eye(3))
     np.testing.assert_allclose(rig.T, [-0.25, 0.0, 0.0])
     assert rig.translation_unit == "mm"

@@ -385,10 +385,6 @@ class DatasetStore:
         store.refresh()
         return store
 
-    def planned(self) -> int:
-        """The sample count dataset.json records."""
-        return int(read_dataset_json(self.root).get("num_samples") or 0)
-
     @staticmethod
     def _refuse_foreign(root: Path) -> None:
         """A folder without dataset.json may hold only a store's own skeleton (a store being made)."""

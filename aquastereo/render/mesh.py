@@ -214,16 +214,13 @@ def right_view_patch(disparity: np.ndarray, calib: Calibration, ratio: float = 1
     steep, _ = right_view_disparity(d_left, max_ratio=ratio, max_span=PATCH_SPAN, doffs=calib.doffs)
     hole = ~np.isfinite(steep)
     h, w = hole.shape
+    from scipy.ndimage import binary_dilation, minimum_filter
+
     # The holes and one pixel around them, so the patch meets the left mesh without a crack.
-    near = hole.copy()
-    near[1:] |= hole[:-1]
-    near[:-1] |= hole[1:]
-    near[:, 1:] |= near[:, :-1].copy()
-    near[:, :-1] |= near[:, 1:].copy()
+    near = binary_dilation(hole, structure=np.ones((3, 3), bool))
     # Each patch pixel at the farthest depth around it: the pixels around a disocclusion on the
     # foreground's side go back to the background, behind the foreground's edge, so the patch reaches
     # under that edge without a crack (and is hidden where the foreground covers it).
-    from scipy.ndimage import minimum_filter
 
     farthest = minimum_filter(filled.astype(np.float64), size=3, mode="nearest")
     with np.errstate(divide="ignore", invalid="ignore"):  # PATCH_BEHIND: never in front of the left mesh

@@ -875,10 +875,8 @@ def _render_view(mesh, texture: np.ndarray, size: tuple[int, int], calib: Calibr
     aov = _render(scenes["aov"], aov_spp, timings, shape_index=1)
     range_m, coverage, uv = _decode_aov(aov, view_calibration(calib, view))
     timings["aov"] = timings.get("aov", 0.0) + time.perf_counter() - t0
-    # the AOV pass gives the mean texture coordinate only: a pixel whose mean u lies in the atlas's right
-    # half is taken as the patch's
     share = mesh_range = None
-    if atlas:  # the left mesh alone once more, for what the left mesh covers (the AOV averages samples)
+    if atlas:  # the AOV averages its samples: the left mesh alone once more, for what the left mesh covers
         t0 = time.perf_counter()
         alone = dict(scenes["aov"], surface_mesh=mitsuba_mesh(without_right_patch(mesh), "surface_mesh",
                                                               {"type": "diffuse"}))

@@ -54,8 +54,8 @@ def _scene_dirs(root: Path) -> list[tuple[str, Path]]:
 MB_RESOLUTIONS = ("F", "H", "Q")  # full, half, quarter: MiddEval3's trainingF, trainingH, trainingQ
 
 
-def _resolution_dirs(root: Path, resolution: str | None) -> tuple[list[tuple[str, Path]], str | None]:
-    """The scenes of one MiddEval3 resolution (``F``, ``H`` or ``Q``) and which one it is.
+def _resolution_dirs(root: Path, resolution: str | None) -> tuple[list[tuple[str, Path]], str | None, list[str]]:
+    """The scenes of one MiddEval3 resolution (``F``, ``H`` or ``Q``), which one it is, and those present.
 
     Without ``resolution``: ``F`` when present (the authors' default), else the largest present.
     A folder without ``training<R>/`` levels holds one resolution as it is (``None``).
@@ -69,10 +69,10 @@ def _resolution_dirs(root: Path, resolution: str | None) -> tuple[list[tuple[str
             raise InputError(f"middlebury: resolution {resolution} is not in {root} (found "
                              f"{', '.join('training' + r for r in present) or 'no trainingF/H/Q folder'})")
     if not present:
-        return _scene_dirs(root), None
+        return _scene_dirs(root), None, present
     chosen = resolution or present[0]
     folder = root / f"training{chosen}"
-    return [(folder.name, p) for p in sorted(folder.iterdir()) if (p / "im0.png").is_file()], chosen
+    return [(folder.name, p) for p in sorted(folder.iterdir()) if (p / "im0.png").is_file()], chosen, present
 
 
 def open_middlebury(root=None, resolution: str | None = None, **_: object) -> Dataset:
@@ -86,7 +86,7 @@ def open_middlebury(root=None, resolution: str | None = None, **_: object) -> Da
     if not any(root.glob("training?")) and (root / "MiddEval3").is_dir():
         root = root / "MiddEval3"  # the authors' layout: ROOT/MiddEval3/training<R>/<scene>
     entries = []
-    scenes, chosen = _resolution_dirs(root, resolution)
+    scenes, chosen, present = _resolution_dirs(root, resolution)
     for split, scene in scenes:
         gt = scene / "disp0GT.pfm" if (scene / "disp0GT.pfm").is_file() else scene / "disp0.pfm"
         if not gt.is_file():
@@ -100,7 +100,6 @@ def open_middlebury(root=None, resolution: str | None = None, **_: object) -> Da
     if not entries:
         raise layout_error("middlebury", root, MB_EXPECTED)
     info = {"resolution": chosen} if chosen else {}
-    present = [r for r in MB_RESOLUTIONS if (root / f"training{r}").is_dir()]
     if len(present) > 1:
         info["resolutions_present"] = present
     return Dataset("middlebury", f"middlebury:{root}", entries, default_protocol="middlebury", info=info)

@@ -103,9 +103,7 @@ def _plain(value):
         if set(props) == {"any"}:
             inner = _plain(props["any"])
             return inner if isinstance(inner, SimpleNamespace) else SimpleNamespace(any=inner)
-        out = SimpleNamespace(**{k: _plain(v) for k, v in props.items()})
-        out.__matlab_class__ = value.classname
-        return out
+        return SimpleNamespace(**{k: _plain(v) for k, v in props.items()})
     if isinstance(value, np.ndarray) and value.dtype.names:
         if value.size != 1:
             return value

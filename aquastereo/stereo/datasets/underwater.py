@@ -65,8 +65,8 @@ UW_EXPECTED = ("the release: uwstereo/all_test.txt, all_train.txt (lines 'left r
                "ROOT/<coral reef|default|industry|ship split ...>/.../images/left, images/right, disparity/*.pfm")
 UW_RELEASE_LISTS = {"test": "all_test.txt", "train": "all_train.txt"}
 UW_SCENE_FOLDER = "UWScene"  # the release's lists sit beside it and name paths inside it
-# A list line with spaces inside its paths ("coral reef/coral/images/left/x.png"), read only when the
-# whitespace split does not give three fields and these three paths exist.
+# A list line with spaces inside its paths ("coral reef/coral/images/left/x.png"), tried only when the
+# whitespace split does not give three fields (the paths are checked like any line's).
 _UW_LINE = re.compile(r"^\s*(.+?\.(?:png|jpe?g))\s+(.+?\.(?:png|jpe?g))\s+(.+?\.(?:pfm|png))\s*$", re.IGNORECASE)
 
 
