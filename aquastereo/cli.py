@@ -230,7 +230,12 @@ def _add_generate(sub) -> None:
     d.add_argument("--noise", choices=["shared", "independent"], default=None,
                    help="shared (default): the right view's noise is the left's warped by the disparity")
     d.add_argument("--lr-module", choices=["on", "off"], default=None, help="the LR-consistency module (default on)")
-    d.add_argument("--cross-view", choices=["on", "off"], default=None, help="cross-view attention (default on)")
+    d.add_argument("--cross-view", choices=["epipolar", "global", "off", "on"], default=None,
+                   help="cross-view attention: the right view also attends to the left's tokens, on its own rows "
+                        "(epipolar, default; 'on' is the same) or everywhere (global); off for the ablation")
+    d.add_argument("--epipolar-band", type=int, default=None, metavar="ROWS",
+                   help="with --cross-view epipolar: rows each side of its own a right token sees of the left, at "
+                        "every UNet level (default 0: its own row)")
     d.add_argument("--max-break-px", type=float, default=None, metavar="X",
                    help="refine again with a new seed while the pair's Break px is above X (the attempts are recorded)")
     d.add_argument("--max-attempts", type=int, default=None, help="with --max-break-px: tries per sample (default 3)")
@@ -240,9 +245,10 @@ def _add_generate(sub) -> None:
 def _run_generate(args) -> int:
     from .generate import GenerateConfig, run_generate
 
-    for flag in ("lr_module", "cross_view"):
-        if getattr(args, flag) is not None:
-            setattr(args, flag, getattr(args, flag) == "on")
+    if args.lr_module is not None:
+        args.lr_module = args.lr_module == "on"
+    if args.cross_view == "on":
+        args.cross_view = "epipolar"
     config = GenerateConfig.from_args(args, argv=sys.argv)
     run_generate(config, progress=not args.no_progress)
     return 0

@@ -38,7 +38,8 @@ DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
 EXECUTORS = ("local", "ray")
 REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", "device", "max_break_px",
                 "max_attempts")
-DIFFUSION_FLAGS = ("mode", "strength", "steps", "guidance", "noise", "lr_module", "cross_view")  # RefineSettings
+DIFFUSION_FLAGS = ("mode", "strength", "steps", "guidance", "noise", "lr_module", "cross_view",
+                   "epipolar_band")  # RefineSettings
 
 
 #: GenerateConfig fields that fix a condition field (flag ``--depth-m`` is field ``depth_m``); what a prompt
@@ -100,6 +101,12 @@ class GenerateConfig:
             water = "custom"
         elif water is None and prompt is None:
             prompt = "random"
+        if getattr(args, "refine", None) is None:  # a refiner flag given at its default value is still ignored
+            given = [f"--{k.replace('_', '-')}" for k in (*DIFFUSION_FLAGS, "max_break_px", "max_attempts")
+                     if getattr(args, k, None) is not None]
+            if given:
+                raise InputError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the diffusion "
+                                 "refiner, which this command does not run: add --refine diffusion (or drop them)")
         cfg = cls(
             out=args.out, source=args.source, pseudo_gt=getattr(args, "pseudo_gt", None),
             num=DEFAULT_NUM if args.num is None else args.num,
@@ -176,8 +183,14 @@ class GenerateConfig:
         if self.refine is None:
             given = [f"--{k.replace('_', '-')}" for k in ("sd", "controlnet", "sd_config", "controlnet_config")
                      if getattr(self, k)]
+            given += self.diffusion.changed()
+            if self.max_break_px is not None:
+                given.append("--max-break-px")
+            if self.max_attempts != 3:
+                given.append("--max-attempts")
             if given:
-                raise InputError(f"{given[0]} is for the diffusion refiner: add --refine diffusion")
+                raise InputError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the diffusion "
+                                 "refiner, which this command does not run: add --refine diffusion (or drop them)")
             return
         if self.max_break_px is not None and not self.max_break_px >= 0:
             raise InputError(f"--max-break-px must be >= 0, got {self.max_break_px}")

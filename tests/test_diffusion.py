@@ -14,7 +14,7 @@ pytest.importorskip("transformers")
 
 from aquastereo.diffusion.consistency import LRSettings, modulate_residuals  # noqa: E402
 from aquastereo.diffusion.control import control_images  # noqa: E402
-from aquastereo.diffusion.noise import latent_disparity, warp_noise_to_right  # noqa: E402
+from aquastereo.diffusion.noise import latent_disparity, pair_noise, warp_noise_bilinear, warp_noise_integral  # noqa: E402
 from aquastereo.geometry import lr_consistency, right_view_disparity, seen_by_both  # noqa: E402
 
 CLI = [sys.executable, "-m", "aquastereo.cli"]
@@ -22,27 +22,90 @@ CLI = [sys.executable, "-m", "aquastereo.cli"]
 
 # --- the parts, against hand-made truth ----------------------------------------------------------
 
-def test_noise_warp_keeps_unit_normal_statistics_at_fractional_shifts():
+F = 8  # the VAE's downsampling
+H, W = 12, 24  # latent
+
+
+def _warped_stats(d_img: np.ndarray, warp: str, trials: int = 150):
+    """Pooled warped values over many seeds, and the products of horizontal neighbours (both warped)."""
     gen = torch.Generator().manual_seed(0)
-    d = np.full((8, 16), 2.3, np.float32)
-    vals = []
-    for _ in range(400):
-        left = torch.randn((1, 4, 8, 16), generator=gen)
-        right, matched = warp_noise_to_right(left, d, gen)
-        vals.append(right[0][:, torch.from_numpy(matched)].flatten())
-    v = torch.cat(vals)
-    assert abs(float(v.mean())) < 0.02 and abs(float(v.var()) - 1.0) < 0.03  # bilinear alone: var 0.59
-    assert matched[:, :13].all() and not matched[:, 14:].any()
+    vals, pairs = [], []
+    for _ in range(trials):
+        left = torch.randn((1, 4, H, W), generator=gen)
+        if warp == "integral":
+            right, share = warp_noise_integral(left, d_img, F, gen)
+            m = share == 1.0
+        else:
+            right, m = warp_noise_bilinear(left, latent_disparity(d_img, F, (H, W)), gen)
+        r = right[0].numpy()
+        both = m[:, :-1] & m[:, 1:]
+        vals.append(r[:, m].ravel())
+        pairs.append((r[:, :, :-1] * r[:, :, 1:])[:, both].ravel())
+    return np.concatenate(vals), float(np.concatenate(pairs).mean())
 
 
-def test_noise_warp_copies_the_left_noise_at_an_integer_shift():
+@pytest.mark.parametrize("name", ["3.25", "3.5", "slanted"])
+def test_the_integral_warp_keeps_the_right_noise_iid_normal(name):
+    """Fractional and slanted disparities: every warped value N(0, 1), neighbours uncorrelated (the
+    bilinear warp, the witness that the test can see it, correlates them)."""
+    from scipy import stats
+
+    d = {"3.25": np.full((H * F, W * F), 3.25 * F), "3.5": np.full((H * F, W * F), 3.5 * F),
+         "slanted": np.tile(np.linspace(10.0, 60.0, W * F), (H * F, 1))}[name]
+    v, corr = _warped_stats(d, "integral")
+    assert abs(v.mean()) < 0.02 and abs(v.var() - 1.0) < 0.03
+    assert abs(corr) <= 0.02
+    assert stats.normaltest(v[:20000]).pvalue > 0.01 and stats.kstest(v[:20000], "norm").pvalue > 0.01
+    _, old = _warped_stats(d, "bilinear", trials=40)
+    assert old > 0.1  # 0.30 at 3.25, 0.50 at 3.5: what the issue measured
+
+
+def test_the_integral_warp_carries_the_left_noise_along_the_disparity():
     gen = torch.Generator().manual_seed(1)
-    left = torch.randn((1, 4, 6, 12), generator=gen)
-    d = np.full((6, 12), 3.0, np.float32)
-    d[0, 0] = np.nan  # no match: fresh noise
-    right, matched = warp_noise_to_right(left, d, gen)
-    assert torch.equal(right[..., 1:, :9], left[..., 1:, 3:])
-    assert not matched[0, 0] and not torch.equal(right[..., 0, 0], left[..., 0, 3])
+    left = torch.randn((1, 4, H, W), generator=gen)
+    d = np.full((H * F, W * F), 3.0 * F)  # an integer latent shift copies the left values unchanged
+    d[:F, :F] = np.nan  # no match in the first latent pixel: fresh noise there
+    right, share = warp_noise_integral(left, d, F, gen)
+    torch.testing.assert_close(right[..., 1:, : W - 3], left[..., 1:, 3:], rtol=0, atol=1e-5)
+    assert share[0, 0] == 0 and not torch.allclose(right[..., 0, 0], left[..., 0, 3])
+    assert (share[:, W - 3:] == 0).all()  # their match is past the left image's edge
+    # a quarter-pixel shift: each right value takes 6 columns of one left value and 2 of the next
+    gens = [torch.Generator().manual_seed(k) for k in range(300)]
+    a, b = [], []
+    for g in gens:
+        lft = torch.randn((1, 1, 2, 8), generator=g)
+        r, _ = warp_noise_integral(lft, np.full((2 * F, 8 * F), 2 * F + 2.0), F, g)
+        a.append(float(r[0, 0, 0, 0] * lft[0, 0, 0, 2]))
+        b.append(float(r[0, 0, 0, 0] * lft[0, 0, 0, 3]))
+    assert np.mean(a) == pytest.approx(0.75, abs=0.1) and np.mean(b) == pytest.approx(0.25, abs=0.1)
+
+
+def test_occlusion_is_decided_per_pixel_not_per_block():
+    """A 5-px disoccluded strip straddling two latent blocks: the old block median left no fresh column;
+    now exactly the strip's pixels draw fresh noise (the share that took the left's noise says where)."""
+    d = np.full((H * F, W * F), 16.0)
+    d[:, 45:50] = np.nan  # columns 45-49: blocks 5 (3 columns) and 6 (2 columns)
+    _, share = warp_noise_integral(torch.randn(1, 4, H, W), d, F, torch.Generator().manual_seed(0))
+    np.testing.assert_allclose(share[:, 5], 5 / 8)
+    np.testing.assert_allclose(share[:, 6], 6 / 8)
+    assert (share[:, :5] == 1).all() and (share[:, 7 : W - 2] == 1).all()
+    assert np.isfinite(latent_disparity(d, F, (H, W))[:, 5:7]).all()  # the block median saw no gap here
+
+
+def test_two_right_pixels_never_share_one_left_sub_pixel():
+    from aquastereo.diffusion.noise import _sources
+
+    d = np.array([[4.0, 3.4, 2.6, 1.0, np.nan, 9.0]])  # columns 1 and 2 both round to 4
+    src, keep = _sources(d, 6)
+    assert src[0, :4].tolist() == [4, 4, 5, 4] and keep[0].tolist() == [True, False, True, False, False, False]
+
+
+def test_pair_noise_keeps_the_left_field_and_independent_noise_is_independent():
+    d = np.full((H * F, W * F), 20.0)
+    l1, r1, share = pair_noise((1, 4, H, W), d, F, seed=5)
+    l2, r2, zero = pair_noise((1, 4, H, W), d, F, seed=5, shared=False)
+    assert torch.equal(l1, l2) and 0.8 < share < 1 and zero == 0.0
+    assert abs(float((r2 * l1).mean())) < 0.05
 
 
 def test_latent_disparity_is_the_block_median_over_the_factor():
@@ -50,6 +113,8 @@ def test_latent_disparity_is_the_block_median_over_the_factor():
     d[0, 0] = np.nan
     out = latent_disparity(d, 2, (2, 2))
     np.testing.assert_allclose(out, np.array([[4.0, 4.5], [10.5, 12.5]]) / 2)  # nanmedian of each 2x2 block
+    d[0, 1] = d[1, 0] = np.nan  # 3 of 4 missing: below half, no match
+    assert np.isnan(latent_disparity(d, 2, (2, 2))[0, 0])
 
 
 def test_control_images_near_is_bright_and_both_views_share_the_scale():
@@ -68,14 +133,30 @@ def test_lr_module_pulls_the_right_residual_to_the_left_at_the_match():
     shift = 4
     right = torch.roll(left, -shift, dims=-1) + 0.3 * torch.randn(1, 6, h, w)  # right(x) ~ left(x + 4)
     r = torch.cat([left, right])
-    d_img = np.full((h * 2, w * 2), shift * 2.0, np.float32)  # image-pixel disparity at a factor-2 level
-    d_img[:2, :] = np.nan  # the first latent row has no prior
-    (out,), mean = modulate_residuals([r], d_img, d_img, (h * 2, w * 2), LRSettings())
+    d_img = np.full((h * 8, w * 8), shift * 8.0, np.float32)  # image-pixel disparity at a factor-8 level
+    d_img[:8, :] = np.nan  # the first latent row has no prior
+    (out,), mean = modulate_residuals([r], d_img, d_img, (h * 8, w * 8), LRSettings())
     target = torch.roll(left, -shift, dims=-1)[0, :, 1:, : w - shift]
     before = (right[0, :, 1:, : w - shift] - target).abs().mean()
     after = (out[1, :, 1:, : w - shift] - target).abs().mean()
     assert after < 0.6 * before and 0 < mean <= 1
     assert torch.equal(out[0], left[0]) and torch.equal(out[1, :, 0], right[0, :, 0])  # reference and no-prior rows kept
+
+
+def test_lr_mask_is_an_absolute_confidence_and_its_ranges_are_in_image_pixels():
+    """Features that cannot tell the candidates apart give a mask near 0 everywhere (the old mask was
+    divided by its image maximum, so its best location got 1); the search spans the same image pixels
+    at every level."""
+    from aquastereo.diffusion.consistency import search_offsets
+
+    torch.manual_seed(1)
+    h, w = 8, 32
+    flat = torch.ones(2, 6, h, w)  # every candidate looks the same and has the same prior
+    d_img = np.full((h * 2, w * 2), 8.0, np.float32)
+    (out,), mean = modulate_residuals([flat], d_img, d_img, (h * 2, w * 2), LRSettings(lam=1.0))
+    assert mean == pytest.approx(0.0, abs=1e-6) and torch.equal(out, flat)
+    s = LRSettings()
+    assert [search_offsets(s.search_px, f) for f in (8, 16, 32, 64)] == [3, 2, 1, 1]  # +-24 image px, at least 1
 
 
 def test_cross_view_attention_leaves_the_left_view_as_it_was():
@@ -94,6 +175,57 @@ def test_cross_view_attention_leaves_the_left_view_as_it_was():
     assert not torch.allclose(both[1::2], alone[1::2])
     same = torch.cat([x[:1], x[:1]])  # identical views: attending to both is attending to one, twice
     torch.testing.assert_close(attn(same)[1], alone[0], atol=1e-5, rtol=1e-5)
+
+
+def test_epipolar_attention_gives_no_weight_off_the_row_band_and_a_full_band_is_global():
+    from diffusers.models.attention_processor import Attention
+
+    from aquastereo.diffusion.attention import CrossViewAttnProcessor, epipolar_mask, level_grid, set_latent_shape
+
+    torch.manual_seed(0)
+    rows, cols = 6, 5
+    attn = Attention(16, heads=2, dim_head=8)
+    x = torch.randn(2, rows * cols, 16)  # one [left, right] pair
+    proc = CrossViewAttnProcessor(band=1)
+    set_latent_shape([proc], (rows, cols))
+    attn.set_processor(proc)
+    out = attn(x)
+    y = x.clone()
+    changed_rows = [0, 4, 5]  # the left's tokens more than one row from row 2
+    for r in changed_rows:
+        y[0, r * cols:(r + 1) * cols] = torch.randn(cols, 16)
+    again = attn(y)
+    # a right token of row 2 sees left rows 1-3 only: changing the others changes nothing at all
+    assert torch.equal(again[1, 2 * cols:3 * cols], out[1, 2 * cols:3 * cols])
+    assert not torch.allclose(again[1, 5 * cols:], out[1, 5 * cols:])  # row 5 does see row 4 and 5
+    m = epipolar_mask(rows, cols, 1)
+    assert m.shape == (30, 60) and m[:, :30].all() and int(m[2 * cols, 30:].sum()) == 3 * cols
+    glob = CrossViewAttnProcessor(band=None)
+    attn.set_processor(glob)
+    reference = attn(x)
+    for band in (rows - 1, 100):  # a band as tall as the level is the global form
+        p = CrossViewAttnProcessor(band=band)
+        set_latent_shape([p], (rows, cols))
+        attn.set_processor(p)
+        torch.testing.assert_close(attn(x), reference)
+    # the mask against a hand computation of the masked softmax: the same numbers
+    p = CrossViewAttnProcessor(band=0)
+    set_latent_shape([p], (rows, cols))
+    attn.set_processor(p)
+    got = attn(x)
+    q, k, v = attn.to_q(x), attn.to_k(x), attn.to_v(x)
+    split = lambda t: t.view(2, -1, 2, 8).transpose(1, 2)  # noqa: E731
+    q, k, v = split(q), split(k), split(v)
+    keys, vals = torch.cat([k[1], k[0]], 1), torch.cat([v[1], v[0]], 1)
+    logits = q[1] @ keys.transpose(-1, -2) / 8 ** 0.5
+    logits = logits.masked_fill(~epipolar_mask(rows, cols, 0), float("-inf"))
+    weights = logits.softmax(-1)
+    assert (weights[:, :, 30:][:, ~epipolar_mask(rows, cols, 0)[:, 30:]] == 0).all()
+    hand = attn.to_out[0]((weights @ vals).transpose(0, 1).reshape(rows * cols, 16))
+    torch.testing.assert_close(got[1], hand, atol=1e-5, rtol=1e-5)
+    assert level_grid((12, 23), 6 * 12) == (6, 12) and level_grid((12, 23), 3 * 6) == (3, 6)
+    with pytest.raises(ValueError):
+        CrossViewAttnProcessor(band=-1)
 
 
 # --- the refiner with tiny random weights ----------------------------------------------------------
@@ -181,6 +313,14 @@ def test_refiner_bad_input(tmp_path, tiny):
     shutil.rmtree(broken / "unet")
     single = tmp_path / "sd15.safetensors"
     single.write_bytes(b"x")
+    other = tmp_path / "cn-other"  # a ControlNet built for another UNet (SDXL-like cross-attention width)
+    shutil.copytree(tiny[1], other)
+    cfg = json.loads((other / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps({**cfg, "cross_attention_dim": 2048}))
+    cut = tmp_path / "cn-cut"  # a download that stopped part-way
+    shutil.copytree(tiny[1], cut)
+    weights = cut / "diffusion_pytorch_model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:200])
     base = ["generate", "--out", str(tmp_path / "never"), "--renderer", "analytic", "--source", "procedural:32x32"]
     ok = ["--refine", "diffusion", "--sd", str(tiny[0]), "--controlnet", str(tiny[1])]
     cases = [
@@ -192,6 +332,19 @@ def test_refiner_bad_input(tmp_path, tiny):
         (ok + ["--steps", "2", "--strength", "0.3"], "no denoising step"),
         (ok + ["--device", "cuda"], "no CUDA"),
         (["--sd", str(tiny[0])], "--refine diffusion"),
+        (["--refine", "diffusion", "--sd", str(tiny[0]), "--controlnet", str(tiny[0] / "unet")],
+         "is a UNet2DConditionModel, not ControlNetModel"),
+        (["--refine", "diffusion", "--sd", str(tiny[0]), "--controlnet", str(other)], "cross_attention_dim 2048"),
+        (["--refine", "diffusion", "--sd", str(tiny[0]), "--controlnet", str(cut)], "not a readable safetensors"),
+        (ok + ["--epipolar-band", "-1"], "--epipolar-band"),
+        (ok + ["--steps", "5000"], "--steps must be in 1..1000"),
+        (ok + ["--guidance", "nan"], "--guidance"),
+        # refiner flags without --refine: the run would ignore them, so it refuses them
+        (["--mode", "diffusion", "--steps", "2", "--max-break-px", "1"], "--mode, --steps, --max-break-px are for"),
+        (["--strength", "0.35"], "--strength is for the diffusion refiner"),  # even at its default value
+        (["--cross-view", "off"], "--cross-view is for"),
+        (["--lr-module", "off"], "--lr-module is for"),
+        (["--noise", "independent"], "--noise is for"),
     ]
     env = dict(os.environ, PYTHONWARNINGS="ignore", CUDA_VISIBLE_DEVICES="")
     for extra, word in cases:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .consistency import modulate_residuals
 from .control import control_images
-from .noise import latent_disparity, pair_noise
+from .noise import pair_noise
 from .settings import RefineSettings  # noqa: F401 - re-exported: the refiner's settings
 
 @dataclass
@@ -55,14 +55,18 @@ class Refiner:
     def __init__(self, components, settings: RefineSettings, device: str = "cpu") -> None:
         settings.validate()
         self.c, self.s, self.device = components, settings, device
-        if settings.cross_view:
-            from .attention import install_cross_view
 
-            install_cross_view(self.c.unet)
-        else:
+    def _install_attention(self) -> list:
+        """This refiner's self-attention on the UNet (the components may be shared by refiners with other
+        settings, so it is set before every pair); returns the cross-view processors."""
+        if self.s.cross_view == "off":
             from diffusers.models.attention_processor import AttnProcessor2_0
 
             self.c.unet.set_attn_processor(AttnProcessor2_0())
+            return []
+        from .attention import install_cross_view
+
+        return install_cross_view(self.c.unet, self.s.epipolar_band if self.s.cross_view == "epipolar" else None)
 
     def _text(self, prompt: str):
         import torch
@@ -93,9 +97,14 @@ class Refiner:
         control = torch.stack([to_t(ctrl_l), to_t(ctrl_r)]).to(dev)
         factor = c.vae_factor
         lh, lw = H // factor, W // factor
-        noise_l, noise_r, matched = pair_noise((1, c.unet.config.in_channels, lh, lw),
-                                               latent_disparity(dr, factor, (lh, lw)), seed, s.noise == "shared")
+        noise_l, noise_r, matched = pair_noise((1, c.unet.config.in_channels, lh, lw), dr, factor, seed,
+                                               s.noise == "shared", s.noise_warp)
         noise = torch.cat([noise_l, noise_r]).to(dev)
+        cross = self._install_attention()
+        if cross:
+            from .attention import set_latent_shape
+
+            set_latent_shape(cross, (lh, lw))
         sched = c.scheduler
         sched.set_timesteps(s.steps, device=dev)
         timesteps = sched.timesteps

@@ -12,10 +12,12 @@ from ..errors import InputError
 
 @dataclass(frozen=True)
 class LRSettings:
+    """The LR module's settings (:mod:`.consistency`); ``tau_px`` and ``search_px`` in image pixels."""
+
     lam: float = 0.5
-    tau: float = 1.0
+    tau_px: float = 8.0
     temperature: float = 0.1
-    offsets: int = 3
+    search_px: float = 24.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -23,6 +25,9 @@ class LRSettings:
 
 MODES = ("hybrid", "diffusion")
 NOISES = ("shared", "independent")
+NOISE_WARPS = ("integral", "bilinear")  # see .noise: integral keeps the warped field i.i.d.
+CROSS_VIEWS = ("epipolar", "global", "off")
+MAX_STEPS = 1000  # SD 1.5's training schedule has 1000 timesteps
 
 
 @dataclass(frozen=True)
@@ -32,8 +37,10 @@ class RefineSettings:
     steps: int = 50
     guidance: float = 7.5
     noise: str = "shared"
+    noise_warp: str = "integral"
     lr_module: bool = True
-    cross_view: bool = True
+    cross_view: str = "epipolar"
+    epipolar_band: int = 0  # rows of each UNet level a right token sees of the left, each side of its own
     control_scale: float = 1.0
     negative_prompt: str = ""
     lr: LRSettings = field(default_factory=LRSettings)
@@ -45,17 +52,30 @@ class RefineSettings:
             raise InputError(f"--noise must be shared or independent, got {self.noise!r}")
         if not (0 < self.strength <= 1):
             raise InputError(f"--strength must be in (0, 1], got {self.strength}")
-        if self.steps < 1:
-            raise InputError(f"--steps must be at least 1, got {self.steps}")
+        if not 1 <= self.steps <= MAX_STEPS:
+            raise InputError(f"--steps must be in 1..{MAX_STEPS} (the schedule's timesteps), got {self.steps}")
+        if self.noise_warp not in NOISE_WARPS:
+            raise InputError(f"noise_warp must be one of {', '.join(NOISE_WARPS)}, got {self.noise_warp!r}")
+        if self.cross_view not in CROSS_VIEWS:
+            raise InputError(f"--cross-view must be one of {', '.join(CROSS_VIEWS)}, got {self.cross_view!r}")
+        if not (isinstance(self.epipolar_band, int) and self.epipolar_band >= 0):
+            raise InputError(f"--epipolar-band must be a whole number of rows >= 0, got {self.epipolar_band}")
+        if not (0 < self.lr.search_px and 0 < self.lr.tau_px and 0 < self.lr.temperature and 0 <= self.lr.lam <= 1):
+            raise InputError(f"the LR module's settings are out of range: {self.lr}")
         if self.mode == "hybrid" and int(self.steps * self.strength) < 1:
             raise InputError(f"--steps {self.steps} at --strength {self.strength} leaves no denoising step "
                              f"(steps x strength < 1); raise --steps to at least {int(np.ceil(1 / self.strength))}")
-        if self.guidance < 0:
+        if not self.guidance >= 0:
             raise InputError(f"--guidance must be >= 0, got {self.guidance}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["lr"] = self.lr.to_dict()
         return d
+
+    def changed(self) -> list[str]:
+        """The fields that differ from the defaults, as their flags (``--lr-module``)."""
+        base = RefineSettings()
+        return [f"--{k.replace('_', '-')}" for k in asdict(self) if getattr(self, k) != getattr(base, k)]
 
 

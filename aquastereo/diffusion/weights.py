@@ -11,6 +11,7 @@ from the folder's scheduler config when there is one.
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -25,8 +26,91 @@ WHERE = ("a diffusers Stable Diffusion 1.5 folder (unet/ vae/ text_encoder/ toke
          "stable-diffusion-v1-5 as saved by diffusers), given with --sd")
 
 
+# what each part's config must say it is: (key, accepted values)
+PART_CLASSES = {"unet": ("_class_name", ("UNet2DConditionModel",)), "vae": ("_class_name", ("AutoencoderKL",)),
+                "text_encoder": ("architectures", ("CLIPTextModel",)), "controlnet": ("_class_name", ("ControlNetModel",))}
+
+
+def _config(path: Path, flag: str) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{flag}: {path} is not a readable JSON config ({type(exc).__name__})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{flag}: {path} is not a JSON object")
+    return doc
+
+
+def _check_class(doc: dict[str, Any], part: str, path: Path, flag: str) -> None:
+    key, accepted = PART_CLASSES[part]
+    got = doc.get(key)
+    names = got if isinstance(got, list) else [got]
+    if not any(n in accepted for n in names):
+        raise InputError(f"{flag}: {path} is a {got or 'model of unknown type'}, not {accepted[0]} "
+                         f"({'the ControlNet' if part == 'controlnet' else SD_PARTS[part]})")
+
+
+def check_configs(sd: str, controlnet: str, sd_config: str | None = None,
+                  controlnet_config: str | None = None) -> None:
+    """The parts' configs name the right model types and fit together (read from JSON, nothing loaded).
+
+    A UNet given as the ControlNet, or a ControlNet built for another UNet or text encoder (SD 2 or
+    SDXL beside SD 1.5), is refused here, before anything is rendered.
+    """
+    sd_p = Path(sd).expanduser()
+    sd_dir = sd_p if sd_p.is_dir() else Path(sd_config).expanduser()
+    flag = "--sd" if sd_p.is_dir() else "--sd-config"
+    docs: dict[str, dict[str, Any]] = {}
+    for part in ("unet", "vae", "text_encoder"):
+        cfg = sd_dir / part / "config.json"
+        if not cfg.is_file():
+            if sd_p.is_dir():
+                raise InputError(f"--sd {sd_p} has no {part}/config.json ({SD_PARTS[part]}'s config)")
+            continue  # a single-file checkpoint may carry parts whose configs the library derives
+        docs[part] = _config(cfg, flag)
+        _check_class(docs[part], part, cfg, flag)
+    cn_p = Path(controlnet).expanduser()
+    cn_cfg = cn_p / "config.json" if cn_p.is_dir() else Path(controlnet_config).expanduser() / "config.json"
+    cn_flag = "--controlnet" if cn_p.is_dir() else "--controlnet-config"
+    if not cn_cfg.is_file():
+        raise InputError(f"{cn_flag} {cn_cfg.parent} has no config.json (the ControlNet's config)")
+    cn = _config(cn_cfg, cn_flag)
+    _check_class(cn, "controlnet", cn_cfg, cn_flag)
+    unet = docs.get("unet")
+    if unet is not None:
+        for key in ("in_channels", "cross_attention_dim", "block_out_channels"):
+            if key in cn and key in unet and cn[key] != unet[key]:
+                raise InputError(f"the ControlNet ({cn_cfg}) does not fit the UNet ({sd_dir / 'unet'}): {key} "
+                                 f"{cn[key]} against {unet[key]}; give a ControlNet trained for this SD 1.5")
+    text = docs.get("text_encoder")
+    if unet is not None and text is not None and "hidden_size" in text:
+        if unet.get("cross_attention_dim") not in (None, text["hidden_size"]):
+            raise InputError(f"the UNet's cross_attention_dim {unet['cross_attention_dim']} does not match the text "
+                             f"encoder's hidden_size {text['hidden_size']} in {sd_dir}: the parts are of two models")
+
+
+def check_weight_files(sd: str, controlnet: str) -> None:
+    """Every ``.safetensors`` file the parts will load has a readable header (read without torch, so a
+    truncated or foreign file is refused before the dataset is opened, not after the first render)."""
+    from safetensors import SafetensorError, safe_open
+
+    files: list[Path] = []
+    for given in (Path(sd).expanduser(), Path(controlnet).expanduser()):
+        files += [given] if given.is_file() else sorted(given.rglob("*.safetensors"))
+    for f in files:
+        if f.suffix != ".safetensors":
+            continue
+        try:
+            with safe_open(str(f), framework="numpy") as fh:
+                if not list(fh.keys()):
+                    raise InputError(f"{f} holds no tensors: the weights are missing")
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise InputError(f"{f} is not a readable safetensors file ({str(exc).splitlines()[0][:120]}): "
+                             "download it again") from None
+
+
 def check_paths(sd: str, controlnet: str, sd_config: str | None = None, controlnet_config: str | None = None) -> None:
-    """Cheap checks of the weights' paths, before anything is imported or written."""
+    """Cheap checks of the weights' paths and configs, before anything is imported or written."""
     sd_p, cn_p = Path(sd).expanduser(), Path(controlnet).expanduser()
     if not sd_p.exists():
         raise InputError(f"--sd {sd_p} not found: put {WHERE} there")
@@ -52,6 +136,10 @@ def check_paths(sd: str, controlnet: str, sd_config: str | None = None, controln
     elif not controlnet_config:
         raise InputError(f"--controlnet {cn_p} is a single file: give --controlnet-config DIR (the ControlNet's "
                          "config.json)")
+    elif not Path(controlnet_config).expanduser().is_dir():
+        raise InputError(f"--controlnet-config {controlnet_config} is not a folder")
+    check_configs(sd, controlnet, sd_config, controlnet_config)
+    check_weight_files(sd, controlnet)
 
 
 def _digest(path: Path) -> str:
