@@ -1,5 +1,12 @@
 # Paper Table 4 (tab:r3_lr_consistency): the LR-consistency module on and off during generation,
 # IGEV++ trained on each set and evaluated on UWStereo, with Break px and the generation time.
+#
+# The paper's pipeline has one consistency mechanism, the LR module. This project adds two more
+# (docs/refiner.md): the right view's initial noise warped from the left's, and cross-view
+# attention along the epipolar line. The paper's "off" is its pipeline without the module, so its
+# two rows here switch the other two mechanisms off as well (independent noise, no cross-view
+# attention) and differ only in the module. A third row, with no paper numbers, is this project's
+# default, all three on.
 name: table4-lr-consistency
 title: LR-consistency module on / off (paper Table 4)
 paper: {table: "Table 4 (tab:r3_lr_consistency)"}
@@ -14,8 +21,10 @@ datasets:
   uwstereo: {spec: "uwstereo:${uwstereo}"}
   lr-on:
     generate: &generate {source: "folder:${uw_sources}", num: 40000, prompt: random, refine: diffusion, mode: diffusion,
-                         sd: "${sd15}", controlnet: "${controlnet_depth}", device: cuda, workers: 1, lr-module: "on"}
+                         sd: "${sd15}", controlnet: "${controlnet_depth}", device: cuda, workers: 1, lr-module: "on",
+                         noise: independent, cross-view: "off"}
   lr-off: {generate: {<<: *generate, lr-module: "off"}}
+  all-on: {generate: {<<: *generate, noise: shared, cross-view: epipolar}}
 models:
   igev-lr-on:
     train: &paper_schedule
@@ -26,6 +35,7 @@ models:
       lr: 1.0e-4
       crop: [384, 736]
   igev-lr-off: {train: {<<: *paper_schedule, train: ["@lr-off"]}}
+  igev-all-on: {train: {<<: *paper_schedule, train: ["@all-on"]}}
 table:
   protocol: paper
   columns: [Total]
@@ -35,5 +45,6 @@ table:
        paper: {Total: [3.237, 14.82], gen_s: 8.4, break_px: 15}}
     - {label: "LR module on", model: igev-lr-on, dataset: uwstereo, built_from: lr-on,
        paper: {Total: [2.953, 12.14], gen_s: 8.1, break_px: 5}}
+    - {label: "All three on (this project's default)", model: igev-all-on, dataset: uwstereo, built_from: all-on}
 conclusions:
   - {says: "the LR-consistency module improves the downstream EPE", better: "LR module on", than: "LR module off"}

@@ -298,6 +298,13 @@ def test_table2_and_table4_numbers_match_the_latex():
     on = next(r for r in t4.rows if r.label == "LR module on")
     assert "& On  & \\textbf{2.953} & \\textbf{12.14} & \\textbf{8.1} & \\textbf{5}" in tex
     assert on.paper == {"Total": [2.953, 12.14], "gen_s": 8.1, "break_px": 5}
+    # the paper's pipeline has the LR module alone: its two rows switch this project's other two
+    # consistency mechanisms off and differ in the module only
+    gen = {n: t4.raw["datasets"][n]["generate"] for n in ("lr-on", "lr-off", "all-on")}
+    for n in ("lr-on", "lr-off"):
+        assert gen[n]["noise"] == "independent" and gen[n]["cross-view"] == "off"
+    assert {k for k in gen["lr-on"] if gen["lr-on"][k] != gen["lr-off"].get(k)} == {"lr-module"}
+    assert gen["all-on"]["noise"] == "shared" and gen["all-on"]["cross-view"] == "epipolar"
 
 
 def test_cpu_comparison_smoke_scale_runs_end_to_end(tmp_path, capsys):
@@ -330,3 +337,32 @@ def test_an_output_that_is_a_file_or_under_one_exits_2(tmp_path, capsys):
         assert main(["experiment", "run", str(path), "--out", str(out)]) == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert afile.read_text() == "mine"
+
+
+def test_rows_built_on_random_diffusion_weights_say_so_everywhere(tmp_path):
+    """A row whose training data was refined with the tiny random SD/ControlNet weights is marked in the
+    Markdown, LaTeX, CSV and the claims; rows not built on them are not."""
+    pytest.importorskip("diffusers")
+    from aquastereo.diffusion.tiny import write_tiny
+    from aquastereo.experiments.report import csv_text, latex, markdown
+
+    sd, cn = write_tiny(tmp_path / "weights")
+    spec = tiny_spec()
+    spec["inputs"].update(sd15="tiny SD", controlnet_depth="tiny ControlNet")
+    spec["datasets"]["uw"]["generate"].update(refine="diffusion", sd="${sd15}", controlnet="${controlnet_depth}",
+                                              steps=3, **{"cross-view": "epipolar"})
+    out = tmp_path / "run"
+    assert main(["experiment", "run", str(write(tmp_path, spec)), "--out", str(out), "--no-progress",
+                 "--input", f"sd15={sd}", "--input", f"controlnet_depth={cn}", "--input", "elsewhere=/nope"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["random_weights"] == {"A": ["uw"]}  # B trains on that set's clean views, which no refiner made
+    from aquastereo.experiments.report import load_run
+
+    spec_obj, res = load_run(out)
+    md, tex, table = markdown(spec_obj, res), latex(spec_obj, res), csv_text(spec_obj, res)
+    assert "A (ours, RANDOM weights)" in md and "A (ours, RANDOM weights)" in tex and "SGBM (ours) " in md
+    assert "SGBM (ours, RANDOM" not in md and "built on RANDOM weights" in md
+    import csv
+
+    rows = list(csv.reader(table.splitlines()))[1:]
+    assert all(("RANDOM weights" in r[-1]) == (r[0] == "A" and r[1] == "ours") for r in rows)

@@ -34,6 +34,27 @@ def _cells(spec: Spec, results: dict[str, Any]) -> dict[str, Any]:
     return upgrade_cells(results["cells"], _outlier(spec)[1])
 
 
+RANDOM = "RANDOM weights"
+
+
+def _random(results: dict[str, Any], label: str) -> bool:
+    """Whether the row ``label`` is built on data refined with the tiny random diffusion weights."""
+    return bool(results.get("random_weights", {}).get(label))
+
+
+def _ours(results: dict[str, Any], label: str) -> str:
+    return f"{label} (ours, {RANDOM})" if _random(results, label) else f"{label} (ours)"
+
+
+def _random_note(results: dict[str, Any]) -> list[str]:
+    marked = results.get("random_weights") or {}
+    if not marked:
+        return []
+    return ["", f"Rows marked {RANDOM} are built on data refined with the tiny random SD 1.5 / ControlNet weights "
+            "(aquastereo.diffusion.tiny): they show that the pipeline runs, not what the method gives. "
+            + "; ".join(f"{label}: {', '.join(steps)}" for label, steps in marked.items()) + "."]
+
+
 def _rows(spec: Spec, results: dict[str, Any]):
     rows, notes = [], []
     columns = [c.name for c in spec.columns]
@@ -50,7 +71,7 @@ def _rows(spec: Spec, results: dict[str, Any]):
             if col in row.paper:
                 epe, rate = row.paper[col]
                 paper[col] = {"epe": epe, key: rate}
-        rows.append((f"{row.label} (ours)", ours))
+        rows.append((_ours(results, row.label), ours))
         if row.paper:
             rows.append((f"{row.label} (paper)", paper))
     return rows, columns, notes
@@ -67,12 +88,14 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
         out[-1] += f" Paper numbers: {spec.paper['table']} of the paper, as the spec transcribes them."
     name, key = _outlier(spec)
     out += ["", markdown_table(rows, columns, name, digits=spec.digits, bold_best=False, key=key).rstrip()]
+    out += _random_note(results)
     if spec.extra:
         head = ["Row"] + [f"{e} (ours)" for e in spec.extra] + [f"{e} (paper)" for e in spec.extra]
         out += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for row in spec.rows:
             mine = results.get("extras", {}).get(row.label, {})
-            out.append("| " + " | ".join([row.label] + [_fmt(mine.get(e), 2) for e in spec.extra]
+            label = f"{row.label} ({RANDOM})" if _random(results, row.label) else row.label
+            out.append("| " + " | ".join([label] + [_fmt(mine.get(e), 2) for e in spec.extra]
                                          + [_fmt(row.paper.get(e), 2) for e in spec.extra]) + " |")
     if notes:
         out += ["", "Not run:", ""] + [f"- {n}" for n in notes]
@@ -88,8 +111,10 @@ def markdown(spec: Spec, results: dict[str, Any]) -> str:
             else:
                 noise = f" ± {_fmt(c['noise'])} spread" if "noise" in c else ""
                 data = f"; {c['column_data']}" if c.get("column_data") else ""
+                rnd = (f"; built on {RANDOM}, so it says nothing about the method"
+                       if any(_random(results, r) for r in c["rows"]) else "")
                 out.append(f"- {c['says']}: **{c['verdict']}** ({c['rows'][0]} {c['metric'].upper()} "
-                           f"{_fmt(c['better'])} vs {c['rows'][1]} {_fmt(c['than'])}{noise}, {c['column']}{data})")
+                           f"{_fmt(c['better'])} vs {c['rows'][1]} {_fmt(c['than'])}{noise}, {c['column']}{data}{rnd})")
     stats = results.get("dataset_stats")
     if stats:
         keys = sorted({k for s in stats.values() for k in s})
@@ -131,8 +156,10 @@ def csv_text(spec: Spec, results: dict[str, Any]) -> str:
     for row in spec.rows:
         for col in spec.columns:
             cell = cells.get(row.label, {}).get(col.name, {})
-            w.writerow([row.label, "ours", col.name, cell.get("epe", ""), cell.get(key, ""),
-                        f"not run: {cell['not_run']}" if "not_run" in cell else ""])
+            note = f"not run: {cell['not_run']}" if "not_run" in cell else ""
+            if _random(results, row.label):
+                note = "; ".join(n for n in (RANDOM, note) if n)
+            w.writerow([row.label, "ours", col.name, cell.get("epe", ""), cell.get(key, ""), note])
             if col.name in row.paper:
                 w.writerow([row.label, "paper", col.name, *row.paper[col.name], ""])
     return buf.getvalue()
@@ -165,7 +192,8 @@ def plot(spec: Spec, results: dict[str, Any], path: Path) -> bool:
         if not any(isinstance(results["cells"].get(lab, {}).get(c, {}).get("epe"), (int, float)) for c in cols):
             ax.text(i, 0.02, "not run", ha="center", va="bottom", fontsize=8, color="0.4",
                     transform=ax.get_xaxis_transform())
-    ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    ticks = [f"{lab}\n[{RANDOM}]" if _random(results, lab) else lab for lab in labels]
+    ax.set_xticks(x, ticks, rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("EPE (px)")
     ax.set_title(f"{spec.title} [{results['scale']}]", fontsize=9)
     ax.legend(fontsize=7)

@@ -393,7 +393,10 @@ class Runner:
         stats = {}
         for name in (self.spec.raw.get("report") or {}).get("stats") or []:
             stats[name] = self._appearance(name)
+        random = {row.label: found for row in self.spec.rows
+                  if (found := self._random_weights([row.model, row.dataset, row.built_from]))}
         results = {"name": self.spec.name, "scale": self.spec.scale, "cells": cells, "extras": extras,
+                   **({"random_weights": random} if random else {}),
                    **({"dataset_stats": stats} if stats else {}),
                    "steps": {n: {"kind": s.kind, "hash": s.hash, "not_run": s.not_run} for n, s in self.steps.items()},
                    "seeds": self.spec.seeds,
@@ -401,6 +404,30 @@ class Runner:
         _write_json(self.run_dir / "results.json", results)
         _write_json(self.run_dir / "timings.json", self.timings)
         return results
+
+    def _random_weights(self, names: list[str | None]) -> list[str]:
+        """The datasets behind ``names`` (and everything they were built from) refined with the tiny random
+        diffusion weights of :mod:`aquastereo.diffusion.tiny`: a row built on them shows that the pipeline
+        runs, not what the method gives, and its report says so."""
+        from ..diffusion.weights import is_random
+
+        stack, seen, found = [n for n in names if n], set(), []
+        while stack:
+            n = stack.pop()
+            if n in seen or n not in self.steps:
+                continue
+            seen.add(n)
+            step = self.steps[n]
+            if step.kind == "data" and "clean_of" in step.config:
+                continue  # the clean views of a refined set are the source's: the refiner made none of it
+            stack.extend(step.deps)
+            if step.kind != "data" or step.not_run or "generate" not in step.config:
+                continue
+            gen = self._fill_inputs(step.config)["generate"]
+            if gen.get("refine") and any(is_random(Path(str(gen[k])).expanduser()) for k in ("sd", "controlnet")
+                                         if gen.get(k)):
+                found.append(n)
+        return sorted(found)
 
     @staticmethod
     def _cell(res: dict[str, Any], dataset: str, col) -> dict[str, Any]:
