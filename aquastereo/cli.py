@@ -229,6 +229,9 @@ def _add_generate(sub) -> None:
     d.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default 7.5)")
     d.add_argument("--noise", choices=["shared", "independent"], default=None,
                    help="shared (default): the right view's noise is the left's warped by the disparity")
+    d.add_argument("--noise-warp", choices=["integral", "bilinear"], default=None,
+                   help="how the shared noise follows the disparity: integral (default; stays white noise) or "
+                        "bilinear (the older warp: neighbours correlate at fractional disparities)")
     d.add_argument("--lr-module", choices=["on", "off"], default=None, help="the LR-consistency module (default on)")
     d.add_argument("--cross-view", choices=["epipolar", "global", "off", "on"], default=None,
                    help="cross-view attention: the right view also attends to the left's tokens, on its own rows "

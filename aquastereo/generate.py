@@ -38,7 +38,7 @@ DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
 EXECUTORS = ("local", "ray")
 REFINE_FLAGS = ("refine", "sd", "sd_config", "controlnet", "controlnet_config", "device", "max_break_px",
                 "max_attempts")
-DIFFUSION_FLAGS = ("mode", "strength", "steps", "guidance", "noise", "lr_module", "cross_view",
+DIFFUSION_FLAGS = ("mode", "strength", "steps", "guidance", "noise", "noise_warp", "lr_module", "cross_view",
                    "epipolar_band")  # RefineSettings
 
 

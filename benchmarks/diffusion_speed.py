@@ -2,8 +2,11 @@
 
 On every machine, with the tiny random models (``aquastereo.diffusion.tiny``; the regression
 baseline, not a realism figure): seconds per pair at a small size, and Break px / warp error of the
-refined pair with shared vs independent noise and the LR module on vs off, on the same pairs and
-seeds. Where a CUDA device exists and ``--sd``/``--controlnet`` name real weights: SD 1.5 +
+refined pair for each consistency mechanism switched on and off, on the same pairs and seeds:
+independent noise (the paper's baseline, without and with the LR module), shared noise with the old
+(bilinear) and the new (integral, i.i.d.) warp, cross-view attention epipolar / global / off, the LR
+module on / off. Beside them, the neighbour correlation of each warp's right-view noise on the
+pairs' own disparities (white noise: 0). Where a CUDA device exists and ``--sd``/``--controlnet`` name real weights: SD 1.5 +
 ControlNet-depth at 384 x 736, 50 DDIM steps, fp16 (the paper reports 8.1 s per image; the target
 is below 4 s per pair on an H100-class GPU), with the same consistency table.
 
@@ -27,9 +30,45 @@ import numpy as np
 os.environ.setdefault("USE_HUB_KERNELS", "0")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 RESULTS = Path(__file__).resolve().parent / "results"
-VARIANTS = [("shared noise, LR on", {}), ("shared noise, LR off", {"lr_module": False}),
-            ("independent noise, LR on", {"noise": "independent"}),
-            ("independent noise, LR off", {"noise": "independent", "lr_module": False})]
+OFF = {"noise": "independent", "cross_view": "off"}
+VARIANTS = [
+    ("independent noise, no cross-view, LR off (the paper's 'off')", {**OFF, "lr_module": False}),
+    ("independent noise, no cross-view, LR on (the paper's 'on')", OFF),
+    ("shared noise (bilinear warp), epipolar, LR on", {"noise_warp": "bilinear"}),
+    ("shared noise (integral warp), epipolar, LR on (default)", {}),
+    ("shared noise (integral warp), global attention, LR on", {"cross_view": "global"}),
+    ("shared noise (integral warp), no cross-view, LR on", {"cross_view": "off"}),
+    ("shared noise (integral warp), epipolar, LR off", {"lr_module": False}),
+    ("independent noise, epipolar, LR on", {"noise": "independent"}),
+]
+DEFAULT = 3  # the row of the default settings
+
+
+def noise_correlation(samples, factor: int, shape: tuple[int, int], trials: int = 20) -> dict[str, float]:
+    """Mean product of horizontally neighbouring right-view noise values, both warped, per warp."""
+    import torch
+
+    from aquastereo.diffusion.noise import latent_disparity, warp_noise_bilinear, warp_noise_integral
+
+    h, w = shape
+    out = {}
+    for warp in ("bilinear", "integral"):
+        prods = []
+        for k, (_, d_right, _) in enumerate(samples):
+            d = np.full((h * factor, w * factor), np.nan, np.float32)
+            d[: d_right.shape[0], : d_right.shape[1]] = d_right[: h * factor, : w * factor]
+            for t in range(trials):
+                gen = torch.Generator().manual_seed(1000 * k + t)
+                left = torch.randn((1, 4, h, w), generator=gen)
+                if warp == "integral":
+                    r, share = warp_noise_integral(left, d, factor, gen)
+                    m = share == 1.0
+                else:
+                    r, m = warp_noise_bilinear(left, latent_disparity(d, factor, (h, w)), gen)
+                both = m[:, :-1] & m[:, 1:]
+                prods.append((r[0, :, :, :-1] * r[0, :, :, 1:]).numpy()[:, both].ravel())
+        out[warp] = float(np.concatenate(prods).mean())
+    return out
 
 
 def run(sd: str, cn: str, size: tuple[int, int], pairs: int, device: str, steps: int, strength: float,
@@ -68,9 +107,11 @@ def run(sd: str, cn: str, size: tuple[int, int], pairs: int, device: str, steps:
                      "warp_error": float(np.mean(we))})
         print(f"  {name}: {rows[-1]['s_per_pair']:.2f} s/pair, break px {rows[-1]['break_px']:.2f}", file=sys.stderr)
     clean = [lr_consistency(s.left, s.right, s.disparity, v).break_px for s, _, v in samples]
+    factor = comps.vae_factor
+    corr = noise_correlation(samples, factor, (size[0] // factor, size[1] // factor))
     return {"device": device, "dtype": dtype, "size": list(size), "pairs": pairs, "steps": steps,
             "strength": strength, "random_weights": comps.record["random_weights"], "rows": rows,
-            "clean_pair_break_px": float(np.mean(clean))}
+            "clean_pair_break_px": float(np.mean(clean)), "noise_neighbour_correlation": corr}
 
 
 def table(res: dict) -> str:
@@ -81,12 +122,15 @@ def table(res: dict) -> str:
     for r in res["rows"]:
         lines.append(f"| {r['variant']} | {r['s_per_pair']:.3f} | {r['break_px']:.2f} | {r['warp_error']:.4f} |")
     lines.append(f"\nThe source pairs themselves: Break px {res['clean_pair_break_px']:.2f}.")
+    c = res["noise_neighbour_correlation"]
+    lines.append(f"Neighbour correlation of the right view's warped noise on these pairs' disparities: bilinear "
+                 f"warp {c['bilinear']:.3f}, integral warp {c['integral']:.3f} (white noise: 0).")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pairs", type=int, default=3)
+    ap.add_argument("--pairs", type=int, default=4)
     ap.add_argument("--size", default="64x96")
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--strength", type=float, default=0.5)
@@ -106,14 +150,21 @@ def main() -> None:
         results.append(run(args.sd, args.controlnet, (384, 736), args.pairs, "cuda", 50, args.strength, "float16"))
     elif args.sd:
         print("  real weights given but no CUDA device: the full-size figure is not measured here", file=sys.stderr)
-    text = "# Diffusion refiner: speed and pair consistency\n\n" + "\n".join(table(r) for r in results)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _machine import cpu_line
+
+    machine = cpu_line()
+    for r in results:
+        r["machine"] = machine
+    text = (f"# Diffusion refiner: speed and pair consistency\n\nMachine: {machine}.\n\n"
+            + "\n".join(table(r) for r in results))
     print(text)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "diffusion_speed.md").write_text(text)
     (RESULTS / "diffusion_speed.json").write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps({"results": [{k: r[k] for k in ("device", "dtype", "random_weights")} | {
-        "shared_lr_on_break_px": r["rows"][0]["break_px"], "independent_lr_off_break_px": r["rows"][3]["break_px"],
-        "s_per_pair": r["rows"][0]["s_per_pair"]} for r in results]}))
+        "default_break_px": r["rows"][DEFAULT]["break_px"], "paper_off_break_px": r["rows"][0]["break_px"],
+        "s_per_pair": r["rows"][DEFAULT]["s_per_pair"]} for r in results]}))
 
 
 if __name__ == "__main__":
