@@ -144,6 +144,10 @@ class GenerateConfig:
                 raise InputError(f"--pseudo-gt: checkpoint not found: {self.pseudo_gt} (give a matcher checkpoint "
                                  "file, e.g. one made by 'aquastereo import-weights', or sgbm)")
         self._validate_device()
+        if self.renderer == "mitsuba" and os.environ.get("AQUASTEREO_MITSUBA_VARIANT"):
+            from .render.variant import select_variant
+
+            select_variant()  # a forced variant this machine cannot run is refused before anything is written
         self._validate_refine()
         if self.executor not in EXECUTORS:
             raise InputError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")

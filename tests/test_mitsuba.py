@@ -294,3 +294,20 @@ def test_right_view_disocclusion_shows_the_source_right_image_not_water(variant)
                                rtol=0.02)
     rec = out.settings["right_patch"]
     assert rec["faces"] > 0 and rec["disoccluded_pixels"] > 0 and bare.settings["right_patch"] is None
+
+
+@pytest.mark.parametrize("variant, words", [("cuda_ad_rgb", "needs a CUDA GPU"), ("nope_rgb", "not in this build")])
+def test_a_forced_variant_this_machine_cannot_run_is_refused_before_anything_is_written(tmp_path, variant, words):
+    import os
+    import subprocess
+    import sys
+
+    drjit = pytest.importorskip("drjit")
+    if variant.startswith("cuda") and drjit.has_backend(drjit.JitBackend.CUDA):
+        pytest.skip("this machine has a CUDA GPU: the CUDA variant is usable")
+    out = tmp_path / "ds"
+    r = subprocess.run([sys.executable, "-m", "aquastereo.cli", "generate", "--out", str(out), "--num", "1",
+                        "--source", "procedural:32x48", "--water", "IB", "--spp", "2", "--no-progress"],
+                       capture_output=True, text=True, env=dict(os.environ, AQUASTEREO_MITSUBA_VARIANT=variant))
+    assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not out.exists()

@@ -135,6 +135,12 @@ def select_variant(prefer: str | None = None) -> VariantInfo:
             raise InputError(f"Mitsuba variant {forced!r} is not in this build; available: {', '.join(variants)}")
         llvm_path = None
         reason = "requested"
+        if forced.startswith("cuda_"):
+            import drjit as dr
+
+            if not dr.has_backend(dr.JitBackend.CUDA):
+                raise InputError(f"Mitsuba variant {forced!r} needs a CUDA GPU and its driver, and none is usable "
+                                 "here: unset AQUASTEREO_MITSUBA_VARIANT (an LLVM or the scalar variant is chosen)")
         if forced.startswith("llvm_"):
             llvm_path, how = find_libllvm()
             if llvm_path is None:
