@@ -190,7 +190,9 @@ def mitsuba(chk: Check) -> list[dict]:
             used = meta.get("renderer", {}).get("variant", variant or "auto")
             rows.append({"what": f"mitsuba {used} {h}x{w} "
                                  f"spp {spp}", "command_s": round(wall, 2),
-                         "render_s": round(float(timings.get("render_s", float("nan"))), 2),
+                         "sample_s": round(float(timings.get("total_s", float("nan"))), 2),
+                         "mi_render_s": round(float(timings.get("render_mi_render", float("nan"))), 2),
+                         "light_model_s": round(float(timings.get("render_light", float("nan"))), 2),
                          "mean_left": round(means[variant], 4), "ok": True})
     if len(means) == 2:
         a, b = means["llvm_ad_rgb"], means["cuda_ad_rgb"]
