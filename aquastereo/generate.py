@@ -48,6 +48,33 @@ CONDITION_FLAGS = {"water": "water_type", "depth_m": "depth_m", "turbidity": "tu
                    "g": "g", "iop_source": "iop_source", "iops": "custom_iops"}
 
 
+#: The kinds of the values a run's mapping gives (YAML and the command line hand over text or numbers).
+_FIELD_TYPES = {"num": int, "seed": int, "spp": int, "workers": int, "max_attempts": int, "steps": int,
+                "epipolar_band": int, "scale": float, "depth_m": float, "turbidity": float, "g": float,
+                "max_break_px": float, "observable_margin": float, "strength": float, "guidance": float,
+                "out": str, "source": str, "exposure": str, "range_m": str, "visibility": str}
+
+
+def _coerce(value: Any, kind: type, key: str, where: str) -> Any:
+    """``value`` as ``kind``, or one line naming the key."""
+    flag = key.replace("_", "-")
+    if kind is str:
+        if isinstance(value, (str, int, float)) and not isinstance(value, bool):
+            return str(value)
+    elif kind is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+            return int(value)
+    elif isinstance(value, (int, float, str)) and not isinstance(value, bool):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    raise InputError(f"{where}: {flag} must be {'a whole number' if kind is int else 'a number' if kind is float else 'text'}, "
+                     f"got {value!r}")
+
+
 @dataclass
 class GenerateConfig:
     """Everything that defines a generate run; saved, resolved, in dataset.json."""
@@ -93,43 +120,73 @@ class GenerateConfig:
 
     @classmethod
     def from_args(cls, args, argv: list[str] | None = None) -> "GenerateConfig":
-        water, prompt = args.water, args.prompt
-        iops = _read_iops(args.iops) if args.iops else None
-        if iops is not None:
-            if water is not None or prompt is not None:
-                raise InputError("--iops gives the water itself; drop --water/--prompt")
-            water = "custom"
-        elif water is None and prompt is None:
-            prompt = "random"
-        if getattr(args, "refine", None) is None:  # a refiner flag given at its default value is still ignored
+        """The run the command line's flags give (an argparse namespace of ``generate``'s flags)."""
+        values = {k: v for k, v in vars(args).items() if k not in ("func", "verb", "no_progress")}
+        return cls.from_dict(values, argv=argv, where="generate")
+
+    @classmethod
+    def check_keys(cls, values: dict[str, Any], where: str = "generate") -> None:
+        """Refuse keys that name no field or flag of a run (``depth-m`` and ``depth_m`` are one key)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        known = (names | set(DIFFUSION_FLAGS) | {"no_denoise", "sweep", "iops"}) - {"diffusion", "command"}
+        unknown = sorted({str(k).replace("-", "_") for k in values} - known)
+        if unknown:
+            raise InputError(f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], argv: list[str] | None = None,
+                  where: str = "generate") -> "GenerateConfig":
+        """The run that ``values`` give: field names or flag names (``depth-m`` or ``depth_m``), a flag's
+        value as the command line takes it (``lr-module: "on"``, ``no-denoise: true``, ``sweep: [...]``) or
+        as the field holds it. What is missing or None takes its default; an unknown key is refused."""
+        d = {str(k).replace("-", "_"): v for k, v in values.items()}
+        d = {k: v for k, v in d.items() if v is not None}
+        cls.check_keys(d, where)
+        if "out" not in d:
+            raise InputError(f"{where}: 'out' names no dataset folder")
+        for key, kind in _FIELD_TYPES.items():
+            if key in d:
+                d[key] = _coerce(d[key], kind, key, where)
+        if "lr_module" in d and not isinstance(d["lr_module"], bool):
+            if d["lr_module"] not in ("on", "off"):
+                raise InputError(f"{where}: lr-module must be on or off, got {d['lr_module']!r}")
+            d["lr_module"] = d["lr_module"] == "on"
+        if d.get("cross_view") in ("on", True):
+            d["cross_view"] = "epipolar"
+        elif d.get("cross_view") is False:
+            d["cross_view"] = "off"
+        if "refine" not in d:  # a refiner flag given at its default value is still ignored: refuse it
             given = [f"--{k.replace('_', '-')}" for k in (*DIFFUSION_FLAGS, "max_break_px", "max_attempts")
-                     if getattr(args, k, None) is not None]
+                     if k in d]
             if given:
                 raise InputError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the diffusion "
                                  "refiner, which this command does not run: add --refine diffusion (or drop them)")
-        cfg = cls(
-            out=args.out, source=args.source, pseudo_gt=getattr(args, "pseudo_gt", None),
-            num=DEFAULT_NUM if args.num is None else args.num,
-            seed=args.seed, scale=1.0 if args.scale is None else args.scale, water=water, prompt=prompt,
-            depth_m=args.depth_m, turbidity=args.turbidity, lights=args.lights, g=args.g,
-            iop_source=args.iop_source, iops=iops, sweeps=list(args.sweep),
-            renderer=args.renderer, spp=DEFAULT_SPP[args.renderer] if args.spp is None else args.spp,
-            denoise=not args.no_denoise, veil=getattr(args, "veil", "table"), exposure=args.exposure,
-            workers=args.workers, executor=getattr(args, "executor", "local"),
-            ray_address=getattr(args, "ray_address", None),
-            range_m=getattr(args, "range_m", None), visibility=getattr(args, "visibility", None),
-            hold=getattr(args, "hold", None) or "range",
-            observable_margin=getattr(args, "observable_margin", None), verify=bool(getattr(args, "verify", False)),
-            **{k: getattr(args, k) for k in REFINE_FLAGS if getattr(args, k, None) is not None},
-            diffusion=RefineSettings(**{k: getattr(args, k) for k in DIFFUSION_FLAGS
-                                        if getattr(args, k, None) is not None}),
-            command=list(argv or []),
-        )
+        if d.pop("no_denoise", False):
+            d["denoise"] = False
+        sweeps = d.pop("sweep", None)
+        if sweeps is not None:
+            d["sweeps"] = [sweeps] if isinstance(sweeps, str) else list(sweeps)
+        iops = d.pop("iops", None)
+        if isinstance(iops, (str, Path)):
+            iops = _read_iops(str(iops))
+        if iops is not None:
+            if "water" in d or "prompt" in d:
+                raise InputError("--iops gives the water itself; drop --water/--prompt")
+            d["water"], d["iops"] = "custom", iops
+        elif "water" not in d and "prompt" not in d:
+            d["prompt"] = "random"
+        d.setdefault("renderer", "mitsuba")
+        if d["renderer"] in DEFAULT_SPP:
+            d.setdefault("spp", DEFAULT_SPP[d["renderer"]])
+        diffusion = RefineSettings(**{k: d.pop(k) for k in DIFFUSION_FLAGS if k in d})
+        cfg = cls(**d, diffusion=diffusion, command=list(argv or []))
         cfg.validate()
         return cfg
 
     def validate(self) -> None:
         _check_out(self.out)
+        if self.renderer not in DEFAULT_SPP:
+            raise InputError(f"--renderer must be one of {', '.join(DEFAULT_SPP)}, got {self.renderer!r}")
         if self.num < 1:
             raise InputError(f"--num must be at least 1, got {self.num}")
         if self.spp < 1:

@@ -13,6 +13,7 @@ import pytest
 
 from aquastereo.cli import main
 from aquastereo.check import check_dataset
+from aquastereo.errors import InputError
 from clirun import run_in_process
 from aquastereo.io.store import read_manifest
 
@@ -384,3 +385,34 @@ def test_every_verb_says_what_it_does_with_an_example_and_its_exit_codes(capsys)
     for name, verb in verbs.items():
         text = verb.format_help()
         assert verb.description and "example:" in text and EXAMPLES[name] in text and "exit codes:" in text, name
+
+
+def test_a_run_from_a_mapping_is_the_run_the_same_flags_give(tmp_path):
+    """GenerateConfig.from_dict (what the experiments runner uses) and from_args (the command line) give
+    the same run; a mapping takes flag or field names and YAML's typed values."""
+    from aquastereo.cli import build_parser
+    from aquastereo.generate import GenerateConfig
+
+    flags = ["--out", str(tmp_path / "a"), "--source", "procedural:32x48", "--num", "3", "--water", "II",
+             "--depth-m", "7.5", "--renderer", "analytic", "--sweep", "turbidity=1,2", "--no-denoise"]
+    by_flags = GenerateConfig.from_args(build_parser().parse_args(["generate", *flags]))
+    by_map = GenerateConfig.from_dict({"out": str(tmp_path / "a"), "source": "procedural:32x48", "num": 3,
+                                       "water": "II", "depth-m": 7.5, "renderer": "analytic",
+                                       "sweep": ["turbidity=1,2"], "no_denoise": True})
+    assert by_map == by_flags and by_map.spp == 1 and not by_map.denoise
+    assert GenerateConfig.from_dict({"out": str(tmp_path / "b"), "renderer": "analytic"}).prompt == "random"
+    for values, words in [({"out": "x", "colour": 1}, "unknown key colour"),
+                          ({"out": "x", "num": "many"}, "num must be a whole number"),
+                          ({"out": "x", "renderer": "raytracer"}, "--renderer must be one of"),
+                          ({"out": "x", "lr-module": "on"}, "--lr-module is for the diffusion refiner"),
+                          ({"source": "procedural:8x8"}, "'out' names no dataset folder")]:
+        with pytest.raises(InputError, match=words):
+            GenerateConfig.from_dict(values)
+
+
+def test_the_experiments_runner_calls_generate_not_the_command_line():
+    import ast
+
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "aquastereo" / "experiments" / "runner.py").read_text())
+    imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
+    assert "cli" not in {m.lstrip(".") for m in imported} and "generate" in {m.lstrip(".") for m in imported}

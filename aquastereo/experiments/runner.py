@@ -237,8 +237,6 @@ class Runner:
     # -- running ---------------------------------------------------------------------------------
 
     def _build(self, step: Step) -> None:
-        from ..cli import main as cli
-
         config = self._resolve_refs(self._fill_inputs(step.config))
         if step.kind == "data":
             if "generate" not in config:
@@ -247,20 +245,17 @@ class Runner:
             if done.is_file():
                 step.cached = True
                 return
-            args = ["generate", "--out", str(step.path)] + ([] if self.progress else ["--no-progress"])
-            for key, value in config["generate"].items():
-                flag = "--" + key.replace("_", "-")
-                if value is True:
-                    args.append(flag)
-                elif isinstance(value, list):
-                    for v in value:
-                        args += [flag, str(v)]
-                elif value is not False and value is not None:
-                    args += [flag, str(value)]
-            self.log(f"experiment: dataset {step.name}: aquastereo {' '.join(args)}")
-            rc = cli(args)
-            if rc != 0:
-                raise InputError(f"dataset {step.name}: generate exited {rc}")
+            from ..generate import GenerateConfig, run_generate
+
+            values = {**config["generate"], "out": str(step.path)}
+            command = ["aquastereo", "generate"] + _as_flags(values) + ([] if self.progress else ["--no-progress"])
+            self.log(f"experiment: dataset {step.name}: {' '.join(command)}")
+            where = f"{self.spec.path}: datasets.{step.name}.generate"
+            try:
+                cfg = GenerateConfig.from_dict(values, argv=command, where=where)
+            except InputError as exc:
+                raise InputError(str(exc) if str(exc).startswith(where) else f"{where}: {exc}") from None
+            run_generate(cfg, progress=self.progress)
             _write_json(done, {"hash": step.hash, "config": config})
             return
         if "train" not in config and "distill" not in config:
@@ -478,6 +473,21 @@ class Runner:
             out.add(n)
             stack.extend(self.steps[n].deps)
         return out
+
+
+def _as_flags(values: dict[str, Any]) -> list[str]:
+    """A ``generate`` mapping as the command line that makes the same run (for the log and the record)."""
+    args = []
+    for key, value in values.items():
+        flag = "--" + str(key).replace("_", "-")
+        if value is True:
+            args.append(flag)
+        elif isinstance(value, list):
+            for v in value:
+                args += [flag, str(v)]
+        elif value is not False and value is not None:
+            args += [flag, str(value)]
+    return args
 
 
 def upgrade_cells(record: dict[str, Any], outlier_key: str) -> dict[str, Any]:
