@@ -22,6 +22,48 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _Switch(argparse.Action):
+    """A boolean flag in the one form every verb uses: ``--x`` turns it on, ``--no-x`` off.
+
+    ``legacy_values``: the older ``--x on|off`` spelling, still read for one release with a one-line
+    notice on stderr saying the new form.
+    """
+
+    def __init__(self, option_strings, dest, default=None, help=None, legacy_values: bool = False, **kw):
+        names = []
+        for o in option_strings:
+            names.append(o)
+            if o.startswith("--") and not o.startswith("--no-"):
+                names.append("--no-" + o[2:])
+        self.legacy = legacy_values
+        super().__init__(names, dest, nargs="?" if legacy_values else 0, default=default, help=help,
+                         metavar="" if legacy_values else None)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if option_string.startswith("--no-"):
+            if values not in (None, []):
+                parser.error(f"{option_string} takes no value")
+            setattr(namespace, self.dest, False)
+            return
+        if values in (None, []):
+            setattr(namespace, self.dest, True)
+            return
+        if values not in ("on", "off"):
+            parser.error(f"{option_string}: write {option_string} or --no-{option_string[2:]}, not {values!r}")
+        new = option_string if values == "on" else f"--no-{option_string[2:]}"
+        print(f"note: '{option_string} {values}' is the older spelling of {new}", file=sys.stderr)
+        setattr(namespace, self.dest, values == "on")
+
+    def format_usage(self) -> str:
+        return " | ".join(self.option_strings)
+
+
+def _progress(p) -> None:
+    p.add_argument("--progress", action=_Switch, default=True,
+                   help="progress bars and notes on stderr (default); --no-progress: none (errors are still "
+                        "printed, one line, exit 2)")
+
+
 def _version() -> str:
     from importlib import metadata
 
@@ -99,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"aquastereo {args.verb}: interrupted (what finished is kept; rerun the same command to resume)",
               file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (| head): stop quietly, as other tools do
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
 
 
 # --- info ---------------------------------------------------------------------------------
@@ -162,8 +208,7 @@ def _run_prompts(args) -> int:
 def _add_generate(sub) -> None:
     p = sub.add_parser("generate", help="the main job: write an underwater stereo dataset")
     p.add_argument("--out", required=True, help="output dataset folder")
-    p.add_argument("--no-progress", action="store_true",
-                   help="no progress bar and no notes; errors are still printed (one line, exit 2)")
+    _progress(p)
     p.add_argument("--source", default="middlebury-motorcycle",
                    help="middlebury-motorcycle (default) | procedural[:HxW] | folder:PATH")
     p.add_argument("--pseudo-gt", default=None, metavar="METHOD",
@@ -177,7 +222,9 @@ def _add_generate(sub) -> None:
     water.add_argument("--prompt", help="prompt id, or 'random' to sample one per sample")
     p.add_argument("--depth-m", type=float, default=None, help="camera depth below the surface, metres")
     p.add_argument("--turbidity", type=float, default=None, help="multiplier on scattering (1 = as measured)")
-    p.add_argument("--lights", choices=["sun", "sun+spot", "spot"], default=None)
+    p.add_argument("--lights", choices=["sun", "sun+spot", "spot"], default=None,
+                   help="the light: sun through the sea surface (default), sun plus the rig's spot lights, or the "
+                        "spot lights alone (night, deep water)")
     p.add_argument("--g", type=float, default=None, help="Henyey-Greenstein asymmetry of the water (default 0.9)")
     p.add_argument("--iop-source", default=None, help="Jerlov IOP source: solonenko2015 (default, all ten types) "
                                                       "or williamson2022 (IB-5C)")
@@ -197,18 +244,22 @@ def _add_generate(sub) -> None:
     p.add_argument("--observable-margin", type=float, default=None, metavar="X",
                    help="a pixel is observable where its direct signal adds at least X times the camera's floor "
                         "(max of one 8-bit code and the noise) in a band, in both views (default 2)")
-    p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba")
+    p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba",
+                   help="mitsuba (default): path traced through a participating medium; analytic: the revised "
+                        "underwater image formation model with the same light model, fast")
     p.add_argument("--spp", type=int, default=None, help="samples per pixel (mitsuba)")
     p.add_argument("--workers", type=int, default=1,
                    help="samples rendered at once: local worker processes, or the CPUs of a local Ray cluster")
-    p.add_argument("--executor", default="local", help="local (this machine) or ray (Ray tasks; pip install -e '.[ray]')")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local (this machine) or ray (Ray tasks; pip install -e '.[ray]')")
     p.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="with --executor ray: a running cluster (HOST:PORT from 'ray start --head'); "
                         "without it a local cluster of --workers CPUs is started")
     p.add_argument("--verify", action="store_true",
                    help="resuming: check every listed file's sha256, not only its presence and size; damaged "
                         "samples are moved to .damaged/ and rendered again")
-    p.add_argument("--no-denoise", action="store_true", help="skip the denoise of the path-traced passes")
+    p.add_argument("--denoise", action=_Switch, default=True,
+                   help="denoise the path-traced passes (default); --no-denoise: keep them as rendered")
     p.add_argument("--veil", choices=["table", "volumetric"], default="table",
                    help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "
                         "through the sea surface at --depth-m (the slow witness)")
@@ -232,7 +283,8 @@ def _add_generate(sub) -> None:
     d.add_argument("--noise-warp", choices=["integral", "bilinear"], default=None,
                    help="how the shared noise follows the disparity: integral (default; stays white noise) or "
                         "bilinear (the older warp: neighbours correlate at fractional disparities)")
-    d.add_argument("--lr-module", choices=["on", "off"], default=None, help="the LR-consistency module (default on)")
+    d.add_argument("--lr-module", action=_Switch, legacy_values=True, default=None,
+                   help="the LR-consistency module (default on); --no-lr-module for the ablation")
     d.add_argument("--cross-view", choices=["epipolar", "global", "off", "on"], default=None,
                    help="cross-view attention: the right view also attends to the left's tokens, on its own rows "
                         "(epipolar, default; 'on' is the same) or everywhere (global); off for the ablation")
@@ -248,12 +300,11 @@ def _add_generate(sub) -> None:
 def _run_generate(args) -> int:
     from .generate import GenerateConfig, run_generate
 
-    if args.lr_module is not None:
-        args.lr_module = args.lr_module == "on"
     if args.cross_view == "on":
+        print("note: '--cross-view on' is the older spelling of --cross-view epipolar", file=sys.stderr)
         args.cross_view = "epipolar"
     config = GenerateConfig.from_args(args, argv=sys.argv)
-    run_generate(config, progress=not args.no_progress)
+    run_generate(config, progress=args.progress)
     return 0
 
 
@@ -308,7 +359,7 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--config", default=None, help="YAML mapping dataset names to roots (or $AQUASTEREO_DATASETS)")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="dataset loader option, e.g. passes=both (sceneflow), env=ocean (tartanair)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _progress(p)
     p.set_defaults(func=_run_evaluate)
 
 
@@ -323,7 +374,7 @@ def _run_evaluate(args) -> int:
         options[key] = value
     config = EvaluateConfig(method=args.method, dataset=args.dataset, protocol=args.protocol, out=args.out,
                             limit=args.limit, config=args.config, dataset_options=options,
-                            progress=not args.no_progress)
+                            progress=args.progress)
     result, paths = run_evaluate(config)
     for warning in result.get("warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
@@ -344,7 +395,7 @@ def _add_predict(sub) -> None:
     p.add_argument("--out", required=True, help="output folder (one sub-folder per pair for folders)")
     p.add_argument("--calib", default=None, help="calib.txt (Middlebury) or calibration.json for the PLY; "
                                                  "without it a nominal calibration is used (scale arbitrary)")
-    p.add_argument("--no-ply", action="store_true", help="do not write cloud.ply")
+    p.add_argument("--ply", action=_Switch, default=True, help="write cloud.ply (default); --no-ply: do not")
     p.add_argument("--max-depth", type=float, default=None, help="drop points farther than this (metres)")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N]")
     p.add_argument("--iters", type=int, default=None, help="GRU updates (default: the model's test_iters)")
@@ -363,7 +414,7 @@ def _run_predict(args) -> int:
 
     result = run_predict(PredictConfig(checkpoint=args.checkpoint, left=args.left, right=args.right, out=args.out,
                                        calib=args.calib, device=args.device, iters=args.iters, amp=args.amp,
-                                       compile=args.compile, batch_size=args.batch_size, ply=not args.no_ply,
+                                       compile=args.compile, batch_size=args.batch_size, ply=args.ply,
                                        max_depth=args.max_depth))
     for note in result.notes:
         print(f"note: {note}")
@@ -375,14 +426,14 @@ def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train the matcher from a YAML config (single process, or under torchrun)")
     p.add_argument("config", help="training config YAML (see aquastereo.stereo.train.TrainConfig)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors and last.state.pt")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _progress(p)
     p.set_defaults(func=_run_train)
 
 
 def _run_train(args) -> int:
     from .stereo.train import TrainConfig, train
 
-    summary = train(TrainConfig.from_yaml(args.config), resume=args.resume, progress=not args.no_progress)
+    summary = train(TrainConfig.from_yaml(args.config), resume=args.resume, progress=args.progress)
     return _report_training(summary, "trained")
 
 
@@ -400,14 +451,14 @@ def _add_distill(sub) -> None:
     p.add_argument("config", help="distillation config YAML (see aquastereo.distill.trainer.DistillConfig; "
                                   "example: configs/distill-small.yaml)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors and last.state.pt")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _progress(p)
     p.set_defaults(func=_run_distill)
 
 
 def _run_distill(args) -> int:
     from .distill.trainer import distill, load_config
 
-    summary = distill(load_config(args.config), resume=args.resume, progress=not args.no_progress)
+    summary = distill(load_config(args.config), resume=args.resume, progress=args.progress)
     return _report_training(summary, "distilled")
 
 def _add_experiment(sub) -> None:
@@ -415,10 +466,10 @@ def _add_experiment(sub) -> None:
                                           "comparison, cached and resumable")
     verbs = p.add_subparsers(dest="experiment_verb", metavar="list|run|report")
     verbs.required = True
-    q = verbs.add_parser("list", help="the specs shipped in experiments/ (and their scales)")
+    q = verbs.add_parser("list", help="the shipped specs and those in ./experiments/ (and their scales)")
     q.set_defaults(func=_run_experiment_list)
     q = verbs.add_parser("run", help="run a spec: build datasets, train, evaluate, report")
-    q.add_argument("spec", help="an experiment spec YAML (e.g. experiments/table5-distillation.yaml) or a shipped name")
+    q.add_argument("spec", help="an experiment spec YAML (a path) or the name of a shipped one (e.g. table5-distillation)")
     q.add_argument("--scale", default=None, help="one of the spec's scales (default: its first)")
     q.add_argument("--out", default=None, help="run directory (default: runs/experiments/NAME-SCALE)")
     q.add_argument("--input", action="append", default=[], metavar="NAME=PATH",
@@ -426,7 +477,7 @@ def _add_experiment(sub) -> None:
     q.add_argument("--inputs", default=None, metavar="FILE.yaml", help="the same as a YAML mapping NAME: PATH")
     q.add_argument("--resume", action="store_true", help="continue the run in --out (finished steps are reused)")
     q.add_argument("--strict", action="store_true", help="exit 2 when a row cannot run (default: report it as not run)")
-    q.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _progress(q)
     q.set_defaults(func=_run_experiment_run)
     q = verbs.add_parser("report", help="write RUN_DIR/report.{md,tex,csv} again and print the Markdown")
     q.add_argument("run_dir")
@@ -434,10 +485,12 @@ def _add_experiment(sub) -> None:
 
 
 def _spec_dirs():
+    """Where specs are found by name: ./experiments (a user's own) first, then the ones the package ships."""
     from pathlib import Path
 
-    here = Path(__file__).resolve().parents[1] / "experiments"
-    return [d for d in (Path.cwd() / "experiments", here) if d.is_dir()]
+    from .experiments import SPECS
+
+    return [d for d in (Path.cwd() / "experiments", SPECS) if d.is_dir()]
 
 
 def _find_spec(name: str):
@@ -491,7 +544,7 @@ def _run_experiment_run(args) -> int:
                              "(finished steps are reused), or choose another --out")
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InputError(f"{out} is not an empty folder and holds no experiment run; choose another --out")
-    runner = Runner(spec, out, inputs, strict=args.strict, progress=not args.no_progress)  # validates before writing
+    runner = Runner(spec, out, inputs, strict=args.strict, progress=args.progress)  # validates before writing
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -121,7 +121,7 @@ class GenerateConfig:
     @classmethod
     def from_args(cls, args, argv: list[str] | None = None) -> "GenerateConfig":
         """The run the command line's flags give (an argparse namespace of ``generate``'s flags)."""
-        values = {k: v for k, v in vars(args).items() if k not in ("func", "verb", "no_progress")}
+        values = {k: v for k, v in vars(args).items() if k not in ("func", "verb", "progress")}
         return cls.from_dict(values, argv=argv, where="generate")
 
     @classmethod

@@ -343,7 +343,7 @@ def test_refiner_bad_input(tmp_path, tiny):
         (["--mode", "diffusion", "--steps", "2", "--max-break-px", "1"], "--mode, --steps, --max-break-px are for"),
         (["--strength", "0.35"], "--strength is for the diffusion refiner"),  # even at its default value
         (["--cross-view", "off"], "--cross-view is for"),
-        (["--lr-module", "off"], "--lr-module is for"),
+        (["--no-lr-module"], "--lr-module is for"),
         (["--noise", "independent"], "--noise is for"),
     ]
     env = dict(os.environ, PYTHONWARNINGS="ignore", CUDA_VISIBLE_DEVICES="")

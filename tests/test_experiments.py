@@ -239,7 +239,7 @@ def test_strict_turns_an_absent_dataset_root_into_exit_2(tmp_path, capsys):
 
 
 def test_shipped_specs_parse_at_every_scale_and_list(capsys):
-    specs = sorted((ROOT / "experiments").glob("*.yaml"))
+    specs = sorted((ROOT / "aquastereo" / "experiments" / "specs").glob("*.yaml"))
     assert {p.stem for p in specs} >= {"table1-methods", "table2-training-sets", "table3-underwater-benchmarks",
                                       "table4-lr-consistency", "table5-distillation", "table6-feature-extractors",
                                       "cpu-training-sets"}
@@ -281,7 +281,7 @@ def test_the_table_rows_kept_in_tests_are_the_papers():
 ])
 def test_the_paper_numbers_in_the_specs_match_the_latex(spec_name, label, tex_start, columns):
     tex = TABLES.read_text()
-    spec = load_spec(ROOT / "experiments" / f"{spec_name}.yaml")
+    spec = load_spec(ROOT / "aquastereo" / "experiments" / "specs" / f"{spec_name}.yaml")
     row = next(r for r in spec.rows if r.label == label)
     ours = [v for c in columns for v in row.paper[c]]
     assert _paper_row(tex, tex_start) == pytest.approx(ours)
@@ -289,12 +289,12 @@ def test_the_paper_numbers_in_the_specs_match_the_latex(spec_name, label, tex_st
 
 def test_table2_and_table4_numbers_match_the_latex():
     tex = TABLES.read_text()
-    t2 = load_spec(ROOT / "experiments" / "table2-training-sets.yaml")
+    t2 = load_spec(ROOT / "aquastereo" / "experiments" / "specs" / "table2-training-sets.yaml")
     block = tex[tex.index(r"\label{tab:uwstereo-3datasets-total}"):]
     block = block[:block.index(r"\end{tabular}")]
     values = [float(x) for x in re.findall(r"\d+\.\d+", block)]  # the table's only decimals: EPE, D1 per row
     assert values == pytest.approx([v for r in t2.rows for v in r.paper["Total"]])
-    t4 = load_spec(ROOT / "experiments" / "table4-lr-consistency.yaml")
+    t4 = load_spec(ROOT / "aquastereo" / "experiments" / "specs" / "table4-lr-consistency.yaml")
     on = next(r for r in t4.rows if r.label == "LR module on")
     assert "& On  & \\textbf{2.953} & \\textbf{12.14} & \\textbf{8.1} & \\textbf{5}" in tex
     assert on.paper == {"Total": [2.953, 12.14], "gen_s": 8.1, "break_px": 5}

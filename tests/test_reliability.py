@@ -453,3 +453,27 @@ def test_a_complete_dataset_on_a_read_only_mount_is_reused_and_nothing_is_writte
     report = check_dataset(view / "ds")
     assert report.ok and report.samples == 2, report.problems
     assert sample_bytes(src / "ds") == before
+
+
+def test_booleans_have_one_form_and_the_older_on_off_spelling_still_reads(capsys):
+    """--x / --no-x everywhere; --lr-module on|off (the older spelling) gives the same with a one-line note."""
+    from aquastereo.cli import build_parser
+
+    parse = build_parser().parse_args
+    base = ["generate", "--out", "x"]
+    assert parse(base).denoise is True and parse(base + ["--no-denoise"]).denoise is False
+    assert parse(base).progress is True and parse(base + ["--no-progress"]).progress is False
+    assert parse(base + ["--no-lr-module"]).lr_module is False and parse(base + ["--lr-module"]).lr_module is True
+    assert parse(base).lr_module is None  # not given: the refiner's default
+    assert capsys.readouterr().err == ""
+    assert parse(base + ["--lr-module", "off"]).lr_module is False
+    assert parse(base + ["--lr-module", "on"]).lr_module is True
+    notes = capsys.readouterr().err.strip().splitlines()
+    assert notes == ["note: '--lr-module off' is the older spelling of --no-lr-module",
+                     "note: '--lr-module on' is the older spelling of --lr-module"]
+    with pytest.raises(SystemExit) as exc:
+        parse(base + ["--lr-module", "maybe"])
+    assert exc.value.code == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit):
+        parse(base + ["--executor", "cluster"])  # a choice, not free text
+    assert parse(["predict", "l.png", "r.png", "--checkpoint", "c", "--out", "o", "--no-ply"]).ply is False

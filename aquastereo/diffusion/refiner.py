@@ -54,28 +54,28 @@ class Refiner:
 
     def __init__(self, components, settings: RefineSettings, device: str = "cpu") -> None:
         settings.validate()
-        self.c, self.s, self.device = components, settings, device
+        self.components, self.settings, self.device = components, settings, device
 
     def _install_attention(self) -> list:
         """This refiner's self-attention on the UNet (the components may be shared by refiners with other
         settings, so it is set before every pair); returns the cross-view processors."""
-        if self.s.cross_view == "off":
+        if self.settings.cross_view == "off":
             from diffusers.models.attention_processor import AttnProcessor2_0
 
-            self.c.unet.set_attn_processor(AttnProcessor2_0())
+            self.components.unet.set_attn_processor(AttnProcessor2_0())
             return []
         from .attention import install_cross_view
 
-        return install_cross_view(self.c.unet, self.s.epipolar_band if self.s.cross_view == "epipolar" else None)
+        return install_cross_view(self.components.unet, self.settings.epipolar_band if self.settings.cross_view == "epipolar" else None)
 
     def _text(self, prompt: str):
         import torch
 
-        tok = self.c.tokenizer
-        ids = tok([self.s.negative_prompt, prompt], padding="max_length", max_length=tok.model_max_length,
+        tok = self.components.tokenizer
+        ids = tok([self.settings.negative_prompt, prompt], padding="max_length", max_length=tok.model_max_length,
                   truncation=True, return_tensors="pt").input_ids.to(self.device)
         with torch.no_grad():
-            emb = self.c.text_encoder(ids)[0]
+            emb = self.components.text_encoder(ids)[0]
         return emb  # [uncond, cond]
 
     def refine(self, left: np.ndarray, right: np.ndarray, disparity_left: np.ndarray, disparity_right: np.ndarray,
@@ -84,7 +84,7 @@ class Refiner:
         import torch
 
         t0 = time.perf_counter()
-        s, c = self.s, self.c
+        s, c = self.settings, self.components
         h, w = disparity_left.shape
         mult = c.size_multiple
         imgs = [_pad(np.asarray(x, dtype=np.float32), mult)[0] for x in (left, right)]
