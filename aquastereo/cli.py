@@ -581,13 +581,13 @@ def _add_import_weights(sub) -> None:
 def _run_import_weights(args) -> int:
     from pathlib import Path
 
-    from .stereo.models.official import import_official_igev
+    from .stereo.importers import import_official_igev
 
     out = Path(args.out)
     if out.suffix not in ("", ".safetensors"):
         raise InputError(f"the output must be a .safetensors file, got {out}")
     if args.kind != "igev++":
-        from .stereo.models.reference import import_reference
+        from .stereo.importers import import_reference
 
         info = import_reference(args.kind, args.src, out)
         dropped = info["dropped_keys"]

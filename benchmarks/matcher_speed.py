@@ -174,7 +174,7 @@ def _official(path: str, ours, device: str):
     import torch
 
     from aquastereo.stereo.models.official import official_key
-    from aquastereo.stereo.models.timm_compat import import_timm
+    from aquastereo.compat import import_timm
 
     root = Path(path).expanduser().resolve()
     if not (root / "core" / "igev_stereo.py").is_file():

@@ -169,7 +169,7 @@ def test_wrong_files_are_refused_with_what_they_look_like(tmp_path, release):
 
 
 def test_dinov2_positional_embedding_follows_dinov2_not_timm():
-    from aquastereo.stereo.models.timm_compat import import_timm
+    from aquastereo.compat import import_timm
 
     pos = torch.from_numpy(np.random.default_rng(3).normal(size=(1, 1370, 8)).astype(np.float32))
     ref = np.load(FIXTURES / "dinov2_pos_embed.npz")

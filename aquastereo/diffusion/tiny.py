@@ -31,7 +31,7 @@ def write_tiny(root: str | Path, seed: int = 0) -> tuple[Path, Path]:
     """Write tiny random SD and ControlNet folders under ``root``; returns (sd_dir, controlnet_dir)."""
     import torch
 
-    from ..stereo.models.timm_compat import prepare_torchvision
+    from ..compat import prepare_torchvision
 
     prepare_torchvision()
     import diffusers

@@ -186,7 +186,7 @@ def load_components(sd: str, controlnet: str, sd_config: str | None = None, cont
                     device: str = "cpu") -> Components:
     """Every part, in eval mode on ``device`` (cached per process)."""
     check_paths(sd, controlnet, sd_config, controlnet_config)
-    from ..stereo.models.timm_compat import prepare_torchvision
+    from ..compat import prepare_torchvision
 
     prepare_torchvision()
     import diffusers

@@ -5,6 +5,7 @@ A source spec is a string: ``middlebury-motorcycle``, ``procedural`` (or
 :class:`Source`, whose :meth:`Source.get` returns a :class:`StereoSample`.
 """
 
-from .base import Source, open_source, resize_sample
+from .base import Source, resize_sample
+from .registry import open_source
 
 __all__ = ["Source", "open_source", "resize_sample"]

@@ -57,21 +57,3 @@ def resize_sample(sample: StereoSample, scale: float) -> StereoSample:
         calibration=sample.calibration.scaled(nw / w), id=sample.id, source=sample.source,
         valid=valid, meta=dict(sample.meta, scale=scale, **({"ndisp": sample.meta["ndisp"] * nw / w} if "ndisp" in sample.meta else {})),
     )
-
-
-def open_source(spec: str, seed: int = 0, labeler=None) -> Source:
-    """Resolve a source spec (see the package docstring); ``labeler`` labels folder pairs without disparity
-    (a :class:`~aquastereo.sources.pseudo.PseudoLabeler`)."""
-    from .folder import FolderSource
-    from .motorcycle import MotorcycleSource
-    from .procedural import ProceduralSource
-
-    if spec == "middlebury-motorcycle":
-        return MotorcycleSource()
-    if spec == "procedural" or spec.startswith("procedural:"):
-        return ProceduralSource.from_spec(spec, seed)
-    if spec.startswith("folder:"):
-        return FolderSource(spec[len("folder:"):], labeler=labeler)
-    raise InputError(
-        f"unknown source {spec!r}: use middlebury-motorcycle, procedural[:HxW] or folder:PATH"
-    )

@@ -79,26 +79,10 @@ def read_checkpoint_config(path: str | Path) -> dict[str, Any]:
 
 
 def load_weights_into(model: nn.Module, path: str | Path) -> None:
-    """Load a full matcher checkpoint's tensors into ``model``, strictly (one line naming the keys)."""
-    from .models.weights import load_strict, read_state_dict
+    """Load a full matcher checkpoint's tensors into ``model`` (see :func:`.models.foreign.load_weights_into`)."""
+    from .models.foreign import load_weights_into as load
 
-    from .models.official import convert_official, looks_official
-    from .models.reference import (USE_REFERENCE, convert_reference, describe_mismatch, looks_paper_preset,
-                                   looks_reference)
-
-    state = read_state_dict(path, "an AquaStereo matcher checkpoint")
-    variant = getattr(getattr(model, "module", model), "config", None)
-    variant = getattr(variant, "variant", None)
-    if looks_reference(state):  # the authors' AquaStereo release: rename, drop what their forward never uses
-        if variant != "aquastereo-reference":
-            raise InputError(f"{path} is the AquaStereo authors' release (their encoder), but the model config is "
-                             f"the {variant} variant: {USE_REFERENCE}")
-        state = convert_reference(state, path)[0]
-    elif variant == "aquastereo-reference" and looks_paper_preset(state):
-        raise InputError(describe_mismatch(state, path, "aquastereo-reference"))
-    elif looks_official(state):  # a released IGEV++ file (sceneflow.pth, ...): rename its keys
-        state = convert_official(state, path)
-    load_strict(getattr(model, "module", model), state, "matcher", path)
+    load(model, path)
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict[str, Any]]:
@@ -125,18 +109,11 @@ def checkpoint_doc(path: str | Path) -> dict[str, Any]:
 
 
 def _official_doc(path: Path) -> dict[str, Any]:
-    """The config of an official IGEV++ file (no YAML beside it): the igev preset, when its keys say so."""
-    from .models.official import looks_official
-    from .models.weights import read_state_dict
+    """The config of a released file without a YAML (an official IGEV++ file, the authors' release)."""
+    from .models.foreign import foreign_model
 
-    from .models.reference import looks_reference, vit_of
-
-    state = read_state_dict(path, "a matcher checkpoint")
-    if looks_reference(state):  # the authors' AquaStereo release (AquaStereo_vit{s,b}_best.pth)
-        return {"format": FORMAT, "model": {"preset": vit_of(state)[1]},
-                "meta": {"imported_from": str(path), "source_format": "AquaStereo release (qz-wei/AquaStereo)"}}
-    if not looks_official(state):
+    doc = foreign_model(path)
+    if doc is None:
         raise InputError(f"checkpoint {path} has no config: expected {config_path(path)} (the model config YAML "
                          "written beside it), an official IGEV++ state dict or an AquaStereo release")
-    return {"format": FORMAT, "model": {"variant": "igev"},
-            "meta": {"imported_from": str(path), "source_format": "official IGEV++ (IGEV-plusplus)"}}
+    return {"format": FORMAT, **doc}

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from ...errors import InputError
-from .timm_compat import import_timm
+from ...compat import import_timm
 from .weights import load_strict, read_state_dict
 
 

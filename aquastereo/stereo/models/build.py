@@ -80,7 +80,7 @@ def build_model(config: ModelConfig | dict | str | None = None, pretrained: bool
     else:
         model = IGEVStereo(cfg, _encoder(cfg, pretrained))
     if pretrained and cfg.weights:
-        from ..checkpoint import load_weights_into
+        from .foreign import load_weights_into
 
         load_weights_into(model, cfg.weights)
     return model

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...errors import InputError
-from .timm_compat import import_timm
+from ...compat import import_timm
 from .weights import load_strict, read_state_dict
 
 _TIMM_NAMES = {"vits14": "vit_small_patch14_dinov2", "vitb14": "vit_base_patch14_dinov2"}

@@ -16,7 +16,6 @@ transform. Feed converted weights 0..1 images.
 
 from __future__ import annotations
 
-import hashlib
 import re
 from pathlib import Path
 
@@ -109,28 +108,3 @@ def convert_official(state: dict[str, torch.Tensor], path: str | Path = "weights
     return out
 
 
-def import_official_igev(src: str | Path, out: str | Path) -> dict[str, object]:
-    """Read an official IGEV++ checkpoint, map every key strictly, write an AquaStereo checkpoint."""
-    from ..checkpoint import save_checkpoint
-    from .build import build_model
-    from .config import ModelConfig
-    from .weights import load_strict, read_state_dict
-
-    src = Path(src)
-    state = read_state_dict(src, "official IGEV++ weights (e.g. sceneflow.pth from gangweix/IGEV-plusplus)")
-    from .reference import USE_REFERENCE, looks_reference
-
-    if looks_reference(state):
-        raise InputError(f"{src} is the AquaStereo authors' release, not official IGEV++: "
-                         f"{USE_REFERENCE}")
-    if not looks_official(state):
-        raise InputError(f"{src} is not an official IGEV++ state dict: none of {', '.join(SIGNATURE)} is in it "
-                         f"(first keys: {', '.join(sorted(state)[:3])})")
-    model = build_model(ModelConfig.from_dict({"variant": "igev"}), pretrained=False)
-    load_strict(model, convert_official(state, src), "igev preset (official IGEV++)", src)
-    digest = hashlib.sha256(src.read_bytes()).hexdigest()
-    meta = {"imported_from": str(src), "source_sha256": digest, "source_format": "official IGEV++ (IGEV-plusplus)",
-            "official_keys": len(state), "mapped_keys": len(model.state_dict()),
-            "input_range": "0..1 (the official code takes 0..255 and normalises inside; same transform)"}
-    paths = save_checkpoint(out, model, meta=meta)
-    return {"checkpoint": str(paths[0]), "config": str(paths[1]), **meta}

@@ -45,7 +45,6 @@ difference is REF-UNUSED), with ViT-B/14 105,670,594 (theirs 107,460,082).
 
 from __future__ import annotations
 
-import hashlib
 import math
 import re
 from pathlib import Path
@@ -260,26 +259,3 @@ def describe_mismatch(state: dict[str, torch.Tensor], path: str | Path, asked: s
             f"is in it (first keys: {', '.join(sorted(state)[:3])})")
 
 
-def import_reference(preset_name: str, src: str | Path, out: str | Path) -> dict[str, object]:
-    """Read an authors' checkpoint, map every key strictly into ``preset_name``, write our checkpoint."""
-    from ..checkpoint import save_checkpoint
-    from .build import build_model
-    from .config import ModelConfig
-    from .weights import load_strict, read_state_dict
-
-    src = Path(src)
-    state = read_state_dict(src, "an AquaStereo release checkpoint (AquaStereo_vits_best.pth or "
-                                 "AquaStereo_vitb_best.pth from qz-wei/AquaStereo)")
-    why = describe_mismatch(state, src, preset_name)
-    if why:
-        raise InputError(why)
-    mapped, dropped = convert_reference(state, src)
-    model = build_model(ModelConfig.from_dict({"preset": preset_name}), pretrained=False)
-    load_strict(model, mapped, f"{preset_name} preset (the authors' AquaStereo)", src)
-    meta = {"imported_from": str(src), "source_sha256": hashlib.sha256(src.read_bytes()).hexdigest(),
-            "source_format": "AquaStereo release (qz-wei/AquaStereo)", "source_keys": len(strip_module(state)),
-            "mapped_keys": len(mapped), "dropped_keys": dropped,
-            "aliases_dropped": sum(".norm3." in k for k in strip_module(state)),
-            "input_range": "0..1 (the authors' code takes 0..255 and normalises inside; same transform)"}
-    paths = save_checkpoint(out, model, meta=meta)
-    return {"checkpoint": str(paths[0]), "config": str(paths[1]), **meta}
