@@ -13,6 +13,7 @@ import sys
 import warnings
 
 from .errors import InputError, RunError
+from .versions import aquastereo_version
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,20 +65,9 @@ def _progress(p) -> None:
                         "printed, one line, exit 2)")
 
 
-def _version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("aquastereo")
-    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
-        from . import __version__
-
-        return __version__
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="aquastereo", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"aquastereo {_version()}")
+    parser.add_argument("--version", action="version", version=f"aquastereo {aquastereo_version()}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
     _add_info(sub)

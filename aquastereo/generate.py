@@ -13,13 +13,11 @@ import dataclasses
 import itertools
 import json
 import os
-import platform
 import sys
 import time
 import warnings
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +30,7 @@ from .media import WaterCondition, apply_sweep, get_prompt, parse_sweep, random_
 from .sample import StereoSample, as_float
 from .sources import open_source, resize_sample
 from .sources.scale import ScenePolicy, placement_draws, rescale_range, scene_scale
+from .versions import package_versions
 
 DEFAULT_NUM = 4
 DEFAULT_SPP = {"mitsuba": 16, "analytic": 1}
@@ -457,19 +456,6 @@ def held_by_prompt(config: GenerateConfig, items: list[PlannedSample], limit: in
         lines.append(f"note: the sweep holds what prompt {c.prompt_id} drew for sample {it.base_index}: {held} "
                      f"(set {', '.join(flags)} to choose)")
     return lines
-
-
-def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    """Python's and the packages' versions ("not installed" where absent); ``extra`` adds names."""
-    names = ["aquastereo", "numpy", "torch", "mitsuba", "drjit", "jerlov", "colour-science", "trimesh",
-             "kornia", "OpenEXR", "opencv-python-headless", "scikit-image", "pyoidn", *extra]
-    out = {"python": platform.python_version()}
-    for name in names:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
 
 
 def _exposure_gain(config: GenerateConfig, left: np.ndarray) -> float:

@@ -6,7 +6,7 @@ from typing import Any
 
 
 def collect_info() -> dict[str, Any]:
-    from .generate import package_versions
+    from .versions import package_versions
     from .render.variant import select_variant
 
     out: dict[str, Any] = dict(package_versions())

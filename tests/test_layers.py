@@ -5,7 +5,8 @@ parts on lower floors, never one above or beside it, and no two files import eac
 or round a longer circle). Function-level imports count as well: a lazy import is still a
 dependency. ``from PKG import SUBMODULE`` is a dependency on the submodule, not on the package.
 
-    floor 0  errors, stage (the progress channel), compat, the package root (aquastereo/__init__.py)
+    floor -1 the package root (aquastereo/__init__.py: its version)
+    floor 0  errors, stage (the progress channel), compat, versions
     floor 1  sample
     floor 2  geometry, io
     floor 3  media, sources
@@ -23,7 +24,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "aquastereo"
 FLOORS = {
-    "(root)": 0, "errors": 0, "stage": 0, "compat": 0,
+    "(root)": -1, "errors": 0, "stage": 0, "compat": 0, "versions": 0,
     "sample": 1,
     "geometry": 2, "io": 2,
     "media": 3, "sources": 3,

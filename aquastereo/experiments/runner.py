@@ -71,9 +71,9 @@ def _write_json(path: Path, obj: Any) -> None:
 
 def versions() -> dict[str, str]:
     """What experiment.json records: generate's package list plus the learning stack."""
-    from ..generate import package_versions
+    from ..versions import LEARNING, package_versions
 
-    return package_versions(("timm", "diffusers", "transformers", "safetensors"))
+    return package_versions(LEARNING)
 
 
 class Runner:

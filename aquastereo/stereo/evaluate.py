@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .. import __version__
+from ..versions import aquastereo_version, version_of
 from ..errors import InputError
 from ..geometry import occlusion_mask
 from .datasets import Dataset, open_dataset
@@ -167,12 +167,12 @@ def evaluate(method: Method, dataset: Dataset, protocol: Protocol, limit: int | 
     import cv2
 
     result = {
-        "aquastereo": __version__,
+        "aquastereo": aquastereo_version(),
         "method": method.to_dict(),
         "dataset": dataset.to_dict(),
         "protocol": protocol.to_dict(),
-        "environment": {"opencv": cv2.__version__, "torch": torch.__version__.split("+")[0],
-                        "numpy": np.__version__},
+        "environment": {"opencv": cv2.__version__, "torch": version_of("torch").split("+")[0],
+                        "numpy": version_of("numpy")},
         "splits": {k: _summary(v, protocol) for k, v in per_split.items()},
         "total": _summary(all_stats, protocol),
         "total_rule": f"over all {len(records)} images of all splits: {protocol.outlier_rule()}",
