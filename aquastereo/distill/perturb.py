@@ -359,7 +359,7 @@ def _jpeg(op: Jpeg, views, g, record):
     idx = torch.nonzero(applied).flatten().tolist()
     if not idx:
         return views
-    # kornia's codec is batched; on CPU one image per call measured 2x faster than a batch of 4.
+    # kornia's codec is batched; on the CPU one image per call is the faster (benchmarks/distill_small.py).
     chunk = len(idx) if device.type != "cpu" else 1
     out = []
     for x in views:

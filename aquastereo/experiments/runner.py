@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import InputError
 from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, input_names, refs
 
-CODE_VERSION = 9  # bump when a step's meaning changes, so old caches are not reused (9: protocol paper is the authors' rule per dataset, bad-3.0, the light model's common random numbers, the right-view patch; 8: the scene scale set against the water, per-pair procedural baselines, the observable mask; 2: Mitsuba AOV coverage fix; 3: surface pass roulette, sampler streams, AOV from its camera rays; 4: the open-water field's depth profile; 5: the Mitsuba mesh's skirt; 6: the forward spread held back by nearer surfaces; 7: 8-bit sRGB codes nearest the float64 encoding, procedural scenes 8-bit)
+CODE_VERSION = 10  # part of every step's hash: bumped when a step's meaning changes, so old caches are not reused (what each bump changed: CHANGELOG.md)
 
 
 def stable_hash(obj: Any) -> str:

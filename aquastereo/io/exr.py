@@ -10,10 +10,9 @@ import OpenEXR
 from ..errors import InputError
 
 
-#: Scene-linear float32 radiance is mostly mantissa noise to a lossless coder: at 384 x 736 ZIP gave
-#: 3154 KiB in 50 ms a view against 3318 KiB in 4 ms uncompressed (ZSTD and HTJ2K do better, 2285 and
-#: 1841 KiB in 23-28 ms, but need OpenEXR >= 3.4 to read). So views are written uncompressed:
-#: lossless, readable by every EXR reader, 5 % larger.
+#: Scene-linear float32 radiance is mostly mantissa noise to a lossless coder: ZIP saves a few per cent
+#: at ten times the time, and the better codecs (ZSTD, HTJ2K) need OpenEXR >= 3.4 to read. So views are
+#: written uncompressed: lossless and readable by every EXR reader.
 EXR_COMPRESSION = OpenEXR.NO_COMPRESSION
 
 

@@ -134,8 +134,8 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     return np.round(np.clip(np.nan_to_num(image, nan=0.0), 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
-#: zlib level of the PNGs written. Lossless at any level; 1 encodes a 384 x 736 view about 4x faster
-#: than PIL's default 6, for files about 20 % larger (datasets written before used 6: same pixels).
+#: zlib level of the PNGs written. Lossless at any level; 1 encodes several times faster than PIL's
+#: default 6 for somewhat larger files (the pixels are the same at every level).
 PNG_COMPRESS_LEVEL = 1
 
 

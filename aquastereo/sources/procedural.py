@@ -6,7 +6,7 @@ the left's geometry seen from ``baseline`` to the right, exactly. Disparity
 is ``fx * b / z`` at each left pixel centre. Everything is seeded from
 ``(seed, index)``.
 
-Speed (issue 13). A seed gives the same bytes as the plain per-ray algorithm
+Speed. A seed gives the same bytes as the plain per-ray algorithm
 (march every downward ray on the whole grid, bisect, texture every hit), but
 work that cannot change a result is skipped and the rest is vectorised:
 
