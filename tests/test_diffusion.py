@@ -60,12 +60,13 @@ def test_the_integral_warp_keeps_the_right_noise_iid_normal(name):
     assert old > 0.1  # 0.30 at 3.25, 0.50 at 3.5: what the issue measured
 
 
-def test_the_integral_warp_carries_the_left_noise_along_the_disparity():
+def test_the_integral_warp_carries_the_left_noise_along_the_disparity(device):
     gen = torch.Generator().manual_seed(1)
-    left = torch.randn((1, 4, H, W), generator=gen)
+    left = torch.randn((1, 4, H, W), generator=gen).to(device)
     d = np.full((H * F, W * F), 3.0 * F)  # an integer latent shift copies the left values unchanged
     d[:F, :F] = np.nan  # no match in the first latent pixel: fresh noise there
     right, share = warp_noise_integral(left, d, F, gen)
+    assert right.device == left.device
     torch.testing.assert_close(right[..., 1:, : W - 3], left[..., 1:, 3:], rtol=0, atol=1e-5)
     assert share[0, 0] == 0 and not torch.allclose(right[..., 0, 0], left[..., 0, 3])
     assert (share[:, W - 3:] == 0).all()  # their match is past the left image's edge
@@ -177,15 +178,15 @@ def test_cross_view_attention_leaves_the_left_view_as_it_was():
     torch.testing.assert_close(attn(same)[1], alone[0], atol=1e-5, rtol=1e-5)
 
 
-def test_epipolar_attention_gives_no_weight_off_the_row_band_and_a_full_band_is_global():
+def test_epipolar_attention_gives_no_weight_off_the_row_band_and_a_full_band_is_global(device):
     from diffusers.models.attention_processor import Attention
 
     from aquastereo.diffusion.attention import CrossViewAttnProcessor, epipolar_mask, level_grid, set_latent_shape
 
     torch.manual_seed(0)
     rows, cols = 6, 5
-    attn = Attention(16, heads=2, dim_head=8)
-    x = torch.randn(2, rows * cols, 16)  # one [left, right] pair
+    attn = Attention(16, heads=2, dim_head=8).to(device)
+    x = torch.randn(2, rows * cols, 16).to(device)  # one [left, right] pair
     proc = CrossViewAttnProcessor(band=1)
     set_latent_shape([proc], (rows, cols))
     attn.set_processor(proc)
@@ -193,7 +194,7 @@ def test_epipolar_attention_gives_no_weight_off_the_row_band_and_a_full_band_is_
     y = x.clone()
     changed_rows = [0, 4, 5]  # the left's tokens more than one row from row 2
     for r in changed_rows:
-        y[0, r * cols:(r + 1) * cols] = torch.randn(cols, 16)
+        y[0, r * cols:(r + 1) * cols] = torch.randn(cols, 16, device=device)
     again = attn(y)
     # a right token of row 2 sees left rows 1-3 only: changing the others changes nothing at all
     assert torch.equal(again[1, 2 * cols:3 * cols], out[1, 2 * cols:3 * cols])
@@ -218,9 +219,9 @@ def test_epipolar_attention_gives_no_weight_off_the_row_band_and_a_full_band_is_
     q, k, v = split(q), split(k), split(v)
     keys, vals = torch.cat([k[1], k[0]], 1), torch.cat([v[1], v[0]], 1)
     logits = q[1] @ keys.transpose(-1, -2) / 8 ** 0.5
-    logits = logits.masked_fill(~epipolar_mask(rows, cols, 0), float("-inf"))
-    weights = logits.softmax(-1)
-    assert (weights[:, :, 30:][:, ~epipolar_mask(rows, cols, 0)[:, 30:]] == 0).all()
+    off = ~epipolar_mask(rows, cols, 0).to(device)
+    weights = logits.masked_fill(off, float("-inf")).softmax(-1)
+    assert (weights[:, :, 30:][:, off[:, 30:]] == 0).all()
     hand = attn.to_out[0]((weights @ vals).transpose(0, 1).reshape(rows * cols, 16))
     torch.testing.assert_close(got[1], hand, atol=1e-5, rtol=1e-5)
     assert level_grid((12, 23), 6 * 12) == (6, 12) and level_grid((12, 23), 3 * 6) == (3, 6)

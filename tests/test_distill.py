@@ -53,9 +53,9 @@ def test_all_ops_off_is_the_identity_and_each_op_on_changes_the_pair():
         assert out.params[name]["applied"] == [True, True]
 
 
-def test_geometry_preserving_ops_leave_disparity_and_validity_untouched():
+def test_geometry_preserving_ops_leave_disparity_and_validity_untouched(device):
     cfg = PerturbConfig.from_dict({"patch": False, **{n: {"p": 1.0} for n in OPS if n != "patch"}})
-    left, right, disp, dl, dr = batch()
+    left, right, disp, dl, dr = (t.to(device) for t in batch())
     disp[0, 0, :3] = float("nan")
     before = disp.clone()
     out = perturb(cfg, left, right, disp, dl, dr, torch.Generator().manual_seed(3))

@@ -25,11 +25,11 @@ def test_epe_hand_computed_ignores_nan_and_inf_ground_truth():
     assert float(end_point_error(pred, gt_inf)) == pytest.approx(1.0)
 
 
-def test_d1_five_percent_term_above_60px():
+def test_d1_five_percent_term_above_60px(device):
     # gt 100: err 4 > 3 px but < 5 % (5 px) -> inlier; err 6 -> outlier.
     # gt 70: err 3.2 > 3 but < 3.5 -> inlier; gt 10: err 3.5 > 3 and > 0.5 -> outlier; gt 40: err 2.9 -> inlier.
-    gt = np.array([[100.0, 100.0, 70.0, 10.0, 40.0]], dtype=np.float32)
-    pred = np.array([[104.0, 106.0, 73.2, 13.5, 42.9]], dtype=np.float32)
+    gt = torch.tensor([[100.0, 100.0, 70.0, 10.0, 40.0]], device=device)
+    pred = torch.tensor([[104.0, 106.0, 73.2, 13.5, 42.9]], device=device)
     assert float(d1_error(pred, gt)) == pytest.approx(2 / 5)
     # Without the relative term (plain bad-3) all but the last are outliers.
     assert float(bad_error(pred, gt, 3.0)) == pytest.approx(4 / 5)
@@ -62,7 +62,7 @@ def test_image_versus_pooled_averaging():
     assert reduce_stats(stats, "image")["bad"]["1"] == pytest.approx(50.0)
 
 
-def test_batched_equals_per_image():
+def test_batched_equals_per_image(device):
     rng = np.random.default_rng(0)
     gt = rng.uniform(1, 150, (3, 8, 9)).astype(np.float32)
     gt[rng.random(gt.shape) < 0.2] = nan
@@ -73,7 +73,9 @@ def test_batched_equals_per_image():
     m = np.isfinite(gt)
     err = np.abs(pred - gt)[m]
     ref = np.mean((err > 3) & (err > 0.05 * gt[m]))
-    assert float(d1_error(torch.from_numpy(pred), torch.from_numpy(gt), reduction="pooled")) == pytest.approx(ref)
+    on = [torch.from_numpy(a).to(device) for a in (pred, gt)]
+    assert float(d1_error(*on, reduction="pooled")) == pytest.approx(ref)
+    torch.testing.assert_close(end_point_error(*on, reduction="none").cpu().double(), torch.as_tensor(batch).cpu().double())
 
 
 def test_protocol_pixel_selection():
