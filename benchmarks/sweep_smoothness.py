@@ -62,12 +62,12 @@ def measure(label: str) -> dict:
     dv, dc = np.diff(veil, axis=0), np.diff(contrast, axis=0)
     # noise: the same condition under another base seed (an independent stream)
     first = items[0]
-    saved = light_module.LIGHT_SEED
+    saved = light_module.common.LIGHT_SEED
     try:
-        light_module.LIGHT_SEED = saved + 7919
+        light_module.common.LIGHT_SEED = saved + 7919
         v2, _, _ = _render(cfg, first, source)
     finally:
-        light_module.LIGHT_SEED = saved
+        light_module.common.LIGHT_SEED = saved
         light_module._light.cache_clear()
     noise = np.abs(v2.reshape(-1, 3).mean(axis=0) / veil[0] - 1.0)
     return {

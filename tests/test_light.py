@@ -181,7 +181,7 @@ def test_a_prefetched_light_model_is_built_once(monkeypatch):
         made.append(object())
         return made[-1]
 
-    monkeypatch.setattr(lm, "_light", slow_light)
+    monkeypatch.setattr(lm.model, "_light", slow_light)
     opt = water(c=(0.3, 0.2, 0.1), albedo=(0.5, 0.5, 0.5))
     thread = lm.prefetch_light(opt, 5.0, 30.0)
     assert started.wait(5.0)
