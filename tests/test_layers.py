@@ -137,7 +137,7 @@ def test_the_checker_sees_what_it_checks():
     """The graph holds known edges (a function-level import among them), so an empty result means
     something."""
     graph = _graph()
-    assert "aquastereo.diffusion.weights" in graph["aquastereo.generate"] or \
-        "aquastereo.diffusion.settings" in graph["aquastereo.generate"]
+    assert "aquastereo.diffusion.settings" in graph["aquastereo.generate.config"]
+    assert "aquastereo.diffusion.weights" in graph["aquastereo.generate.config"]  # imported inside a method
     assert "aquastereo.stereo.models.foreign" in graph["aquastereo.stereo.checkpoint"]  # imported inside a function
     assert "aquastereo.cli" not in {t for ts in graph.values() for t in ts}
