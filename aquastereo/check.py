@@ -120,8 +120,8 @@ def observability_text(summary: dict[str, Any]) -> str:
 
 
 def realism_stats(root: Path, lines: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Mean colour/contrast statistics (:mod:`.image_stats`) of the final, physical and clean left views."""
-    from .io.image_stats import image_stats
+    """Mean colour/contrast statistics (:mod:`.quality`) of the final, physical and clean left views."""
+    from .quality import image_stats
 
     out = {}
     for label, name in (("final", "left.png"), ("physical", "physical_left.png"), ("clean", "clean_left.png")):

@@ -6,8 +6,8 @@ or round a longer circle). Function-level imports count as well: a lazy import i
 dependency. ``from PKG import SUBMODULE`` is a dependency on the submodule, not on the package.
 
     floor -1 the package root (aquastereo/__init__.py: its version)
-    floor 0  errors, stage (the progress channel), compat, versions
-    floor 1  sample
+    floor 0  errors, progress, compat, versions
+    floor 1  sample, quality (image statistics)
     floor 2  geometry, io
     floor 3  media, sources
     floor 4  render
@@ -24,8 +24,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "aquastereo"
 FLOORS = {
-    "(root)": -1, "errors": 0, "stage": 0, "compat": 0, "versions": 0,
-    "sample": 1,
+    "(root)": -1, "errors": 0, "progress": 0, "compat": 0, "versions": 0,
+    "sample": 1, "quality": 1,
     "geometry": 2, "io": 2,
     "media": 3, "sources": 3,
     "render": 4,

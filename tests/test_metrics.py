@@ -294,7 +294,7 @@ def test_paper_averages_epe_per_image_and_pools_outliers():
         name = "off"
 
         def predict(self, sample):
-            from aquastereo.stereo.method import Prediction
+            from aquastereo.stereo.interface import Prediction
 
             i = 0 if sample.disparity.shape[0] == 1 else 1
             return Prediction((sample.disparity + errs[i]).astype(np.float32), {})

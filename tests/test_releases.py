@@ -76,7 +76,7 @@ def test_uwstereo_release_split_from_either_root(tmp_path, below):
 
 def test_uwstereo_negative_ground_truth_counts_under_paper_only(tmp_path):
     from aquastereo.stereo.evaluate import evaluate
-    from aquastereo.stereo.method import Prediction
+    from aquastereo.stereo.interface import Prediction
     from aquastereo.stereo.protocols import get_protocol
 
     ds = open_dataset(f"uwstereo:{_uwstereo_release(tmp_path)}")

@@ -121,7 +121,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     from tqdm import tqdm
 
     from ..io.contact_sheet import write_contact_sheet
-    from ..stage import listening
+    from ..progress import listening
 
     source = open_config_source(config)
     items = plan(config, source.size)

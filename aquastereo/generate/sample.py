@@ -176,9 +176,9 @@ def _encode(images: dict[str, tuple[Any, np.ndarray]]) -> dict[str, bytes]:
 def render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample) -> tuple[dict[str, bytes], dict[str, Any], dict[str, float]]:
     """Render one planned sample: its files' bytes, its meta record and its timings (no store is touched).
 
-    Its steps are reported (:mod:`aquastereo.stage`) as ``"ID: step"``.
+    Its steps are reported (:mod:`aquastereo.progress`) as ``"ID: step"``.
     """
-    from ..stage import prefixed, report
+    from ..progress import prefixed, report
 
     with prefixed(item.id):
         report(f"rendering ({config.renderer})")
@@ -196,7 +196,7 @@ def placed_pair(config: GenerateConfig, item: PlannedSample, source: StereoSampl
 
 def _render_sample(config: GenerateConfig, item: PlannedSample, source: StereoSample):
     from ..geometry import lr_consistency, seen_by_both
-    from ..stage import report
+    from ..progress import report
     from ..io import srgb_to_linear, write_exr, write_mask, write_pfm, write_png
     from ..io.images import to_uint8
 

@@ -48,7 +48,7 @@ from ..media.light import (
 )
 from ..media.optics import WaterOptics
 from ..sample import Calibration
-from ..stage import report
+from ..progress import report
 
 
 def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, origin: np.ndarray, baseline: float,

@@ -111,7 +111,7 @@ from ..geometry import disparity_to_points, ray_directions, ray_norm
 from ..media.light import SPOT_BEAM_DEG, SPOT_CUTOFF_DEG, InWaterLight, blocker_range, light_for, spot_positions
 from ..media.optics import WaterOptics
 from ..sample import Calibration
-from ..stage import report
+from ..progress import report
 from .denoise import denoise_pass
 from .mesh import disparity_to_mesh, right_view_patch, with_right_patch, without_right_patch
 from .surface_light import SurfaceLight, render_surface_light, vectorised_variant

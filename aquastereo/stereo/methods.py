@@ -27,7 +27,7 @@ from ..geometry import check_sign
 from ..io import read_kitti_disparity, read_pfm
 from ..io.images import to_uint8
 from ..sample import StereoSample
-from .method import Method, Prediction
+from .interface import Method, Prediction
 from .metrics import fill_background
 
 __all__ = ["Method", "Prediction", "SGBMMethod", "PredictionsMethod", "open_method"]

@@ -39,7 +39,7 @@ import yaml
 
 from ..errors import InputError
 from .augment import AugmentConfig, augment
-from .method import Method, Prediction
+from .interface import Method, Prediction
 from .models.config import ModelConfig
 
 _SHORT_RANGE_DATASETS = ("kitti12", "kitti15", "kitti", "eth3d")

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from ...errors import InputError
-from ..method import Method, Prediction
+from ..interface import Method, Prediction
 from .build import count_parameters
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from aquastereo.io.image_stats import image_stats, uciqe, uicm, uiconm, uiqm, uism
+from aquastereo.quality import image_stats, uciqe, uicm, uiconm, uiqm, uism
 
 
 def test_a_flat_grey_image_scores_zero():

@@ -3,7 +3,7 @@
 Apart from :mod:`.methods` (the built-in methods and the dispatch by name) so
 that the matcher's checkpoint method (:mod:`.models.inference`) implements it
 without importing the dispatcher that loads it: the dependency runs one way,
-methods -> models -> method.
+methods -> models -> interface.
 """
 
 from __future__ import annotations

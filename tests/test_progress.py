@@ -1,11 +1,11 @@
-"""Progress within a sample (aquastereo.stage)."""
+"""Progress within a sample (aquastereo.progress)."""
 
 
 def test_steps_within_a_sample_are_reported_to_a_listener():
     """Long renders say which step they are in (the generate bar shows it); nobody listening: silent."""
     from aquastereo.generate import GenerateConfig, plan, render_sample
     from aquastereo.sources import open_source
-    from aquastereo.stage import listening, report
+    from aquastereo.progress import listening, report
 
     report("nobody listens: no effect")
     cfg = GenerateConfig(out="unused", source="procedural:48x64", num=1, renderer="analytic", water="II")
