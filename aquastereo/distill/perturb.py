@@ -1,6 +1,6 @@
 """Underwater perturbations for the student's branch, batched on any torch device (kornia).
 
-``perturb(config, left, right, disparity, depth_left, depth_right, generator)``
+``perturb(config, left, right, disparity, range_left, range_right, generator)``
 takes a batch of underwater pairs ``B x 3 x H x W`` (display sRGB in [0, 1]),
 the left disparity ``B x 1 x H x W`` (px) and each view's range ``B x 1 x H x W``
 (metres), and returns a :class:`Perturbed`: the new pair, per-view masks of the
@@ -211,10 +211,10 @@ def _display(x: torch.Tensor) -> torch.Tensor:
     return linear_rgb_to_rgb(x.clamp(0, 1)).clamp(0, 1)
 
 
-def veil_colour(linear: torch.Tensor, depth: torch.Tensor, share: float = 0.1) -> torch.Tensor:
-    """Per sample, the mean linear colour of its farthest ``share`` of pixels: ``B x 3 x 1 x 1``."""
+def veil_colour(linear: torch.Tensor, ranges: torch.Tensor, share: float = 0.1) -> torch.Tensor:
+    """Per sample, the mean linear colour of its farthest ``share`` of pixels (by range): ``B x 3 x 1 x 1``."""
     b = linear.shape[0]
-    d = torch.nan_to_num(depth, nan=-1.0).reshape(b, -1)
+    d = torch.nan_to_num(ranges, nan=-1.0).reshape(b, -1)
     k = max(1, int(share * d.shape[1]))
     idx = d.topk(k, dim=1).indices
     pix = linear.reshape(b, 3, -1)
@@ -230,7 +230,7 @@ def _through_water(x: torch.Tensor, veil: torch.Tensor, coeff: torch.Tensor, rng
     return x * t + veil * (1 - t)
 
 
-def _turbidity(op: Turbidity, lin, depths, g, record):
+def _turbidity(op: Turbidity, lin, ranges, g, record):
     """On linear RGB views."""
     b, device = lin[0].shape[0], lin[0].device
     applied = _coin(g, b, op.p)
@@ -238,8 +238,8 @@ def _turbidity(op: Turbidity, lin, depths, g, record):
     gain = torch.where(applied, _uniform(g, b, *op.veil_gain), 1.0)
     record["turbidity"] = {"applied": applied.tolist(), "beta": beta.tolist(), "veil_gain": gain.tolist()}
     db = _col(beta, device) * _spectral(op.spectral, device)
-    veil = veil_colour(lin[0], depths[0]) * _col(gain, device)
-    return [_through_water(x, veil, db, r) for x, r in zip(lin, depths)]
+    veil = veil_colour(lin[0], ranges[0]) * _col(gain, device)
+    return [_through_water(x, veil, db, r) for x, r in zip(lin, ranges)]
 
 
 # RGB -> YIQ; a hue turn rotates the chroma plane (I, Q) and keeps luma Y.
@@ -255,7 +255,7 @@ def hue_matrix(angle: torch.Tensor) -> torch.Tensor:
     return torch.linalg.inv(_YIQ) @ rot @ _YIQ
 
 
-def _colour(op: Colour, lin, depths, g, record):
+def _colour(op: Colour, lin, ranges, g, record):
     """On linear RGB views: ``M (A + (x - A) e^{-k r})`` with ``M = hue @ diag(gains)`` and A the veil colour."""
     b, device = lin[0].shape[0], lin[0].device
     applied = _coin(g, b, op.p)
@@ -266,10 +266,10 @@ def _colour(op: Colour, lin, depths, g, record):
                         "hue": hue.tolist()}
     k = _col(att, device) * _spectral(op.spectral, device)
     matrix = (hue_matrix(hue) @ torch.diag_embed(gains)).to(device=device, dtype=torch.float32)
-    veil = veil_colour(lin[0], depths[0])
+    veil = veil_colour(lin[0], ranges[0])
     # more absorption along the direct path: the scene's signal above the veil fades, the veil stays
     return [torch.einsum("bij,bjhw->bihw", matrix, _through_water(x, veil, k, r)).clamp(0, 1)
-            for x, r in zip(lin, depths)]
+            for x, r in zip(lin, ranges)]
 
 
 def _blur(op: Blur, views, g, record):
@@ -374,13 +374,13 @@ def _jpeg(op: Jpeg, views, g, record):
 
 @torch.no_grad()
 def perturb(config: PerturbConfig, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor,
-            depth_left: torch.Tensor, depth_right: torch.Tensor, generator: torch.Generator,
+            range_left: torch.Tensor, range_right: torch.Tensor, generator: torch.Generator,
             valid: torch.Tensor | None = None) -> Perturbed:
     """Apply ``config``'s ops to a batch (shapes and order in the module docstring)."""
     if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
         raise ValueError(f"perturb takes B x 3 x H x W pairs of one shape, got {tuple(left.shape)} and {tuple(right.shape)}")
     views = [left.float().clamp(0, 1), right.float().clamp(0, 1)]
-    depths = [depth_left.float(), depth_right.float()]
+    ranges = [range_left.float(), range_right.float()]
     shape = (left.shape[0], 1, *left.shape[-2:])
     keeps = [torch.ones(shape, dtype=torch.bool, device=left.device) for _ in range(2)]
     valid = torch.isfinite(disparity) if valid is None else valid.bool()
@@ -388,9 +388,9 @@ def perturb(config: PerturbConfig, left: torch.Tensor, right: torch.Tensor, disp
     if config.turbidity is not None or config.colour is not None:  # the physical ops work on linear RGB
         lin = [_linear(v) for v in views]
         if config.turbidity is not None:
-            lin = _turbidity(config.turbidity, lin, depths, generator, record)
+            lin = _turbidity(config.turbidity, lin, ranges, generator, record)
         if config.colour is not None:
-            lin = _colour(config.colour, lin, depths, generator, record)
+            lin = _colour(config.colour, lin, ranges, generator, record)
         views = [_display(v) for v in lin]
     for name, op in config.enabled_items():
         if name in ("turbidity", "colour"):
