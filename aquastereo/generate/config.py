@@ -101,7 +101,7 @@ class GenerateConfig:
     sd_config: str | None = None
     controlnet: str | None = None
     controlnet_config: str | None = None
-    diffusion: RefineSettings = field(default_factory=RefineSettings)  # mode, strength, steps, noise, ...
+    refiner: RefineSettings = field(default_factory=RefineSettings)  # the refiner's settings: mode, strength, steps, ...
     device: str = "cpu"
     max_break_px: float | None = None
     max_attempts: int = 3
@@ -122,7 +122,7 @@ class GenerateConfig:
     def check_keys(cls, values: dict[str, Any], where: str = "generate") -> None:
         """Refuse keys that name no field or flag of a run (``depth-m`` and ``depth_m`` are one key)."""
         names = {f.name for f in dataclasses.fields(cls)}
-        known = (names | set(DIFFUSION_FLAGS) | {"no_denoise", "sweep", "iops"}) - {"diffusion", "command"}
+        known = (names | set(DIFFUSION_FLAGS) | {"no_denoise", "sweep", "iops"}) - {"refiner", "command"}
         unknown = sorted({str(k).replace("-", "_") for k in values} - known)
         if unknown:
             raise InputError(f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}")
@@ -172,8 +172,8 @@ class GenerateConfig:
         d.setdefault("renderer", "mitsuba")
         if d["renderer"] in DEFAULT_SPP:
             d.setdefault("spp", DEFAULT_SPP[d["renderer"]])
-        diffusion = RefineSettings(**{k: d.pop(k) for k in DIFFUSION_FLAGS if k in d})
-        cfg = cls(**d, diffusion=diffusion, command=list(argv or []))
+        refiner = RefineSettings(**{k: d.pop(k) for k in DIFFUSION_FLAGS if k in d})
+        cfg = cls(**d, refiner=refiner, command=list(argv or []))
         cfg.validate()
         return cfg
 
@@ -226,9 +226,6 @@ class GenerateConfig:
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
 
-    def refine_settings(self) -> RefineSettings:
-        return self.diffusion
-
     def scene_policy(self) -> ScenePolicy:
         """How each sample's metric range is chosen (:mod:`aquastereo.sources.scale`)."""
         return ScenePolicy.from_flags(self.range_m, self.visibility, self.hold,
@@ -238,7 +235,7 @@ class GenerateConfig:
         if self.refine is None:
             given = [f"--{k.replace('_', '-')}" for k in ("sd", "controlnet", "sd_config", "controlnet_config")
                      if getattr(self, k)]
-            given += self.diffusion.changed()
+            given += self.refiner.changed()
             if self.max_break_px is not None:
                 given.append("--max-break-px")
             if self.max_attempts != 3:
@@ -259,7 +256,7 @@ class GenerateConfig:
                              "ones for a dry run")
         from ..diffusion.weights import check_paths
 
-        self.refine_settings().validate()
+        self.refiner.validate()
         check_paths(self.sd, self.controlnet, self.sd_config, self.controlnet_config)
 
     def _validate_device(self) -> None:
@@ -274,7 +271,7 @@ class GenerateConfig:
     @property
     def data_mode(self) -> str:
         """What kind of data this run makes: cg (the physical render), hybrid or diffusion."""
-        return "cg" if self.refine is None else self.diffusion.mode
+        return "cg" if self.refine is None else self.refiner.mode
 
     def base_condition(self) -> WaterCondition:
         """The condition the flags state; prompt sampling starts from it."""
@@ -315,7 +312,7 @@ class GenerateConfig:
         for key in ("out", "num", "workers", "executor", "ray_address", "command", "verify"):
             d.pop(key)
         if self.refine is None:  # the refiner's settings do not make a CG dataset
-            for key in ("diffusion", *REFINE_FLAGS):
+            for key in ("refiner", *REFINE_FLAGS):
                 d.pop(key, None)
         return d
 

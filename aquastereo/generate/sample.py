@@ -277,12 +277,12 @@ _refiners: dict[tuple, Any] = {}
 def _refiner(config: GenerateConfig):
     """The diffusion refiner of this process (weights loaded once)."""
     key = (config.sd, config.sd_config, config.controlnet, config.controlnet_config, config.device,
-           config.refine_settings())
+           config.refiner)
     if key not in _refiners:
         from ..diffusion.refiner import Refiner
         from ..diffusion.weights import load_components
 
         comps = load_components(config.sd, config.controlnet, config.sd_config, config.controlnet_config, config.device)
         _refiners.clear()
-        _refiners[key] = Refiner(comps, config.refine_settings(), config.device)
+        _refiners[key] = Refiner(comps, config.refiner, config.device)
     return _refiners[key]
