@@ -5,7 +5,7 @@ PIP := $(PY) -m pip
 DEMO_OUT ?= demo-out
 DEMO_ARGS ?= --num 1 --scale 0.5 --spp 16 --water IB --depth-m 5 --sweep water=I,IB,II,1C
 
-.PHONY: install demo test test-all bench clean
+.PHONY: install demo test test-slow test-all bench clean
 
 install: $(VENV)/.installed
 
@@ -23,6 +23,9 @@ demo: install
 
 test: install
 	$(PY) -m pytest -q -m "not slow"
+
+test-slow: install
+	$(PY) -m pytest -q -m slow
 
 test-all: install
 	$(PY) -m pytest -q

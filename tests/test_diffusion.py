@@ -283,6 +283,7 @@ def test_the_same_seed_gives_the_same_pair_and_odd_sizes_are_padded_back(tiny, p
     assert out.info["weights"]["random_weights"]
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_generate_hybrid_keeps_the_physical_pair_and_records_the_refiner(tmp_path, tiny):
     out = tmp_path / "ds"
     args = ["generate", "--out", str(out), "--num", "1", "--renderer", "analytic", "--source", "procedural:48x64",

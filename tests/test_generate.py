@@ -57,6 +57,7 @@ def test_different_seed_gives_different_conditions():
     assert all(a != b for a, b in zip(conditions(1), conditions(2)))
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_sigkill_then_rerun_completes_without_partials(tmp_path):
     out = tmp_path / "ds"
     args = ["generate", "--out", str(out), "--num", "8", "--source", "procedural:96x128", "--renderer", "analytic",
@@ -274,6 +275,7 @@ def test_user_iops_and_phase_function(tmp_path):
     assert line["optics"]["a"] == pytest.approx([0.2] * 3) and line["optics"]["b"] == pytest.approx([0.5] * 3)
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_mitsuba_scalar_renders_are_byte_identical(tmp_path):
     # scalar_rgb is bit-reproducible; the LLVM variants differ in the last bits from run to run.
     env = dict(os.environ, PYTHONWARNINGS="ignore", AQUASTEREO_MITSUBA_VARIANT="scalar_rgb")

@@ -11,6 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_gpu_check_dry_run_exercises_every_section(tmp_path):
     pytest.importorskip("diffusers")
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gpu_check.py"), "--cpu-dry-run", "--out",

@@ -231,6 +231,7 @@ def _striped_view_in_ii(depth: np.ndarray):
     return cal, (cal.fx * cal.baseline / depth).astype(np.float32), tex, opt, in_water_light(cond, opt)
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_light_model_agrees_with_volumetric_mitsuba_on_a_plane():
     """Jerlov II at 5 m, a textured wall 3 m away: analytic vs raw path-traced Mitsuba.
 

@@ -71,6 +71,7 @@ def test_forward_scattering_makes_effective_attenuation_close_to_a():
     assert abs(beta_eff - a) < abs(beta_eff - c), (beta_eff, a, c)
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_motorcycle_pair_at_demo_spp_is_lr_consistent_after_denoise():
     """The demo's settings (scale 0.5, 16 spp, denoise) in clear water IB at 5 m: Break px <= 2."""
     s = resize_sample(open_source("middlebury-motorcycle").get(0), 0.5)

@@ -172,6 +172,7 @@ def test_bad_mask_option_is_refused(tmp_path):
     assert r.returncode == 2 and "mask" in r.stderr
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_a_random_set_shows_its_scenes_and_no_shortcut(tmp_path):
     """The default --prompt random procedural set: its scenes are seen, and veil and range do not give disparity."""
     from aquastereo.render.analytic import render_pair_analytic

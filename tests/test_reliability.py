@@ -76,6 +76,7 @@ def reference(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_two_writers_on_one_folder_cooperate(tmp_path, reference):
     out = tmp_path / "ds"
     args = ["generate", "--out", str(out), "--num", "6", *FAST]
@@ -93,6 +94,7 @@ def test_two_writers_on_one_folder_cooperate(tmp_path, reference):
     assert not any((out / ".claims").iterdir()) and not any((out / ".partial").iterdir())
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_growing_the_plan_keeps_check_passing(tmp_path, reference):
     out = tmp_path / "ds"
     for n in ("1", "2"):
@@ -125,6 +127,7 @@ def test_ctrl_c_stops_workers_quickly_and_keeps_what_finished(tmp_path):
     assert all("planned samples complete" in p for p in report.problems), report.problems
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_workers_exit_when_the_driver_is_killed(tmp_path):
     out = tmp_path / "ds"
     proc = popen(["generate", "--out", str(out), "--num", "40", "--workers", "2", *FAST])
@@ -138,6 +141,7 @@ def test_workers_exit_when_the_driver_is_killed(tmp_path):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_corrupt_manifest_line_never_costs_a_sample(tmp_path):
     out = tmp_path / "ds"
     assert main(["generate", "--out", str(out), "--num", "3", *FAST]) == 0
@@ -384,6 +388,7 @@ def _ray_task_pids() -> list[int]:
     return pids
 
 
+@pytest.mark.slow  # end to end, over 20 s on 2 cores: make test-slow (CI runs it)
 def test_ray_survives_a_killed_worker_and_writes_the_same_bytes(tmp_path, reference):
     pytest.importorskip("ray")
     out = tmp_path / "ds"
