@@ -48,7 +48,7 @@ def noise_correlation(samples, factor: int, shape: tuple[int, int], trials: int 
     """Mean product of horizontally neighbouring right-view noise values, both warped, per warp."""
     import torch
 
-    from aquastereo.diffusion.noise import latent_disparity, warp_noise_bilinear, warp_noise_integral
+    from aquastereo.diffusion.noise import warp_noise
 
     h, w = shape
     out = {}
@@ -59,13 +59,8 @@ def noise_correlation(samples, factor: int, shape: tuple[int, int], trials: int 
             d[: d_right.shape[0], : d_right.shape[1]] = d_right[: h * factor, : w * factor]
             for t in range(trials):
                 gen = torch.Generator().manual_seed(1000 * k + t)
-                left = torch.randn((1, 4, h, w), generator=gen)
-                if warp == "integral":
-                    r, share = warp_noise_integral(left, d, factor, gen)
-                    m = share == 1.0
-                else:
-                    r, m = warp_noise_bilinear(left, latent_disparity(d, factor, (h, w)), gen)
-                both = m[:, :-1] & m[:, 1:]
+                r, share = warp_noise(torch.randn((1, 4, h, w), generator=gen), d, factor, gen, warp)
+                both = (share[:, :-1] == 1) & (share[:, 1:] == 1)
                 prods.append((r[0, :, :, :-1] * r[0, :, :, 1:]).numpy()[:, both].ravel())
         out[warp] = float(np.concatenate(prods).mean())
     return out

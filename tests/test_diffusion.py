@@ -14,7 +14,7 @@ pytest.importorskip("transformers")
 
 from aquastereo.diffusion.consistency import LRSettings, modulate_residuals  # noqa: E402
 from aquastereo.diffusion.control import control_images  # noqa: E402
-from aquastereo.diffusion.noise import latent_disparity, pair_noise, warp_noise_bilinear, warp_noise_integral  # noqa: E402
+from aquastereo.diffusion.noise import latent_disparity, pair_noise, warp_noise, warp_noise_integral  # noqa: E402
 from aquastereo.geometry import lr_consistency, right_view_disparity, seen_by_both  # noqa: E402
 
 CLI = [sys.executable, "-m", "aquastereo.cli"]
@@ -31,12 +31,8 @@ def _warped_stats(d_img: np.ndarray, warp: str, trials: int = 150):
     gen = torch.Generator().manual_seed(0)
     vals, pairs = [], []
     for _ in range(trials):
-        left = torch.randn((1, 4, H, W), generator=gen)
-        if warp == "integral":
-            right, share = warp_noise_integral(left, d_img, F, gen)
-            m = share == 1.0
-        else:
-            right, m = warp_noise_bilinear(left, latent_disparity(d_img, F, (H, W)), gen)
+        right, share = warp_noise(torch.randn((1, 4, H, W), generator=gen), d_img, F, gen, warp)
+        m = share == 1.0
         r = right[0].numpy()
         both = m[:, :-1] & m[:, 1:]
         vals.append(r[:, m].ravel())

@@ -144,6 +144,19 @@ def warp_noise_bilinear(noise_left: torch.Tensor, right_disparity_latent: np.nda
     return out, matched.cpu().numpy()
 
 
+def warp_noise(noise_left: torch.Tensor, right_disparity: np.ndarray, factor: int, generator: torch.Generator,
+               warp: str = "integral") -> tuple[torch.Tensor, np.ndarray]:
+    """The right view's noise by ``warp`` (``integral`` or ``bilinear``) from image-pixel disparity; returns
+    (noise, the share of each latent pixel that took the left's noise, h x w: 0 or 1 for bilinear)."""
+    if warp not in WARPS:
+        raise ValueError(f"warp must be one of {WARPS}, got {warp!r}")
+    if warp == "integral":
+        return warp_noise_integral(noise_left, right_disparity, factor, generator)
+    right, matched = warp_noise_bilinear(noise_left, latent_disparity(right_disparity, factor, noise_left.shape[-2:]),
+                                         generator)
+    return right, matched.astype(np.float64)
+
+
 def pair_noise(shape: tuple[int, int, int, int], right_disparity: np.ndarray | None, factor: int, seed: int,
                shared: bool = True, warp: str = "integral") -> tuple[torch.Tensor, torch.Tensor, float]:
     """(left noise, right noise, share of the right view's pixels that took the left's noise), seeded.
@@ -157,8 +170,5 @@ def pair_noise(shape: tuple[int, int, int, int], right_disparity: np.ndarray | N
     left = torch.randn(shape, generator=gen)
     if not shared or right_disparity is None:
         return left, torch.randn(shape, generator=gen), 0.0
-    if warp == "integral":
-        right, share = warp_noise_integral(left, right_disparity, factor, gen)
-    else:
-        right, share = warp_noise_bilinear(left, latent_disparity(right_disparity, factor, shape[-2:]), gen)
+    right, share = warp_noise(left, right_disparity, factor, gen, warp)
     return left, right, float(np.mean(share))

@@ -275,21 +275,8 @@ class GenerateConfig:
 
     def base_condition(self) -> WaterCondition:
         """The condition the flags state; prompt sampling starts from it."""
-        changes: dict[str, Any] = {}
-        if self.water is not None:
-            changes["water_type"] = self.water
-        if self.depth_m is not None:
-            changes["depth_m"] = self.depth_m
-        if self.turbidity is not None:
-            changes["turbidity"] = self.turbidity
-        if self.lights is not None:
-            changes["lights"] = self.lights
-        if self.g is not None:
-            changes["g"] = self.g
-        if self.iop_source is not None:
-            changes["iop_source"] = self.iop_source
-        if self.iops is not None:
-            changes["custom_iops"] = self.iops
+        changes = {field_: getattr(self, flag) for flag, field_ in CONDITION_FLAGS.items()
+                   if getattr(self, flag) is not None}
         return WaterCondition().replace(**changes) if changes else WaterCondition()
 
     def explicit(self) -> dict[str, Any]:
