@@ -91,6 +91,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def reference_markdown(width: int = 100) -> str:
+    """docs/cli.md: every verb's ``--help`` (and each ``experiment`` sub-verb's), at a fixed width.
+
+    ``python -c "from aquastereo.cli import reference_markdown as r; print(r(), end='')" > docs/cli.md``
+    writes it; a test keeps the file equal to what the parser says.
+    """
+    saved = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(width)
+    try:
+        parser = build_parser()
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        out = ["# The aquastereo command", "", "Every verb's `--help`, as the installed command prints it "
+               "(this file is generated from the parser; `tests/test_reliability.py` keeps it current).", "",
+               "```", parser.format_help().rstrip(), "```"]
+        for name, verb in sub.choices.items():
+            out += ["", f"## aquastereo {name}", "", "```", verb.format_help().rstrip(), "```"]
+            nested = [a for a in verb._actions if isinstance(a, argparse._SubParsersAction)]
+            for inner in nested:
+                for sub_name, sub_verb in inner.choices.items():
+                    out += ["", f"### aquastereo {name} {sub_name}", "", "```", sub_verb.format_help().rstrip(), "```"]
+        return "\n".join(out) + "\n"
+    finally:
+        if saved is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = saved
+
+
 #: One example per verb, shown under its --help.
 EXAMPLES = {
     "info": "aquastereo info --model igev",

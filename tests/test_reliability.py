@@ -482,3 +482,12 @@ def test_booleans_have_one_form_and_the_older_on_off_spelling_still_reads(capsys
     with pytest.raises(SystemExit):
         parse(base + ["--executor", "cluster"])  # a choice, not free text
     assert parse(["predict", "l.png", "r.png", "--checkpoint", "c", "--out", "o", "--no-ply"]).ply is False
+
+
+def test_the_cli_reference_in_docs_is_what_the_parser_says():
+    """docs/cli.md is generated from the parser (see aquastereo.cli.reference_markdown): regenerate it
+    when a flag changes."""
+    from aquastereo.cli import reference_markdown
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+    assert doc.read_text() == reference_markdown(), "docs/cli.md is stale: regenerate it (see reference_markdown)"
