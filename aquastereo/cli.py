@@ -247,7 +247,8 @@ def _add_generate(sub) -> None:
     p.add_argument("--iop-source", default=None, help="Jerlov IOP source: solonenko2015 (default, all ten types) "
                                                       "or williamson2022 (IB-5C)")
     p.add_argument("--iops", default=None, metavar="FILE.json",
-                   help="your own IOPs: JSON with wavelength_nm, a, b (1/m) and optional kd, 400-700 nm")
+                   help="your own IOPs: JSON with wavelength_nm, a, b (1/m) and optional kd (a cross-check: the light at "
+                        "depth comes from a and b), 400-700 nm")
     p.add_argument("--sweep", action="append", default=[], metavar="PARAM=V1,V2,...",
                    help="vary one parameter over values, geometry and the rest fixed")
     scene = p.add_argument_group("where the scene sits (the baseline is scaled; images and disparity are kept)")

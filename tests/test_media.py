@@ -102,7 +102,12 @@ def test_band_coefficient_matches_direct_integration():
     sens = colour.MSDS_CAMERA_SENSITIVITIES[cond.camera].copy().align(colour.SpectralShape(400, 700, 5))
     s_red = sens.values[:, list(sens.labels).index("red")]
     d65 = colour.SDS_ILLUMINANTS["D65"].copy().align(colour.SpectralShape(400, 700, 5)).values
-    light = d65 * np.exp(-kd * 5.0)   # default zenith and turbidity use the tabulated Kd
+    from aquastereo.media.downwelling import ed_ratio
+
+    light = d65 * ed_ratio(a, b, cond.g, cond.sun_zenith_deg, 5.0)   # E_d from the same a, b, g
+    # The tabulated Kd (default zenith and turbidity: the table unchanged) is the recorded cross-check.
+    table = np.trapezoid(s_red * d65 * np.exp(-kd * 5.0), wl) / np.trapezoid(s_red * d65, wl)
+    assert o.sun_at_depth_jerlov[0] == pytest.approx(table, rel=1e-9)
     w = s_red * light
     assert o.a[0] == pytest.approx(np.trapezoid(w * a, wl) / np.trapezoid(w, wl), rel=1e-9)
     assert o.b[0] == pytest.approx(np.trapezoid(w * b, wl) / np.trapezoid(w, wl), rel=1e-9)

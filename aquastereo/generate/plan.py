@@ -133,3 +133,22 @@ def _announce_provenance(items: list["PlannedSample"]) -> None:
             if msg not in shown:
                 shown.add(msg)
                 print(f"warning: {msg.splitlines()[0]}", file=sys.stderr)
+
+
+def light_at_depth_lines(items: list["PlannedSample"], limit: int = 3) -> list[str]:
+    """One line per distinct sunlit condition (the first ``limit``): E_d at the camera from the water's
+    own a, b, g, and the Jerlov Kd's value as a multiple of it (the recorded cross-check)."""
+    distinct = {json.dumps(it.condition.to_dict(), sort_keys=True): it.condition for it in items}
+    lit = [c for c in distinct.values() if "sun" in c.lights and c.depth_m > 0]
+    lines = []
+    for cond in lit[:limit]:
+        o = _resolve_quietly(cond)
+        ratio = [j / e if e > 0 else float("nan") for j, e in zip(o.sun_at_depth_jerlov, o.sun_at_depth)]
+        lines.append(f"note: light at {cond.depth_m:g} m in {cond.water_type} (turbidity {cond.turbidity:g}, sun at "
+                     f"{cond.sun_zenith_deg:g} deg) from its a, b, g: E_d/E_d(0) "
+                     f"{' / '.join(f'{v:.3f}' for v in o.sun_at_depth)} (R/G/B); the Jerlov Kd table gives "
+                     f"{' / '.join(f'{v:.2f}' for v in ratio)} x that (a cross-check, recorded, not used)")
+    if len(lit) > limit:
+        lines.append(f"note: ... and {len(lit) - limit} more conditions (each sample's meta.json records both)")
+    return lines
+

@@ -19,7 +19,7 @@ from ..sample import StereoSample
 from ..versions import package_versions
 from .config import GenerateConfig
 from .executors import _check_ray_address, _require_ray, make_executor, open_config_source
-from .plan import PlannedSample, _announce_provenance, _refuse_idle_sweeps, held_by_prompt, plan
+from .plan import PlannedSample, _announce_provenance, _refuse_idle_sweeps, held_by_prompt, light_at_depth_lines, plan
 
 
 def _check_sea_surface(first: StereoSample, items: list["PlannedSample"]) -> None:
@@ -143,7 +143,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     store = DatasetStore.open(config.out, config.identity(), info)
     if progress:
         _announce_provenance(items)
-        for line in held_by_prompt(config, items):
+        for line in held_by_prompt(config, items) + light_at_depth_lines(items):
             print(line, file=sys.stderr)
         if config.refine is not None:
             from ..diffusion.weights import is_random

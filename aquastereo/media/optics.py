@@ -22,9 +22,10 @@ class WaterOptics:
     a, b, c: absorption, scattering, beam attenuation (c = a + b).
     albedo: single-scattering albedo b / c (unitless).
     g: Henyey-Greenstein asymmetry of the phase function.
-    kd: diffuse attenuation of downwelling light.
+    kd: diffuse attenuation of downwelling light (effective over [0, depth]).
     sun_at_depth: downwelling daylight at the camera depth relative to the
-        surface, per band (exp(-Kd depth) integrated over the band; unitless, <= 1).
+        surface, per band (E_d(λ, depth) / E_d(λ, 0) of the radiative transfer
+        for these a, b, g, integrated over the band; unitless, <= 1).
     beta_d, beta_b, b_inf: the revised-model (Sea-thru) band integrals:
         direct-signal attenuation, backscatter attenuation (1/m) and veiling
         light (linear radiance relative to the surface's). ``b_inf`` here is
@@ -47,6 +48,9 @@ class WaterOptics:
     reference_range_m: range (m) at which beta_d, beta_b, beta_d_forward
         were evaluated (they depend on range; see media.resolve.beta_d_at).
     iop_source: the jerlov source actually used ("user" for custom IOPs).
+    sun_at_depth_jerlov, kd_jerlov: the same from the tabulated Jerlov Kd
+        (Gordon's where the source has none, the user's own ``kd`` for custom
+        IOPs): a cross-check, recorded beside the values used.
 
     How each band value is weighted is stated in :mod:`aquastereo.media.resolve`.
     """
@@ -67,6 +71,8 @@ class WaterOptics:
     beta_d_forward: RGB | None = None
     reference_range_m: float = 1.0
     iop_source: str = ""
+    sun_at_depth_jerlov: RGB | None = None
+    kd_jerlov: RGB | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

@@ -5,10 +5,15 @@ Band weighting (stated once, used everywhere):
 - a, b, c: ``x_c = ∫ S_c E x dλ / ∫ S_c E dλ`` with E the light at the camera
   (daylight attenuated to the depth and/or the rig's lights). Linear, so
   c = a + b holds exactly per band; albedo is b_c / c_c.
-- sun_at_depth: ``∫ S_c D65 exp(-Kd depth) dλ / ∫ S_c D65 dλ``, exact.
+- sun_at_depth: ``∫ S_c D65 E_d(λ, depth) / E_d(λ, 0) dλ / ∫ S_c D65 dλ``,
+  with E_d from the radiative transfer of the same a(λ), b(λ) and g for the
+  refracted sun (:mod:`aquastereo.media.downwelling`), so the light at depth
+  and the light along every ray come from one set of optics.
 - kd: the effective Kd over [0, depth], ``-ln(sun_at_depth) / depth``, so
-  that sun_at_depth = exp(-kd depth) per band; at depth 0 the D65-weighted
-  mean of Kd(λ).
+  that sun_at_depth = exp(-kd depth) per band; at depth 0 the same over the
+  first metre.
+- sun_at_depth_jerlov, kd_jerlov: the same two from the tabulated Jerlov Kd(λ)
+  (or Gordon's Kd, or the user's ``kd``): a cross-check, recorded, not used.
 - beta_d, beta_b: the Akkaynak & Treibitz (2018) secant integrals
   (:mod:`aquastereo.media.seathru`) for a white target at
   :data:`REFERENCE_RANGE_M`; :func:`beta_d_at` and :func:`beta_b_at` give
@@ -28,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from aquastereo.media import seathru, spectra
+from aquastereo.media import downwelling, seathru, spectra
 from aquastereo.media.condition import CUSTOM, WaterCondition
 from aquastereo.media.optics import WaterOptics
 
@@ -51,16 +56,19 @@ def _spectra(cond: WaterCondition) -> dict[str, Any]:
         a, b_ref, kd_table, source, notes = spectra.jerlov_spectra(cond.water_type, cond.iop_source)
     b = b_ref * cond.turbidity
     c = a + b
-    kd = spectra.kd_spectrum(a, b_ref, cond.turbidity, cond.g, cond.sun_zenith_deg, kd_table)
+    kd_jerlov = spectra.kd_spectrum(a, b_ref, cond.turbidity, cond.g, cond.sun_zenith_deg, kd_table)
+    ed = downwelling.ed_ratio(a, b, cond.g, cond.sun_zenith_deg, cond.depth_m)
+    depth = cond.depth_m if cond.depth_m > 0 else 1.0
+    kd = -np.log(ed if cond.depth_m > 0 else downwelling.ed_ratio(a, b, cond.g, cond.sun_zenith_deg, 1.0)) / depth
     day = spectra.daylight()
-    sun = day * np.exp(-kd * cond.depth_m)
+    sun = day * ed
     light = np.zeros_like(day)
     if "sun" in cond.lights:
         light = light + sun
     if "spot" in cond.lights:
         light = light + spectra.spot_light(cond.spot_power)
     return {
-        "wavelength_nm": wl, "a": a, "b": b, "b_ref": b_ref, "c": c, "kd": kd,
+        "wavelength_nm": wl, "a": a, "b": b, "b_ref": b_ref, "c": c, "kd": kd, "kd_jerlov": kd_jerlov,
         "daylight": day, "sun": sun, "light": light,
         "sensitivity": spectra.camera_sensitivity(cond.camera),
         "source": source, "warnings": tuple(notes),
@@ -115,11 +123,14 @@ def _resolve(cond: WaterCondition) -> WaterOptics:
     a, b, c = (seathru.band_mean(wl, w, s[k]) for k in ("a", "b", "c"))
     c = a + b   # identical to the integral of c up to rounding; make it exact
     day_w = sens * s["daylight"][:, None]
-    sun_at_depth = seathru.integrate(wl, day_w * np.exp(-s["kd"] * cond.depth_m)[:, None]) / seathru.integrate(wl, day_w)
-    if cond.depth_m > 0:
-        kd = -np.log(sun_at_depth) / cond.depth_m
-    else:
-        kd = seathru.band_mean(wl, day_w, s["kd"])
+    depth = cond.depth_m if cond.depth_m > 0 else 1.0
+
+    def at_depth(kd_spectrum):  # (band light at the depth, the band's effective Kd over it)
+        band = seathru.integrate(wl, day_w * np.exp(-kd_spectrum * depth)[:, None]) / seathru.integrate(wl, day_w)
+        return (band if cond.depth_m > 0 else np.ones(3)), -np.log(band) / depth
+
+    sun_at_depth, kd = at_depth(s["kd"])
+    sun_at_depth_jerlov, kd_jerlov = at_depth(s["kd_jerlov"])
     light_at_camera = seathru.integrate(wl, sens * s["light"][:, None]) / seathru.integrate(wl, day_w)
     forward = s["a"] + (1.0 - max(cond.g, 0.0)) * s["b"]
     return WaterOptics(
@@ -128,6 +139,8 @@ def _resolve(cond: WaterCondition) -> WaterOptics:
         g=cond.g,
         kd=_rgb(kd),
         sun_at_depth=_rgb(sun_at_depth),
+        sun_at_depth_jerlov=_rgb(sun_at_depth_jerlov),
+        kd_jerlov=_rgb(kd_jerlov),
         beta_d=_rgb(beta_d_at(cond, REFERENCE_RANGE_M)[0]),
         beta_b=_rgb(beta_b_at(cond, REFERENCE_RANGE_M)[0]),
         b_inf=_rgb(seathru.b_inf(wl, sens, s["light"], s["b"], s["c"], s["daylight"])),

@@ -11,7 +11,8 @@ Sources of each spectrum:
 - a(λ), b(λ): ``jerlov.water(type, source=...)``, linearly interpolated onto
   the grid by jerlov itself (its provenance warnings are captured and handed
   on), or the user's own ``custom_iops``.
-- Kd(λ): the source's own Kd where it tabulates one (solonenko2015), else
+- Kd(λ), the cross-check of the light at depth (which comes from a, b and g:
+  :mod:`aquastereo.media.downwelling`): the source's own Kd where it tabulates one (solonenko2015), else
   Gordon's approximation ``Kd = 1.0395 (a + bb) / mu_w`` (Gordon 1989, Limnol.
   Oceanogr. 34, 1389), with mu_w the cosine of the in-water sun zenith and
   ``bb = b * B(g)`` from the Henyey-Greenstein phase function of the
@@ -177,7 +178,8 @@ def jerlov_spectra(water_type: str, source: str):
         gap = wl[np.isnan(kd)]
         notes.append(
             f"Kd of Jerlov {water_type} is missing in {source!r} at "
-            f"{gap[0]:g}-{gap[-1]:g} nm; filled with Gordon's Kd from a and b"
+            f"{gap[0]:g}-{gap[-1]:g} nm; the Kd cross-check takes Gordon's Kd there (the light at depth comes "
+            "from a and b)"
         )
     for arr in (a, b, kd):
         if arr is not None:
