@@ -173,3 +173,48 @@ def test_float32_torch_render_equals_the_float64_light_model():
     veil = light.veil(dirs, r.left_range, blocker_range(r.left_range))
     assert r.veil.dtype == np.float32
     np.testing.assert_allclose(r.veil[0], veil, rtol=2e-5, atol=1e-6 * veil.max())
+
+
+def test_margin_is_the_scene_extended_past_the_frame():
+    """The spread with a margin equals the spread of the picture whose border pixels were carried
+    outwards by hand (np.pad 'edge'), cropped back: at this size a block is one pixel."""
+    import torch
+
+    from aquastereo.render.analytic import scattered_light
+
+    cal = Calibration(fx=20.0, fy=20.0, cx=10.5, cy=7.5, baseline=0.1)
+    light = in_water_light(WaterCondition(water_type="1C", depth_m=3.0))
+    rng = np.random.default_rng(5)
+    sig = rng.uniform(0.0, 1.0, (1, 16, 22, 3))
+    rng_m = rng.uniform(0.5, 6.0, (1, 16, 22))
+    got = scattered_light(torch.tensor(sig), torch.tensor(rng_m), cal, light, margin=0.5).numpy()
+    mh, mw = 8, 11
+    big_sig = np.pad(sig, ((0, 0), (mh, mh), (mw, mw), (0, 0)), mode="edge")
+    big_rng = np.pad(rng_m, ((0, 0), (mh, mh), (mw, mw)), mode="edge")
+    want = scattered_light(torch.tensor(big_sig), torch.tensor(big_rng), cal, light).numpy()[:, mh:-mh, mw:-mw]
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * want.max())
+    plain = scattered_light(torch.tensor(sig), torch.tensor(rng_m), cal, light).numpy()
+    assert got[0, 0, 0].sum() > plain[0, 0, 0].sum()   # the corner gets light from outside the frame
+
+
+def test_a_wall_past_the_frame_is_lit_to_its_edges():
+    """A uniform wall at 4 m filling a 40 x 30 deg view in 3C: with the scene ending at the picture
+    the edge column's direct light is about 0.56 of the centre's (the issue's witness measured 0.56);
+    with the default margin only the longer slant path darkens it (>= 0.85)."""
+    import math
+
+    from aquastereo.generate.config import SCENE_MARGIN as MARGIN
+
+    w, h = 160, 120
+    fx = (w / 2) / math.tan(math.radians(20))
+    cal = Calibration(fx, fx, w / 2, h / 2, 0.1, 0.0)
+    disp = np.full((h, w), fx * 0.1 / 4.0, np.float32)
+    tex = np.full((h, w, 3), 0.8, np.float32)
+    optics = resolve_optics(WaterCondition(water_type="3C", depth_m=5.0, turbidity=1.0, g=0.9))
+    ratio = {}
+    for margin in (0.0, MARGIN):
+        d = render_pair_analytic(tex, tex, disp, cal, optics, depth_m=5.0, sun_zenith_deg=30.0, margin=margin).direct[0]
+        ratio[margin] = d[h // 2, 0] / d[h // 2, w // 2]
+        assert np.all(np.isfinite(d))
+    assert np.all(ratio[0.0] < 0.65)
+    assert np.all(ratio[MARGIN] >= 0.85)

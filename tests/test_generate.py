@@ -122,11 +122,12 @@ def test_turbidity_brightens_the_far_veil(tmp_path):
     """More scattering, brighter veil: the far pixels get brighter, and more so than the near ones.
 
     In Jerlov II at 4 m, c >= 0.45/m at turbidity 1 and the far wall is 9-16 m away, so its own
-    light reaches the camera attenuated by exp(-c r) < 2 %: the far pixels are veil, and tripling b
-    (turbidity 1 -> 3) raises it by well over a quarter (1.5-2x over seeds 0-5). The near pixels
-    (a few metres) are mostly their surface's light, which more turbidity dims while it adds veil,
-    so their brightness moves much less (0.8-1.2x). Radiance is read back from left.exr over the
-    exposure gain recorded in meta.json.
+    light reaches the camera unscattered by exp(-c r) < 2 %: the far pixels are mostly veil and
+    forward-scattered light, and tripling b (turbidity 1 -> 3) raises them (seed 0: 1.23x; 1.30x
+    before the light at depth came from the same a, b, g, which dims faster with turbidity, and the
+    scene went on past the frame). The near pixels (a few metres) are mostly their surface's light,
+    which more turbidity dims while it adds veil, so their brightness moves less (1.03x). Radiance is
+    read back from left.exr over the exposure gain recorded in meta.json.
     """
     from aquastereo.io import read_exr, read_pfm
 
@@ -147,8 +148,8 @@ def test_turbidity_brightens_the_far_veil(tmp_path):
         far, near = d < np.nanpercentile(d, 20), d > np.nanpercentile(d, 80)  # small disparity: far
         means.append((radiance[far].mean(), radiance[near].mean()))
     (far1, near1), (far3, near3) = means
-    assert far3 > 1.25 * far1, means
-    assert far3 / far1 > 1.2 * (near3 / near1), means
+    assert far3 > 1.15 * far1, means
+    assert far3 / far1 > 1.1 * (near3 / near1), means
 
 
 BAD = [

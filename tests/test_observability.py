@@ -146,6 +146,9 @@ def test_an_invisible_sample_is_caught_and_left_out(tmp_path):
     (["--visibility", "0:1"], "positive"),
     (["--visibility", "1:2", "--range-m", "1:2"], "give one"),
     (["--observable-margin", "-1"], "observable-margin"),
+    (["--scene-margin", "-0.1"], "--scene-margin must lie in"),
+    (["--scene-margin", "2.5"], "--scene-margin must lie in"),
+    (["--scene-margin", "nan"], "--scene-margin must lie in"),
     (["--range-m", "far"], "two numbers"),
 ])
 def test_bad_scene_scale_flags_are_refused(tmp_path, args, says):
@@ -211,3 +214,19 @@ def test_a_random_set_shows_its_scenes_and_no_shortcut(tmp_path):
     assert min(spread) > 3
     # the training data's disparities reach those of real underwater pairs (several to tens of px)
     assert np.percentile(d, 90) > 8
+
+
+def test_scene_margin_needs_the_analytic_renderer_and_is_recorded(tmp_path):
+    out = tmp_path / "mitsuba"
+    r = run_in_process("generate", "--out", str(out), "--source", "procedural:24x32", "--num", "1",
+                       "--renderer", "mitsuba", "--scene-margin", "0.5")
+    assert r.returncode == 2 and "needs --renderer analytic" in r.stderr and not out.exists()
+    assert len(r.stderr.strip().splitlines()) == 1
+    for margin, want in ((None, 0.5), ("0", 0.0)):
+        out = tmp_path / f"analytic-{margin}"
+        extra = [] if margin is None else ["--scene-margin", margin]
+        r = run_in_process("generate", "--out", str(out), "--source", "procedural:24x32", "--num", "1",
+                           "--renderer", "analytic", "--water", "II", "--no-progress", *extra)
+        assert r.returncode == 0, r.stderr
+        meta = json.loads(next(out.rglob("meta.json")).read_text())
+        assert meta["renderer"]["margin"] == want

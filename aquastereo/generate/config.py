@@ -42,10 +42,16 @@ CONDITION_FLAGS = {"water": "water_type", "depth_m": "depth_m", "turbidity": "tu
                    "g": "g", "iop_source": "iop_source", "iops": "custom_iops"}
 
 
+#: How far the analytic renderer's scene goes on past each border by default (a share of that side:
+#: 3C, a wall at 4 m filling 40 x 30 deg is lit to 0.91 of its centre at the edge, against 0.56 without),
+#: and the most a run may ask for (each side's share costs FFT area).
+SCENE_MARGIN, MAX_SCENE_MARGIN = 0.5, 2.0
+
+
 #: The kinds of the values a run's mapping gives (YAML and the command line hand over text or numbers).
 _FIELD_TYPES = {"num": int, "seed": int, "spp": int, "workers": int, "max_attempts": int, "steps": int,
                 "epipolar_band": int, "scale": float, "depth_m": float, "turbidity": float, "g": float,
-                "max_break_px": float, "observable_margin": float, "strength": float, "guidance": float,
+                "max_break_px": float, "observable_margin": float, "scene_margin": float, "strength": float, "guidance": float,
                 "out": str, "source": str, "exposure": str, "range_m": str, "visibility": str}
 
 
@@ -109,6 +115,7 @@ class GenerateConfig:
     visibility: str | None = None  # the scene's median range in attenuation lengths, LOW:HIGH
     hold: str = "range"  # what a sweep over water holds: the range, or the visibility
     observable_margin: float | None = None  # None: aquastereo.render.observability.DEFAULT_MARGIN
+    scene_margin: float | None = None  # the scene past the frame, a share of each side; None: the renderer's own
     verify: bool = False  # check the sha256 of every listed file before resuming (sizes are always checked)
     command: list[str] = field(default_factory=list)
 
@@ -222,9 +229,23 @@ class GenerateConfig:
         if self.observable_margin is not None and not (self.observable_margin >= 0 and
                                                        np.isfinite(self.observable_margin)):
             raise InputError(f"--observable-margin must be a number >= 0, got {self.observable_margin:g}")
+        if self.scene_margin is not None:
+            if not (np.isfinite(self.scene_margin) and 0 <= self.scene_margin <= MAX_SCENE_MARGIN):
+                raise InputError(f"--scene-margin must lie in 0-{MAX_SCENE_MARGIN:g} (a share of each side), "
+                                 f"got {self.scene_margin:g}")
+            if self.renderer == "mitsuba" and self.scene_margin > 0:
+                raise InputError("--scene-margin > 0 needs --renderer analytic: the Mitsuba scene's mesh still ends "
+                                 "with the picture (give 0, or leave it out)")
         self.scene_policy()  # validates --range-m, --visibility, --hold
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
+
+    def margin(self) -> float:
+        """How far the scene goes on past each border (a share of that side): :data:`SCENE_MARGIN` for
+        the analytic renderer unless set; 0 for Mitsuba, whose mesh ends with the picture."""
+        if self.scene_margin is not None:
+            return float(self.scene_margin)
+        return SCENE_MARGIN if self.renderer == "analytic" else 0.0
 
     def scene_policy(self) -> ScenePolicy:
         """How each sample's metric range is chosen (:mod:`aquastereo.sources.scale`)."""

@@ -143,7 +143,7 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     store = DatasetStore.open(config.out, config.identity(), info)
     if progress:
         _announce_provenance(items)
-        for line in held_by_prompt(config, items) + light_at_depth_lines(items):
+        for line in held_by_prompt(config, items):
             print(line, file=sys.stderr)
         if config.refine is not None:
             from ..diffusion.weights import is_random
@@ -165,6 +165,9 @@ def run_generate(config: GenerateConfig, progress: bool = True) -> DatasetStore:
     if done and progress:
         print(f"resuming: {len(done)} samples already complete, {todo} to go", file=sys.stderr)
     executor = make_executor(config, source, todo, ray_address) if todo else None  # a failed start: one line
+    if executor is not None and progress:
+        for line in light_at_depth_lines([it for it in items if it.id not in done]):
+            print(line, file=sys.stderr)
     bar = tqdm(total=len(items), initial=len(done), desc="generate", unit="pair", disable=not progress,
                file=sys.stderr)
     rendered = 0

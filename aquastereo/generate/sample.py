@@ -65,7 +65,8 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
 
         r = render_pair_analytic(left_lin, right_lin, src.disparity, src.calibration, optics, cond.lights,
                                  cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg,
-                                 keep_parts=False, keep_unscattered=True, device=config.device)
+                                 keep_parts=False, keep_unscattered=True, device=config.device,
+                                 margin=config.margin())
         directs = (r.unscattered[0], r.unscattered[1])
         timings = {"render_s": time.perf_counter() - t1}
         settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
@@ -81,6 +82,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
+        settings["margin"] = 0.0  # the mesh ends with the picture
         directs = (r.left_unscattered, r.right_unscattered)
     # The render's own arrays, exposed in place (a large pair keeps no second copy of each view).
     left, right = (x if x.flags.writeable else x.copy() for x in (r.left_linear, r.right_linear))

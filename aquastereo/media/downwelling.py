@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from aquastereo.media.light.phase import sample_hg_cos
+from aquastereo.media.phase import sample_hg_cos
 
 #: Optical-depth grid of the tally: nodes every TAU_STEP from 0 to TAU_MAX.
 TAU_STEP, TAU_MAX = 0.05, 40.0

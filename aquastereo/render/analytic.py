@@ -78,7 +78,7 @@ SPREAD_PAIRS_KEPT = 96
 
 
 def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibration,
-                    light: InWaterLight, out: torch.Tensor | None = None) -> torch.Tensor:
+                    light: InWaterLight, out: torch.Tensor | None = None, margin: float = 0.0) -> torch.Tensor:
     """The forward-scattered part of the surfaces' light at the camera, V x H x W x 3, for V views at once.
 
     The light a surface sends towards the camera is spread by the water
@@ -91,8 +91,11 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     spread first scattered in front of its surface (the rest would have had
     to cross its surface: ``InWaterLight.spread_before``); receiving pixels
     are split between the tabulated ranges as the sources are, and each
-    takes its two ranges' sums. Light from outside the image is taken as
-    none (the scene ends with the picture, as the lifted mesh does).
+    takes its two ranges' sums. The scene goes on past the picture by
+    ``margin`` of each side (its border blocks extended outwards, range layers
+    and radiance alike), so a pixel near the border receives the light its
+    neighbours outside the frame would send; ``margin=0``: the scene ends
+    with the picture, as the lifted mesh does.
     Computed at reduced resolution (the spread is wide); the unscattered
     part is not included.
 
@@ -112,7 +115,10 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         signal: V x H x W x 3 surface radiance (before the camera-side water), one calibration's views.
         range_m: V x H x W range (m; non-finite: no surface).
         out: V x H x W x 3 to add the scattered light into (returned); a new tensor when omitted.
+        margin: how far the scene goes on past each border, as a share of that side (>= 0).
     """
+    if not margin >= 0.0:
+        raise InputError(f"margin must be >= 0 (a share of each side), got {margin:g}")
     v, h, w = range_m.shape
     dev = signal.device
     out = torch.zeros(signal.shape, dtype=signal.dtype, device=dev) if out is None else out
@@ -127,7 +133,12 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     if not active:
         return out
     cells = cells[:, :, :, active].permute(3, 0, 4, 1, 2) / (f * f)  # (active layers, V, 3, hs, ws)
-    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hs, ws, f, signal.dtype, dev)
+    mh, mw = int(round(margin * hs)), int(round(margin * ws))
+    if mh or mw:  # the scene past the frame: its border blocks carried outwards
+        cells = torch.nn.functional.pad(cells.reshape(-1, 3, hs, ws), (mw, mw, mh, mh), mode="replicate")
+        cells = cells.reshape(len(active), v, 3, hs + 2 * mh, ws + 2 * mw)
+    hp, wp = hs + 2 * mh, ws + 2 * mw
+    shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hp, wp, f, signal.dtype, dev)
     layers = torch.empty((*cells.shape[:3], shape[0], shape[1] // 2 + 1), dtype=torch.promote_types(
         signal.dtype, torch.complex64), device=dev)
     for a in range(0, len(active), SPREAD_LAYER_CHUNK):
@@ -140,7 +151,8 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         total = nearer.clone()
         for b in range(a + 1, len(active)):  # the layers behind it: what was scattered in front of k
             total += layers[b] * spectra(active[b], k)
-        received.append(torch.fft.irfft2(total, s=shape)[..., hs - 1: 2 * hs - 1, ws - 1: 2 * ws - 1].clamp(min=0.0))
+        received.append(torch.fft.irfft2(total, s=shape)[..., hp - 1 + mh: hp - 1 + mh + hs,
+                                                         wp - 1 + mw: wp - 1 + mw + ws].clamp(min=0.0))
     del layers, nearer
     low = torch.stack(received).permute(0, 1, 3, 4, 2)  # (receiving layers, V, hs, ws, 3)
     del received
@@ -294,7 +306,7 @@ def render_pair_analytic(
     optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0, *,
     depth_m: float = 5.0, sun_zenith_deg: float = 30.0, direct: str = "forward",
     light: InWaterLight | None = None, keep_parts: bool = True, keep_unscattered: bool = False,
-    device: str | torch.device = "cpu",
+    device: str | torch.device = "cpu", margin: float = 0.0,
 ) -> AnalyticRender:
     """Render a pair through the water with the revised model and the shared light model.
 
@@ -310,6 +322,10 @@ def render_pair_analytic(
             the part that carries the scene's detail (:mod:`aquastereo.render.observability`).
         device: where the light is computed (torch, float32: "cpu", "cuda", ...). The geometry (the right
             view's disparity and ranges) is computed on the CPU; the images come back as NumPy arrays.
+        margin: how far the scene goes on past each border for the forward spread, as a share of that
+            side (:func:`scattered_light`; ``generate`` uses
+            :data:`aquastereo.generate.config.SCENE_MARGIN`; 0 ends the scene with the picture). The
+            veil's shading already carries the border outwards.
     """
     if direct not in DIRECT_MODELS:
         raise InputError(f"direct must be one of {', '.join(DIRECT_MODELS)}, got {direct!r}")
@@ -321,7 +337,7 @@ def render_pair_analytic(
     dev = torch.device(device)
     with one_cpu_thread(dev):
         return _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib,
-                             optics, lights, spot_power, direct, light, keep_parts, keep_unscattered, dev)
+                             optics, lights, spot_power, direct, light, keep_parts, keep_unscattered, dev, margin)
 
 
 def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
@@ -350,7 +366,7 @@ def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
 
 
 def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib, optics,
-                  lights, spot_power, direct, light, keep_parts, keep_unscattered, dev) -> AnalyticRender:
+                  lights, spot_power, direct, light, keep_parts, keep_unscattered, dev, margin=0.0) -> AnalyticRender:
     """The light of both views on ``dev`` (torch, float32), from the geometry :func:`render_pair_analytic` made."""
     h, w = r_left.shape
     tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
@@ -369,7 +385,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
     unscattered = direct_img.cpu().numpy().copy() if keep_unscattered else None
     if direct == "forward":
         # One spread for both views: it depends on the focal lengths, not on cx.
-        scattered_light(sig, ranges, calib, light, out=direct_img)
+        scattered_light(sig, ranges, calib, light, out=direct_img, margin=margin)
     del sig
     outs, directs, veils = [], [], []
     for k, (name, range_m) in enumerate(zip(("left", "right"), (r_left, r_right))):
@@ -391,7 +407,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
         veil_img += direct_img[k]  # the view's image, in the veil's memory
         outs.append(veil_img.cpu().numpy())
         del veil_img
-    settings = {"direct": direct,
+    settings = {"direct": direct, "margin": float(margin) if direct == "forward" else None,
                 "forward_spread": ("per range layer; a nearer surface takes only the light scattered in front of it"
                                    if direct == "forward" else None),
                 "light": light.to_record() if light is not None else None,

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from ..phase import hg_phase, sample_hg_cos  # noqa: F401  (the walks' phase function, torch-free)
 
 
 #: Russian roulette: below this share of the starting weight a photon survives with p = 0.1.
@@ -19,19 +20,6 @@ def sun_direction(sun_zenith_deg: float) -> np.ndarray:
     """Travel direction of the in-water sun beam in the camera frame: down (+y), tilted forward (+z)."""
     t = math.radians(sun_zenith_deg)
     return np.array([0.0, math.cos(t), math.sin(t)])
-
-
-def hg_phase(cos_theta: np.ndarray, g: float) -> np.ndarray:
-    """Henyey-Greenstein phase function, 1/sr; ``cos_theta`` between travel directions before and after."""
-    return (1.0 - g * g) / (4.0 * math.pi * (1.0 + g * g - 2.0 * g * cos_theta) ** 1.5)
-
-
-def sample_hg_cos(g: float, xi: np.ndarray) -> np.ndarray:
-    """Inverse-CDF sample of the HG scattering cosine from uniforms ``xi``."""
-    if abs(g) < 1e-4:
-        return 1.0 - 2.0 * xi
-    s = (1.0 - g * g) / (1.0 - g + 2.0 * g * xi)
-    return np.clip((1.0 + g * g - s * s) / (2.0 * g), -1.0, 1.0)
 
 
 def _rotate(d: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:

@@ -1,0 +1,133 @@
+"""The scene past the frame, against a witness built from plain Mitsuba dicts.
+
+A uniform wall at 4 m fills a 40 x 30 deg view and emits radiance 1 in every
+band (a black, self-lit surface: what reaches the camera is its light, direct
+and forward-scattered, and no veil). The witness is Mitsuba's ``volpath``
+with the camera inside a homogeneous HG medium of the condition's resolved
+a, b and g, written here by hand (no project scene code), for two walls: one
+the size of the picture (the scene ends with the frame) and one 400 x 400 m
+(the world goes on). The analytic renderer's direct light over J, with
+``margin`` 0 / 0.25 / 0.5 / 1, is set beside both, at the centre (7 x 7
+median) and in the edge columns (middle third of the rows). Prints a
+Markdown table and writes ``benchmarks/results/scene_witness.{json,md}``.
+
+    python benchmarks/scene_witness.py [--spp 1024] [--types II,3C]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+W, H, HFOV_DEG, WALL_Z = 96, 72, 40.0, 4.0
+MARGINS = (0.0, 0.25, 0.5, 1.0)
+
+
+def _witness(optics, half_x: float, half_y: float, spp: int, seed: int) -> np.ndarray:
+    import mitsuba as mi
+
+    c = [float(v) for v in optics.c]
+    scale = max(c)
+    scene = {
+        "type": "scene",
+        "integrator": {"type": "volpath", "max_depth": -1, "rr_depth": 64},
+        "water": {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": [v / scale for v in c]},
+                  "albedo": {"type": "rgb", "value": [float(v) for v in optics.albedo]},
+                  "phase": {"type": "hg", "g": float(optics.g)}, "scale": scale},
+        "camera": {"type": "perspective", "fov": HFOV_DEG, "fov_axis": "x",
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 0], target=[0, 0, 1], up=[0, 1, 0]),
+                   "medium": {"type": "ref", "id": "water"},
+                   "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"},
+                            "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": spp, "seed": seed}},
+        "wall": {"type": "rectangle",
+                 # rectangle: [-1, 1]^2 at z = 0 facing +z; turned to face the camera, then placed.
+                 "to_world": mi.ScalarTransform4f().translate([0, 0, WALL_Z])
+                 @ mi.ScalarTransform4f().rotate([1, 0, 0], 180)
+                 @ mi.ScalarTransform4f().scale([half_x, half_y, 1]),
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0, 0, 0]}},
+                 "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1, 1, 1]}},
+                 "exterior": {"type": "ref", "id": "water"}},
+    }
+    return np.array(mi.render(mi.load_dict(scene), spp=spp))[..., :3].astype(np.float64)
+
+
+def _analytic(optics, depth_m: float, margin: float) -> np.ndarray:
+    from aquastereo.render.analytic import render_pair_analytic
+    from aquastereo.sample import Calibration
+
+    fx = (W / 2) / math.tan(math.radians(HFOV_DEG / 2))
+    cal = Calibration(fx, fx, W / 2 - 0.5, H / 2 - 0.5, 0.1, 0.0)
+    disp = np.full((H, W), fx * 0.1 / WALL_Z, np.float32)
+    tex = np.full((H, W, 3), 0.5, np.float32)
+    r = render_pair_analytic(tex, tex, disp, cal, optics, depth_m=depth_m, sun_zenith_deg=30.0, margin=margin)
+    return r.direct[0] / (0.5 * np.asarray(optics.sun_at_depth))
+
+
+def _probe(img: np.ndarray) -> dict[str, list[float]]:
+    cy, cx = H // 2, W // 2
+    centre = np.median(img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3), axis=0)
+    rows = slice(H // 3, 2 * H // 3)
+    edge = np.concatenate([img[rows, 0], img[rows, -1]]).mean(axis=0)
+    return {"centre": centre.round(4).tolist(), "edge": edge.round(4).tolist(),
+            "edge_over_centre": (edge / centre).round(3).tolist()}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--spp", type=int, default=1024)
+    p.add_argument("--types", default="II,3C")
+    p.add_argument("--depth-m", type=float, default=5.0)
+    p.add_argument("--out", default=str(Path(__file__).parent / "results" / "scene_witness"))
+    args = p.parse_args()
+    warnings.simplefilter("ignore")
+    from aquastereo.media import WaterCondition, resolve_optics
+    from aquastereo.render.variant import select_variant
+
+    variant = select_variant()
+    half_x = WALL_Z * math.tan(math.radians(HFOV_DEG / 2))
+    half_y = half_x * H / W
+    results = {"machine": platform.processor() or platform.machine(), "variant": str(variant), "spp": args.spp,
+               "size": [H, W], "hfov_deg": HFOV_DEG, "wall_z_m": WALL_Z, "waters": {}}
+    for water in args.types.split(","):
+        optics = resolve_optics(WaterCondition(water_type=water, depth_m=args.depth_m, turbidity=1.0, g=0.9))
+        row = {}
+        t0 = time.perf_counter()
+        row["witness_frame"] = _probe(_witness(optics, half_x, half_y, args.spp, 1))
+        row["witness_extended"] = _probe(_witness(optics, 200.0, 200.0, args.spp, 2))
+        row["witness_s"] = round(time.perf_counter() - t0, 1)
+        for m in MARGINS:
+            row[f"analytic_margin_{m:g}"] = _probe(_analytic(optics, args.depth_m, m))
+        results["waters"][water] = row
+    lines = [f"# The scene past the frame: a self-lit wall at {WALL_Z:g} m filling {HFOV_DEG:g} deg, "
+             f"{W} x {H} px, depth {args.depth_m:g} m (Mitsuba {variant}, {args.spp} spp)", "",
+             "Direct light (unscattered + forward-scattered) over the wall's radiance, R / G / B.", "",
+             "| water | scene | centre | edge | edge / centre | centre / extended witness |", "|---|---|---|---|---|---|"]
+    fmt = lambda v: " / ".join(f"{x:.3f}" for x in v)  # noqa: E731
+    for water, row in results["waters"].items():
+        ext = np.array(row["witness_extended"]["centre"])
+        for name, probe in row.items():
+            if not isinstance(probe, dict):
+                continue
+            rel = np.array(probe["centre"]) / ext
+            lines.append(f"| {water} | {name.replace('_', ' ')} | {fmt(probe['centre'])} | {fmt(probe['edge'])} | "
+                         f"{fmt(probe['edge_over_centre'])} | {fmt(rel)} |")
+    lines += ["", f"Machine: {results['machine']}; witness time per water (two renders): "
+              + ", ".join(f"{w} {r['witness_s']} s" for w, r in results["waters"].items())]
+    md = "\n".join(lines) + "\n"
+    print(md)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(results, indent=2) + "\n")
+    out.with_suffix(".md").write_text(md)
+
+
+if __name__ == "__main__":
+    main()
