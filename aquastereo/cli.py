@@ -264,9 +264,10 @@ def _add_generate(sub) -> None:
                    help="a pixel is observable where its direct signal adds at least X times the camera's floor "
                         "(max of one 8-bit code and the noise) in a band, in both views (default 2)")
     p.add_argument("--scene-margin", type=float, default=None, metavar="X",
-                   help="the scene goes on past each border by X of that side (its border extended), so the "
-                        "water's forward scatter near the edges sees it (analytic; default 0.5; 0: the scene ends "
-                        "with the picture, as Mitsuba's mesh does)")
+                   help="the scene goes on past the picture: each border carried outwards by X of that side, "
+                        "and the world past it like its outer ring, so the water's forward scatter near the "
+                        "edges sees it (analytic; default 0.25; 0: the scene ends with the picture, as Mitsuba's "
+                        "mesh does)")
     p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba",
                    help="mitsuba (default): path traced through a participating medium; analytic: the revised "
                         "underwater image formation model with the same light model, fast")

@@ -251,6 +251,9 @@ def main() -> None:
               "| source | value | ratio to Tyler |", "|---|---|---|",
               f"| Tyler 1958 | {t['tyler']:.4f} | 1 |", f"| analytic (light model) | {t['analytic']:.4f} | {t['ratio_analytic']:.2f} |",
               f"| Mitsuba (path traced) | {t['mitsuba']:.4f} | {t['ratio_mitsuba']:.2f} |",
+              "", "Tyler's own E_d is uncertain by roughly +-25 % (about a third of it rests on two sun cells he "
+              "flags as possibly 2x low), so his pi L / E_d, and each ratio to it, carries that: ratios within "
+              "0.8-1.33 agree with him.",
               "", f"load average {result['load_avg_start']:.2f} at start, {result['load_avg_end']:.2f} at end "
               f"({result['cpu_count']} cores)"]
     table = "\n".join(lines) + "\n"

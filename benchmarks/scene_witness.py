@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 W, H, HFOV_DEG, WALL_Z = 96, 72, 40.0, 4.0
-MARGINS = (0.0, 0.25, 0.5, 1.0)
+MARGINS = (0.0, 0.1, 0.25, 0.5)
 
 
 def _witness(optics, half_x: float, half_y: float, spp: int, seed: int) -> np.ndarray:
@@ -94,7 +94,7 @@ def main() -> None:
     variant = select_variant()
     half_x = WALL_Z * math.tan(math.radians(HFOV_DEG / 2))
     half_y = half_x * H / W
-    results = {"machine": platform.processor() or platform.machine(), "variant": str(variant), "spp": args.spp,
+    results = {"machine": platform.processor() or platform.machine(), "variant": variant.variant, "spp": args.spp,
                "size": [H, W], "hfov_deg": HFOV_DEG, "wall_z_m": WALL_Z, "waters": {}}
     for water in args.types.split(","):
         optics = resolve_optics(WaterCondition(water_type=water, depth_m=args.depth_m, turbidity=1.0, g=0.9))
@@ -107,7 +107,7 @@ def main() -> None:
             row[f"analytic_margin_{m:g}"] = _probe(_analytic(optics, args.depth_m, m))
         results["waters"][water] = row
     lines = [f"# The scene past the frame: a self-lit wall at {WALL_Z:g} m filling {HFOV_DEG:g} deg, "
-             f"{W} x {H} px, depth {args.depth_m:g} m (Mitsuba {variant}, {args.spp} spp)", "",
+             f"{W} x {H} px, depth {args.depth_m:g} m (Mitsuba {variant.variant}, {args.spp} spp)", "",
              "Direct light (unscattered + forward-scattered) over the wall's radiance, R / G / B.", "",
              "| water | scene | centre | edge | edge / centre | centre / extended witness |", "|---|---|---|---|---|---|"]
     fmt = lambda v: " / ".join(f"{x:.3f}" for x in v)  # noqa: E731

@@ -176,31 +176,38 @@ def test_float32_torch_render_equals_the_float64_light_model():
 
 
 def test_margin_is_the_scene_extended_past_the_frame():
-    """The spread with a margin equals the spread of the picture whose border pixels were carried
-    outwards by hand (np.pad 'edge'), cropped back: at this size a block is one pixel."""
+    """A uniform scene with a margin is a uniform wall to the horizon: every pixel receives the whole
+    spread, all angles (the light model's spread summed over its bins), and without a margin the
+    border loses what would have come from outside the frame; a scene that is not uniform differs
+    from the uniform one only near its non-uniform part."""
     import torch
 
     from aquastereo.render.analytic import scattered_light
 
     cal = Calibration(fx=20.0, fy=20.0, cx=10.5, cy=7.5, baseline=0.1)
     light = in_water_light(WaterCondition(water_type="1C", depth_m=3.0))
-    rng = np.random.default_rng(5)
-    sig = rng.uniform(0.0, 1.0, (1, 16, 22, 3))
-    rng_m = rng.uniform(0.5, 6.0, (1, 16, 22))
-    got = scattered_light(torch.tensor(sig), torch.tensor(rng_m), cal, light, margin=0.5).numpy()
-    mh, mw = 8, 11
-    big_sig = np.pad(sig, ((0, 0), (mh, mh), (mw, mw), (0, 0)), mode="edge")
-    big_rng = np.pad(rng_m, ((0, 0), (mh, mh), (mw, mw)), mode="edge")
-    want = scattered_light(torch.tensor(big_sig), torch.tensor(big_rng), cal, light).numpy()[:, mh:-mh, mw:-mw]
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * want.max())
+    sig = np.full((1, 16, 22, 3), 0.7)
+    from aquastereo.media.light import SPREAD_RANGES_M
+
+    j = int(np.argmin(np.abs(SPREAD_RANGES_M - 3.0)))
+    rng_m = np.full((1, 16, 22), SPREAD_RANGES_M[j])   # a tabulated range: one layer, all of its spread
+    whole = 0.7 * light.spread_before[j, j].sum(axis=0)
+    for margin in (0.1, 0.5):
+        got = scattered_light(torch.tensor(sig), torch.tensor(rng_m), cal, light, margin=margin).numpy()
+        np.testing.assert_allclose(got[0], np.broadcast_to(whole, got[0].shape), rtol=1e-6)
     plain = scattered_light(torch.tensor(sig), torch.tensor(rng_m), cal, light).numpy()
-    assert got[0, 0, 0].sum() > plain[0, 0, 0].sum()   # the corner gets light from outside the frame
+    assert np.all(plain[0, 0, 0] < plain[0, 8, 11]) and np.all(plain[0, 8, 11] < whole)
+    bright = sig.copy()
+    bright[0, 7:9, 10:12] = 5.0                    # a bright patch in the middle
+    got = scattered_light(torch.tensor(bright), torch.tensor(rng_m), cal, light, margin=0.5).numpy()
+    assert np.all(got[0, 8, 11] > whole * 1.01) and np.all(got[0] >= whole * (1 - 1e-6))
 
 
 def test_a_wall_past_the_frame_is_lit_to_its_edges():
     """A uniform wall at 4 m filling a 40 x 30 deg view in 3C: with the scene ending at the picture
-    the edge column's direct light is about 0.56 of the centre's (the issue's witness measured 0.56);
-    with the default margin only the longer slant path darkens it (>= 0.85)."""
+    the edge column's direct light is about 0.56 of the centre's (a path-traced witness of that
+    convention: 0.56-0.59); with the default margin only the longer slant path darkens it (>= 0.85;
+    a wall 400 m wide, path traced: 0.92-0.95)."""
     import math
 
     from aquastereo.generate.config import SCENE_MARGIN as MARGIN

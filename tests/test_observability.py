@@ -222,7 +222,9 @@ def test_scene_margin_needs_the_analytic_renderer_and_is_recorded(tmp_path):
                        "--renderer", "mitsuba", "--scene-margin", "0.5")
     assert r.returncode == 2 and "needs --renderer analytic" in r.stderr and not out.exists()
     assert len(r.stderr.strip().splitlines()) == 1
-    for margin, want in ((None, 0.5), ("0", 0.0)):
+    from aquastereo.generate.config import SCENE_MARGIN
+
+    for margin, want in ((None, SCENE_MARGIN), ("0", 0.0)):
         out = tmp_path / f"analytic-{margin}"
         extra = [] if margin is None else ["--scene-margin", margin]
         r = run_in_process("generate", "--out", str(out), "--source", "procedural:24x32", "--num", "1",

@@ -42,10 +42,11 @@ CONDITION_FLAGS = {"water": "water_type", "depth_m": "depth_m", "turbidity": "tu
                    "g": "g", "iop_source": "iop_source", "iops": "custom_iops"}
 
 
-#: How far the analytic renderer's scene goes on past each border by default (a share of that side:
-#: 3C, a wall at 4 m filling 40 x 30 deg is lit to 0.91 of its centre at the edge, against 0.56 without),
-#: and the most a run may ask for (each side's share costs FFT area).
-SCENE_MARGIN, MAX_SCENE_MARGIN = 0.5, 2.0
+#: How far the analytic renderer carries each border outwards by default (a share of that side; past
+#: it the scene goes on as its outer ring), and the most a run may ask for (each side's share costs FFT
+#: area). A wall at 4 m filling 40 x 30 deg in 3C: edge / centre 0.95-0.97, against 0.56 without
+#: (benchmarks/results/scene_witness.md).
+SCENE_MARGIN, MAX_SCENE_MARGIN = 0.25, 2.0
 
 
 #: The kinds of the values a run's mapping gives (YAML and the command line hand over text or numbers).

@@ -91,10 +91,12 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     spread first scattered in front of its surface (the rest would have had
     to cross its surface: ``InWaterLight.spread_before``); receiving pixels
     are split between the tabulated ranges as the sources are, and each
-    takes its two ranges' sums. The scene goes on past the picture by
-    ``margin`` of each side (its border blocks extended outwards, range layers
-    and radiance alike), so a pixel near the border receives the light its
-    neighbours outside the frame would send; ``margin=0``: the scene ends
+    takes its two ranges' sums. With ``margin > 0`` the scene goes on past
+    the picture: its border blocks are carried outwards by ``margin`` of each
+    side (range layers and radiance alike), and past that each layer goes on
+    to every angle as the mean of its outermost ring (so a uniform wall is
+    uniform to the horizon), and a pixel near the border receives the light
+    its neighbours outside the frame would send; ``margin=0``: the scene ends
     with the picture, as the lifted mesh does.
     Computed at reduced resolution (the spread is wide); the unscattered
     part is not included.
@@ -134,9 +136,16 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         return out
     cells = cells[:, :, :, active].permute(3, 0, 4, 1, 2) / (f * f)  # (active layers, V, 3, hs, ws)
     mh, mw = int(round(margin * hs)), int(round(margin * ws))
+    beyond = None
     if mh or mw:  # the scene past the frame: its border blocks carried outwards
         cells = torch.nn.functional.pad(cells.reshape(-1, 3, hs, ws), (mw, mw, mh, mh), mode="replicate")
         cells = cells.reshape(len(active), v, 3, hs + 2 * mh, ws + 2 * mw)
+        # Past the carried border, each layer goes on to every angle as its outer ring's mean: spread
+        # as (cells - beyond) inside plus ``beyond`` everywhere, whose spread is beyond x the whole kernel.
+        ring = torch.ones(cells.shape[-2:], dtype=torch.bool, device=dev)
+        ring[1:-1, 1:-1] = False
+        beyond = cells[..., ring].mean(dim=-1)                                 # (active layers, V, 3)
+        cells = cells - beyond[..., None, None]
     hp, wp = hs + 2 * mh, ws + 2 * mw
     shape, spectra = _spread_spectra(light, float(calib.fx), float(calib.fy), hp, wp, f, signal.dtype, dev)
     layers = torch.empty((*cells.shape[:3], shape[0], shape[1] // 2 + 1), dtype=torch.promote_types(
@@ -144,6 +153,9 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     for a in range(0, len(active), SPREAD_LAYER_CHUNK):
         torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape, out=layers[a: a + SPREAD_LAYER_CHUNK])
     del cells
+    whole = None
+    if beyond is not None:  # each (source layer, receiving range)'s whole spread, all angles (3,)
+        mass = torch.as_tensor(light.spread_before.sum(axis=2), dtype=signal.dtype, device=dev)   # (R, R, 3)
     received, nearer = [], None
     for a, k in enumerate(active):  # receiving ranges, nearest first
         part = layers[a] * spectra(k)  # the layers at or in front of k reach it whole
@@ -151,8 +163,11 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
         total = nearer.clone()
         for b in range(a + 1, len(active)):  # the layers behind it: what was scattered in front of k
             total += layers[b] * spectra(active[b], k)
-        received.append(torch.fft.irfft2(total, s=shape)[..., hp - 1 + mh: hp - 1 + mh + hs,
-                                                         wp - 1 + mw: wp - 1 + mw + ws].clamp(min=0.0))
+        img = torch.fft.irfft2(total, s=shape)[..., hp - 1 + mh: hp - 1 + mh + hs, wp - 1 + mw: wp - 1 + mw + ws]
+        if beyond is not None:
+            whole = sum(beyond[b] * mass[active[b], active[b] if b <= a else k] for b in range(len(active)))
+            img = img + whole[..., None, None]
+        received.append(img.clamp(min=0.0))
     del layers, nearer
     low = torch.stack(received).permute(0, 1, 3, 4, 2)  # (receiving layers, V, hs, ws, 3)
     del received
