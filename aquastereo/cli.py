@@ -263,6 +263,10 @@ def _add_generate(sub) -> None:
     p.add_argument("--observable-margin", type=float, default=None, metavar="X",
                    help="a pixel is observable where its direct signal adds at least X times the camera's floor "
                         "(max of one 8-bit code and the noise) in a band, in both views (default 2)")
+    p.add_argument("--shading", choices=["orientation", "flat"], default="orientation",
+                   help="how the sun's light at depth falls on each surface: by its orientation (normals from the "
+                        "disparity, the in-water light field from the light model; default) or flat (every "
+                        "surface as a horizontal plate facing up, as before)")
     p.add_argument("--scene-margin", type=float, default=None, metavar="X",
                    help="the scene goes on past the picture: each border carried outwards by X of that side, "
                         "and the world past it like its outer ring, so the water's forward scatter near the "

@@ -364,3 +364,38 @@ def fill_disparity_holes(disparity: np.ndarray) -> np.ndarray:
     """
     d = np.asarray(disparity, dtype=np.float32)
     return fill_background(d, holes=~np.isfinite(d), empty_rows="min")[0]
+
+
+def surface_normals(disparity: np.ndarray, calib: Calibration, jump: float = 0.02, smooth_px: float = 1.0) -> np.ndarray:
+    """Unit surface normals (H x W x 3, camera frame: x right, y down, z forward), facing the camera.
+
+    The disparity (holes filled from the farther side) is lifted to points, smoothed over
+    ``smooth_px``, and each normal is the cross product of the points' gradients along the rows and
+    columns. Where the surface breaks (disparity, linear on any plane, bends by more than
+    ``jump`` of itself plus half a pixel between neighbours) the normal is the one facing the camera
+    along the pixel's ray: the pixel belongs to one side of a depth edge, not to a surface seen
+    edge-on.
+    """
+    from scipy.ndimage import gaussian_filter, maximum_filter
+
+    d = fill_disparity_holes(np.asarray(disparity, dtype=np.float32))
+    z = disparity_to_depth(d, calib).astype(np.float64)
+    h, w = z.shape
+    finite = np.isfinite(z) & (z > 0)
+    z = np.where(finite, z, np.nanmax(np.where(finite, z, np.nan)) if finite.any() else 1.0)
+    rays = pixel_rays(h, w, calib).astype(np.float64)                  # (x, y, 1) per pixel
+    points = rays * z[..., None]
+    if smooth_px > 0:
+        points = np.stack([gaussian_filter(points[..., k], smooth_px, mode="nearest") for k in range(3)], axis=-1)
+    du = np.gradient(points, axis=1)
+    dv = np.gradient(points, axis=0)
+    n = np.cross(dv, du)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    n = np.where((np.einsum("hwk,hwk->hw", n, points) > 0)[..., None], -n, n)   # facing the camera
+    facing = -rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    bend = np.zeros(z.shape)
+    bend[1:-1, :] = np.abs(d[2:, :] - 2 * d[1:-1, :] + d[:-2, :])
+    bend[:, 1:-1] = np.maximum(bend[:, 1:-1], np.abs(d[:, 2:] - 2 * d[:, 1:-1] + d[:, :-2]))
+    edge = maximum_filter(bend > jump * np.abs(d) + 0.5, size=3)
+    bad = edge | ~finite | ~np.isfinite(n).all(axis=-1)
+    return np.where(bad[..., None], facing, n).astype(np.float32)

@@ -1,7 +1,9 @@
 """Do the two renderers agree? The analytic renderer against raw, high-spp, path-traced Mitsuba.
 
 For each Jerlov type (sun only, 5 m, turbidity 1, g 0.9) the Middlebury
-Motorcycle pair is rendered by
+Motorcycle pair is rendered, with the default data path's surface light (each
+surface lit by its orientation; the scene ending with the picture, the
+convention the Mitsuba mesh has), by
 
 - the analytic renderer (the shared light model, :mod:`aquastereo.media.light`), and
 - Mitsuba with the veil path traced (``veil="volumetric"``: the sun through
@@ -83,10 +85,11 @@ def compare(water: str, scale: float, spp: int) -> dict:
     t0 = time.perf_counter()
     halves = [render_pair(left, fill_disparity_holes(src.disparity), src.calibration, optics, spp=spp // 2,
                           denoise=False, veil="volumetric", depth_m=cond.depth_m, max_depth=-1, aov_spp=64,
-                          keep_passes=True, light=light, seed=seed) for seed in (1, 2)]
+                          keep_passes=True, light=light, seed=seed, shading="orientation") for seed in (1, 2)]
     t_m = time.perf_counter() - t0
     t0 = time.perf_counter()
-    a = render_pair_analytic(left, right, src.disparity, src.calibration, optics, depth_m=cond.depth_m, light=light)
+    a = render_pair_analytic(left, right, src.disparity, src.calibration, optics, depth_m=cond.depth_m, light=light,
+                             shading="orientation")
     t_a = time.perf_counter() - t0
     m = halves[0]
     same = ((m.left_coverage > 0.99) & (halves[1].left_coverage > 0.99)
@@ -129,9 +132,11 @@ def data_path(water: str, scale: float, turbidity: float, ref_spp: int) -> dict:
     light = in_water_light(cond, optics)
     d = fill_disparity_holes(src.disparity)
     t0 = time.perf_counter()
-    fast = render_pair(left, d, src.calibration, optics, spp=16, denoise=True, depth_m=5.0, light=light, seed=2)
+    fast = render_pair(left, d, src.calibration, optics, spp=16, denoise=True, depth_m=5.0, light=light, seed=2,
+                       shading="orientation")
     t_fast = time.perf_counter() - t0
-    ref = render_pair(left, d, src.calibration, optics, spp=ref_spp, denoise=False, depth_m=5.0, light=light, seed=3)
+    ref = render_pair(left, d, src.calibration, optics, spp=ref_spp, denoise=False, depth_m=5.0, light=light, seed=3,
+                      shading="orientation")
     ok = np.isfinite(ref.left_linear).all(axis=2) & (ref.left_coverage > 0.99)
     err = float(np.sqrt(np.mean((fast.left_linear[ok] - ref.left_linear[ok]) ** 2)) / np.mean(ref.left_linear[ok]))
     gain = 0.9 / np.percentile(fast.left_linear.max(axis=2), 99.5)

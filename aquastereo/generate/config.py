@@ -53,7 +53,7 @@ SCENE_MARGIN, MAX_SCENE_MARGIN = 0.25, 2.0
 _FIELD_TYPES = {"num": int, "seed": int, "spp": int, "workers": int, "max_attempts": int, "steps": int,
                 "epipolar_band": int, "scale": float, "depth_m": float, "turbidity": float, "g": float,
                 "max_break_px": float, "observable_margin": float, "scene_margin": float, "strength": float, "guidance": float,
-                "out": str, "source": str, "exposure": str, "range_m": str, "visibility": str}
+                "out": str, "source": str, "shading": str, "exposure": str, "range_m": str, "visibility": str}
 
 
 def _coerce(value: Any, kind: type, key: str, where: str) -> Any:
@@ -117,6 +117,7 @@ class GenerateConfig:
     hold: str = "range"  # what a sweep over water holds: the range, or the visibility
     observable_margin: float | None = None  # None: aquastereo.render.observability.DEFAULT_MARGIN
     scene_margin: float | None = None  # the scene past the frame, a share of each side; None: the renderer's own
+    shading: str = "orientation"  # the sun's light at depth on each surface: by its orientation, or "flat"
     verify: bool = False  # check the sha256 of every listed file before resuming (sizes are always checked)
     command: list[str] = field(default_factory=list)
 
@@ -230,6 +231,8 @@ class GenerateConfig:
         if self.observable_margin is not None and not (self.observable_margin >= 0 and
                                                        np.isfinite(self.observable_margin)):
             raise InputError(f"--observable-margin must be a number >= 0, got {self.observable_margin:g}")
+        if self.shading not in ("flat", "orientation"):
+            raise InputError(f"--shading must be 'orientation' or 'flat', got {self.shading!r}")
         if self.scene_margin is not None:
             if not (np.isfinite(self.scene_margin) and 0 <= self.scene_margin <= MAX_SCENE_MARGIN):
                 raise InputError(f"--scene-margin must lie in 0-{MAX_SCENE_MARGIN:g} (a share of each side), "

@@ -66,7 +66,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         r = render_pair_analytic(left_lin, right_lin, src.disparity, src.calibration, optics, cond.lights,
                                  cond.spot_power, depth_m=cond.depth_m, sun_zenith_deg=cond.sun_zenith_deg,
                                  keep_parts=False, keep_unscattered=True, device=config.device,
-                                 margin=config.margin())
+                                 margin=config.margin(), shading=config.shading)
         directs = (r.unscattered[0], r.unscattered[1])
         timings = {"render_s": time.perf_counter() - t1}
         settings["model"] = "revised (Akkaynak & Treibitz 2018) with the media.light veil and direct transmission"
@@ -78,11 +78,12 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         r = render_pair(left_lin, fill_disparity_holes(src.disparity), src.calibration, optics,
                         lights=cond.lights, sun_zenith_deg=cond.sun_zenith_deg, spot_power=cond.spot_power,
                         spp=config.spp, seed=render_seed, denoise=config.denoise, depth_m=cond.depth_m,
-                        veil=config.veil, right_linear=right_lin)
+                        veil=config.veil, right_linear=right_lin, shading=config.shading)
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
         settings["margin"] = 0.0  # the mesh ends with the picture
+        settings["shading"] = config.shading if "sun" in cond.lights else None
         directs = (r.left_unscattered, r.right_unscattered)
     # The render's own arrays, exposed in place (a large pair keeps no second copy of each view).
     left, right = (x if x.flags.writeable else x.copy() for x in (r.left_linear, r.right_linear))

@@ -16,7 +16,8 @@ scattering plus tabulated multiple scattering, which is the revised model's
 direction. Lighting follows the Mitsuba scene (see
 :mod:`aquastereo.render.mitsuba_render`): the clean linear image is the
 surface radiance under daylight, scaled by the downwelling light left at the
-camera depth (``sun_at_depth``) whatever the surface's orientation;
+camera depth (``sun_at_depth``), times the surface's share of it by its
+orientation with ``shading="orientation"`` (:mod:`aquastereo.media.light.orientation`);
 artificial lights on the rig (:data:`aquastereo.media.light.SPOT_OFFSET_M`
 beside the cameras) add their reflected light, with the spots' beam profile, and their light scattered once by the water
 (:func:`aquastereo.media.light.spot_veil`; their multiple scattering is
@@ -69,6 +70,8 @@ def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, ori
 
 #: The forward-scattered light is spread at a resolution whose longer side is at most this (px).
 SPREAD_MAX_SIDE = 192
+#: How the sun's light at depth falls on a surface: as on a horizontal plate, or by its orientation.
+SHADINGS = ("flat", "orientation")
 #: Range layers transformed per batched FFT call of the spread (bounds its temporaries).
 SPREAD_LAYER_CHUNK = 8
 #: Pixels per band in which the spread's per-pixel work is done (bounds its temporaries).
@@ -321,7 +324,7 @@ def render_pair_analytic(
     optics: WaterOptics, lights: str = "sun", spot_power: float = 1.0, *,
     depth_m: float = 5.0, sun_zenith_deg: float = 30.0, direct: str = "forward",
     light: InWaterLight | None = None, keep_parts: bool = True, keep_unscattered: bool = False,
-    device: str | torch.device = "cpu", margin: float = 0.0,
+    device: str | torch.device = "cpu", margin: float = 0.0, shading: str = "flat",
 ) -> AnalyticRender:
     """Render a pair through the water with the revised model and the shared light model.
 
@@ -341,18 +344,34 @@ def render_pair_analytic(
             side (:func:`scattered_light`; ``generate`` uses
             :data:`aquastereo.generate.config.SCENE_MARGIN`; 0 ends the scene with the picture). The
             veil's shading already carries the border outwards.
+        shading: how the sun's light at depth falls on each surface: "flat" (every surface as a
+            horizontal plate facing up: ``J = clean * sun_at_depth``) or "orientation" (times
+            :func:`aquastereo.media.light.orientation.orientation_factor` of its normal, from each
+            view's own disparity).
     """
+    if shading not in SHADINGS:
+        raise InputError(f"shading must be one of {', '.join(SHADINGS)}, got {shading!r}")
     if direct not in DIRECT_MODELS:
         raise InputError(f"direct must be one of {', '.join(DIRECT_MODELS)}, got {direct!r}")
     right_calib = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, 0.0)
-    r_left, r_right, right_valid, tex_right = _pair_geometry(left_linear, right_linear, disparity, calib, right_calib)
+    r_left, r_right, right_valid, tex_right, d_right = _pair_geometry(left_linear, right_linear, disparity, calib,
+                                                                      right_calib)
     if light is None and ("sun" in lights or direct == "forward"):
         report("light model")
         light = light_for(optics, depth_m, sun_zenith_deg)
+    sun_shading = None
+    if shading == "orientation" and "sun" in lights:
+        from ..media.light.orientation import shading as orientation_shading
+
+        # The right view's rays (its principal point) with the pair's disparity offset for its depths.
+        right_rays = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, calib.doffs)
+        sun_shading = (orientation_shading(light, disparity, calib), orientation_shading(light, d_right, right_rays))
+    del d_right
     dev = torch.device(device)
     with one_cpu_thread(dev):
         return _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib,
-                             optics, lights, spot_power, direct, light, keep_parts, keep_unscattered, dev, margin)
+                             optics, lights, spot_power, direct, light, keep_parts, keep_unscattered, dev, margin,
+                             sun_shading, shading)
 
 
 def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
@@ -367,7 +386,7 @@ def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
     d_right_filled = fill_disparity_holes(d_right) if right_valid.any() else d_fill
     # The right camera's rays: same intrinsics, shifted by doffs in x (Middlebury geometry).
     r_right = depth_to_range(disparity_to_depth(d_right_filled, calib), right_calib)
-    del d_fill, d_right, d_right_filled
+    del d_fill, d_right
     # Right radiance: the left texture at the source column (bilinear along the row).
     xs = np.where(right_valid, x_src, 0.0)
     x0 = np.clip(np.floor(xs).astype(int), 0, w - 1)
@@ -377,11 +396,12 @@ def _pair_geometry(left_linear, right_linear, disparity, calib, right_calib):
     rows = np.arange(h)[:, None]
     tex_right = (1 - t) * left_linear[rows, x0] + t * left_linear[rows, x1]  # float32, as the left texture
     tex_right = np.where(right_valid[..., None], tex_right, right_linear)
-    return r_left, r_right, right_valid, tex_right
+    return r_left, r_right, right_valid, tex_right, d_right_filled
 
 
 def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, right_calib, optics,
-                  lights, spot_power, direct, light, keep_parts, keep_unscattered, dev, margin=0.0) -> AnalyticRender:
+                  lights, spot_power, direct, light, keep_parts, keep_unscattered, dev, margin=0.0,
+                  sun_shading=None, shading="flat") -> AnalyticRender:
     """The light of both views on ``dev`` (torch, float32), from the geometry :func:`render_pair_analytic` made."""
     h, w = r_left.shape
     tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
@@ -392,6 +412,8 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
     origins = (np.zeros(3), np.array([calib.baseline, 0.0, 0.0]))
     sig = (torch.stack([tensor(left_linear), tensor(tex_right)]) * tensor(optics.sun_at_depth) if "sun" in lights
            else torch.zeros((2, h, w, 3), device=dev))
+    if sun_shading is not None:  # each surface's share of the light at depth by its orientation
+        sig *= torch.stack([tensor(sun_shading[0]), tensor(sun_shading[1])])
     if "spot" in lights:
         for k, (albedo, range_m) in enumerate(((left_linear, r_left), (tex_right, r_right))):
             sig[k] += tensor(spot_radiance(np.asarray(albedo, dtype=np.float64), range_m,
@@ -423,6 +445,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
         outs.append(veil_img.cpu().numpy())
         del veil_img
     settings = {"direct": direct, "margin": float(margin) if direct == "forward" else None,
+                "shading": shading if "sun" in lights else None,
                 "forward_spread": ("per range layer; a nearer surface takes only the light scattered in front of it"
                                    if direct == "forward" else None),
                 "light": light.to_record() if light is not None else None,

@@ -32,7 +32,7 @@ Lighting (how the clean image's light is treated)
     not re-lit. Under water:
 
     - ``"sun"`` in ``lights``: the surface *emits* ``J = clean * sun_at_depth``
-      per band (an ``area`` emitter with a ``bitmap`` texture on the mesh, UVs
+      (times its orientation's share, ``shading="orientation"``) per band (an ``area`` emitter with a ``bitmap`` texture on the mesh, UVs
       at the left image's pixel centres), and its BSDF is black so the sun is
       not counted twice: the "surface" pass, the direct signal with its
       forward scattering. In vectorised variants (LLVM, CUDA) that pass runs
@@ -347,6 +347,7 @@ def build_view_scenes(
     depth_m: float = 5.0,
     veil: str = "table",
     light: InWaterLight | None = None,
+    sun_shading: np.ndarray | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Plain scene dicts for one view: the radiance passes ``lights`` and ``veil`` need, and ``"aov"``.
 
@@ -368,6 +369,8 @@ def build_view_scenes(
         veil: "table" (no veil pass: the light model gives it) or "volumetric" (path traced).
         light: the light model (:func:`aquastereo.media.light.light_for`); made from
             ``optics``, ``depth_m`` and ``sun_zenith_deg`` when omitted.
+        sun_shading: per texel of ``texture`` (same shape), each surface's share of the sun's light at
+            depth by its orientation (:func:`aquastereo.media.light.orientation.shading`); None: 1.
 
     Returns:
         ``{"surface": dict, "veil": dict, "spot": dict, "aov": dict}`` restricted
@@ -406,7 +409,8 @@ def build_view_scenes(
 
     scenes: dict[str, dict[str, Any]] = {}
     if "sun" in lights:
-        scenes.update(_sun_scenes(base, mesh, texture, optics, veil, light, depth_m, sun_zenith_deg))
+        lit = texture if sun_shading is None else texture * np.asarray(sun_shading, dtype=np.float32)
+        scenes.update(_sun_scenes(base, mesh, lit, optics, veil, light, depth_m, sun_zenith_deg))
     if "spot" in lights:
         scene = base(1)
         reflectance = np.clip(texture, 0.0, MAX_REFLECTANCE)
@@ -641,6 +645,7 @@ def render_pair(
     keep_passes: bool = False,
     denoiser: str = "auto",
     right_linear: np.ndarray | None = None,
+    shading: str = "flat",
 ) -> PairRender:
     """Render the left and right views of the lifted left disparity through the water.
 
@@ -671,11 +676,18 @@ def render_pair(
         right_linear: the source's H x W x 3 scene-linear clean right image. When given, what the right
             camera sees and the left does not (disocclusions, the border beyond the left view) is a
             surface textured from it (:func:`~aquastereo.render.mesh.right_view_patch`), not open water.
+        shading: "flat" (the sun's light at depth on every surface as on a horizontal plate) or
+            "orientation" (by each surface's normal: the left mesh's from the left disparity, the
+            right patch's from the right view's; see :func:`aquastereo.render.analytic.render_pair_analytic`).
 
     Returns:
         :class:`PairRender`.
     """
     t_start = time.perf_counter()
+    from .analytic import SHADINGS
+
+    if shading not in SHADINGS:
+        raise InputError(f"shading must be one of {', '.join(SHADINGS)}, got {shading!r}")
     disparity, left_linear = _checked_pair(left_linear, disparity, calib, lights, veil, spp)
     h, w = disparity.shape
     info = select_variant()
@@ -706,8 +718,19 @@ def render_pair(
         light = light_for(optics, depth_m, sun_zenith_deg)
     timings["light"] = time.perf_counter() - t0
 
+    sun_shading = None
+    if shading == "orientation" and "sun" in lights:
+        from ..geometry import fill_disparity_holes, right_view_disparity
+        from ..media.light.orientation import shading as orientation_shading
+
+        sun_shading = orientation_shading(light, disparity, calib)
+        if texture.shape[1] == 2 * w:  # the right patch's texels: the right view's own normals
+            d_right = fill_disparity_holes(right_view_disparity(disparity, doffs=calib.doffs)[0])
+            right_rays = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, calib.doffs)
+            sun_shading = np.concatenate([sun_shading, orientation_shading(light, d_right, right_rays)], axis=1)
     scene_args = dict(lights=lights, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power, spp=spp, seed=seed,
-                      max_depth=max_depth, aov_spp=aov_spp, depth_m=depth_m, veil=veil, light=light)
+                      max_depth=max_depth, aov_spp=aov_spp, depth_m=depth_m, veil=veil, light=light,
+                      sun_shading=sun_shading)
     shared: dict[str, Any] = {}  # the surface scene, loaded once for both views
     views = {view: _render_view(mesh, texture, (h, w), calib, optics, view, scene_args, timings, shared)
              for view in ("left", "right")}
@@ -717,12 +740,14 @@ def render_pair(
     t0 = time.perf_counter()
     report("denoise and veil" if denoise else "veil")
     textures = {"left": left_linear, "right": _sample_texture(texture, views["right"]["uv"])}
+    shades = ({"left": sun_shading[:, :w], "right": _sample_texture(sun_shading, views["right"]["uv"])}
+              if sun_shading is not None else {"left": None, "right": None})
     images, unscattered = {}, {}
     for view in views:  # the first view resolves an "auto" denoiser for the second and the record
         images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
                                                 denoise, denoiser, keep_passes)
         unscattered[view] = unscattered_signal(textures[view], views[view]["range"], calib, view, optics, lights,
-                                               spot_power)
+                                               spot_power, shades[view])
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -751,7 +776,8 @@ def render_pair(
 
 
 def unscattered_signal(texture: np.ndarray, range_m: np.ndarray, calib: Calibration, view: str,
-                       optics: WaterOptics, lights: str, spot_power: float) -> np.ndarray:
+                       optics: WaterOptics, lights: str, spot_power: float,
+                       sun_shading: np.ndarray | None = None) -> np.ndarray:
     """The surface's light that reaches the camera unscattered, ``J exp(-c r)``, H x W x 3 float32.
 
     ``J`` is what the scene's emitters and BSDF give: the sun's ``texture * sun_at_depth`` (the surface
@@ -767,7 +793,8 @@ def unscattered_signal(texture: np.ndarray, range_m: np.ndarray, calib: Calibrat
     r = np.where(seen, range_m, 0.0)
     signal = np.zeros((h, w, 3), dtype=np.float64)
     if "sun" in lights:
-        signal += np.asarray(texture, dtype=np.float64) * np.asarray(optics.sun_at_depth)
+        sun = np.asarray(texture, dtype=np.float64) * np.asarray(optics.sun_at_depth)
+        signal += sun if sun_shading is None else sun * sun_shading
     if "spot" in lights:
         origin = np.array([calib.baseline if view == "right" else 0.0, 0.0, 0.0])
         albedo = np.clip(np.asarray(texture, dtype=np.float64), 0.0, MAX_REFLECTANCE)
