@@ -76,26 +76,30 @@ def table(light) -> dict[str, np.ndarray]:
 
 def irradiance(light, normals: np.ndarray) -> np.ndarray:
     """In-water irradiance on surfaces of unit ``normals`` (..., 3) at the camera depth, per band
-    (..., 3), for unit horizontal irradiance just below the sea surface."""
+    (..., 3), for unit horizontal irradiance just below the sea surface (float32 for float32 normals)."""
     model = table(light)
-    n = np.asarray(normals, dtype=np.float64)
-    beam = np.maximum(0.0, -(n @ light.sun_direction))[..., None] * model["beam"]
-    t = np.arccos(np.clip(n[..., 1], -1.0, 1.0)) / math.pi * (GRID[0] - 1)
-    p = (np.arctan2(n[..., 2], n[..., 0]) + math.pi) / (2.0 * math.pi) * (GRID[1] - 1)
-    t0 = np.minimum(np.floor(t).astype(np.int64), GRID[0] - 2)
-    p0 = np.minimum(np.floor(p).astype(np.int64), GRID[1] - 2)
-    wt, wp = (t - t0)[..., None], (p - p0)[..., None]
-    d = model["diffuse"]
-    diffuse = ((1 - wt) * ((1 - wp) * d[t0, p0] + wp * d[t0, p0 + 1])
-               + wt * ((1 - wp) * d[t0 + 1, p0] + wp * d[t0 + 1, p0 + 1]))
-    return beam + diffuse
+    n = np.asarray(normals)
+    dtype = np.float32 if n.dtype == np.float32 else np.float64
+    flat = n.reshape(-1, 3).astype(dtype, copy=False)
+    beam = np.maximum(0.0, -(flat @ light.sun_direction.astype(dtype)))[:, None] * model["beam"].astype(dtype)
+    t = np.arccos(np.clip(flat[:, 1], -1.0, 1.0)) * dtype(GRID[0] - 1) / dtype(math.pi)
+    p = (np.arctan2(flat[:, 2], flat[:, 0]) + dtype(math.pi)) * dtype(GRID[1] - 1) / dtype(2.0 * math.pi)
+    t0 = np.minimum(t.astype(np.int64), GRID[0] - 2)
+    p0 = np.minimum(p.astype(np.int64), GRID[1] - 2)
+    wt, wp = (t - t0.astype(dtype))[:, None], (p - p0.astype(dtype))[:, None]
+    d = model["diffuse"].reshape(-1, 3).astype(dtype)
+    k = t0 * GRID[1] + p0                                  # the cell's corner in the flattened grid
+    diffuse = ((1 - wt) * ((1 - wp) * d[k] + wp * d[k + 1])
+               + wt * ((1 - wp) * d[k + GRID[1]] + wp * d[k + GRID[1] + 1]))
+    return (beam + diffuse).reshape(n.shape[:-1] + (3,))
 
 
 def orientation_factor(light, normals: np.ndarray) -> np.ndarray:
     """``E(n) / E(up)`` per band (..., 3): a surface's light under water relative to a horizontal plate
     facing up (1 for that plate; a camera-facing wall with the sun behind the camera, about 0.6-0.8)."""
     up = irradiance(light, UP)
-    return irradiance(light, normals) / np.maximum(up, 1e-300)
+    out = irradiance(light, normals)
+    return out / np.maximum(up, 1e-300).astype(out.dtype)
 
 
 def shading(light, disparity: np.ndarray, calib) -> np.ndarray:
@@ -103,4 +107,4 @@ def shading(light, disparity: np.ndarray, calib) -> np.ndarray:
     (:func:`aquastereo.geometry.surface_normals` of its disparity), H x W x 3 float32."""
     from aquastereo.geometry import surface_normals
 
-    return orientation_factor(light, surface_normals(disparity, calib)).astype(np.float32)
+    return orientation_factor(light, surface_normals(disparity, calib)).astype(np.float32, copy=False)
