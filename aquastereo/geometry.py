@@ -379,12 +379,12 @@ def surface_normals(disparity: np.ndarray, calib: Calibration, jump: float = 0.0
     from scipy.ndimage import gaussian_filter, maximum_filter
 
     d = fill_disparity_holes(np.asarray(disparity, dtype=np.float32))
-    z = disparity_to_depth(d, calib).astype(np.float64)
-    h, w = z.shape
-    finite = np.isfinite(z) & (z > 0)
-    z = np.where(finite, z, np.nanmax(np.where(finite, z, np.nan)) if finite.any() else 1.0)
-    rays = pixel_rays(h, w, calib).astype(np.float64)                  # (x, y, 1) per pixel
-    points = rays * z[..., None]
+    points, finite = disparity_to_points(d, calib)
+    h, w = d.shape
+    facing = -ray_directions(h, w, calib)
+    if not finite.all():  # what the filled disparity still lacks: far along its ray
+        far = float(points[..., 2][finite].max()) if finite.any() else 1.0
+        points = np.where(finite[..., None], points, pixel_rays(h, w, calib) * far)
     if smooth_px > 0:
         points = np.stack([gaussian_filter(points[..., k], smooth_px, mode="nearest") for k in range(3)], axis=-1)
     du = np.gradient(points, axis=1)
@@ -392,8 +392,7 @@ def surface_normals(disparity: np.ndarray, calib: Calibration, jump: float = 0.0
     n = np.cross(dv, du)
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
     n = np.where((np.einsum("hwk,hwk->hw", n, points) > 0)[..., None], -n, n)   # facing the camera
-    facing = -rays / np.linalg.norm(rays, axis=-1, keepdims=True)
-    bend = np.zeros(z.shape)
+    bend = np.zeros(d.shape)
     bend[1:-1, :] = np.abs(d[2:, :] - 2 * d[1:-1, :] + d[:-2, :])
     bend[:, 1:-1] = np.maximum(bend[:, 1:-1], np.abs(d[:, 2:] - 2 * d[:, 1:-1] + d[:, :-2]))
     edge = maximum_filter(bend > jump * np.abs(d) + 0.5, size=3)

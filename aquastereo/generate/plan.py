@@ -125,10 +125,14 @@ def _resolve_quietly(cond: WaterCondition):
         return resolve_optics(cond)
 
 
+def _distinct_conditions(items: list["PlannedSample"]) -> list[WaterCondition]:
+    """The planned samples' water conditions, each once, in plan order."""
+    return list({json.dumps(it.condition.to_dict(), sort_keys=True): it.condition for it in items}.values())
+
+
 def _announce_provenance(items: list["PlannedSample"]) -> None:
     shown: set[str] = set()
-    distinct = {json.dumps(it.condition.to_dict(), sort_keys=True): it.condition for it in items}
-    for cond in distinct.values():
+    for cond in _distinct_conditions(items):
         for msg in _resolve_quietly(cond).warnings:
             if msg not in shown:
                 shown.add(msg)
@@ -138,8 +142,7 @@ def _announce_provenance(items: list["PlannedSample"]) -> None:
 def light_at_depth_lines(items: list["PlannedSample"], limit: int = 3) -> list[str]:
     """One line per distinct sunlit condition (the first ``limit``): E_d at the camera from the water's
     own a, b, g, and the Jerlov Kd's value as a multiple of it (the recorded cross-check)."""
-    distinct = {json.dumps(it.condition.to_dict(), sort_keys=True): it.condition for it in items}
-    lit = [c for c in distinct.values() if "sun" in c.lights and c.depth_m > 0]
+    lit = [c for c in _distinct_conditions(items) if "sun" in c.lights and c.depth_m > 0]
     lines = []
     for cond in lit[:limit]:
         o = _resolve_quietly(cond)

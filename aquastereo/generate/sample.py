@@ -82,8 +82,6 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)
-        settings["margin"] = 0.0  # the mesh ends with the picture
-        settings["shading"] = config.shading if "sun" in cond.lights else None
         directs = (r.left_unscattered, r.right_unscattered)
     # The render's own arrays, exposed in place (a large pair keeps no second copy of each view).
     left, right = (x if x.flags.writeable else x.copy() for x in (r.left_linear, r.right_linear))

@@ -156,7 +156,6 @@ def scattered_light(signal: torch.Tensor, range_m: torch.Tensor, calib: Calibrat
     for a in range(0, len(active), SPREAD_LAYER_CHUNK):
         torch.fft.rfft2(cells[a: a + SPREAD_LAYER_CHUNK], s=shape, out=layers[a: a + SPREAD_LAYER_CHUNK])
     del cells
-    whole = None
     if beyond is not None:  # each (source layer, receiving range)'s whole spread, all angles (3,)
         mass = torch.as_tensor(light.spread_before.sum(axis=2), dtype=signal.dtype, device=dev)   # (R, R, 3)
     received, nearer = [], None
@@ -361,11 +360,9 @@ def render_pair_analytic(
         light = light_for(optics, depth_m, sun_zenith_deg)
     sun_shading = None
     if shading == "orientation" and "sun" in lights:
-        from ..media.light.orientation import shading as orientation_shading
+        from ..media.light.orientation import pair_shading
 
-        # The right view's rays (its principal point) with the pair's disparity offset for its depths.
-        right_rays = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, calib.doffs)
-        sun_shading = (orientation_shading(light, disparity, calib), orientation_shading(light, d_right, right_rays))
+        sun_shading = pair_shading(light, disparity, calib, d_right)
     del d_right
     dev = torch.device(device)
     with one_cpu_thread(dev):

@@ -720,14 +720,12 @@ def render_pair(
 
     sun_shading = None
     if shading == "orientation" and "sun" in lights:
-        from ..geometry import fill_disparity_holes, right_view_disparity
-        from ..media.light.orientation import shading as orientation_shading
+        from ..media.light.orientation import pair_shading, shading as orientation_shading
 
-        sun_shading = orientation_shading(light, disparity, calib)
         if texture.shape[1] == 2 * w:  # the right patch's texels: the right view's own normals
-            d_right = fill_disparity_holes(right_view_disparity(disparity, doffs=calib.doffs)[0])
-            right_rays = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, calib.doffs)
-            sun_shading = np.concatenate([sun_shading, orientation_shading(light, d_right, right_rays)], axis=1)
+            sun_shading = np.concatenate(pair_shading(light, disparity, calib), axis=1)
+        else:
+            sun_shading = orientation_shading(light, disparity, calib)
     scene_args = dict(lights=lights, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power, spp=spp, seed=seed,
                       max_depth=max_depth, aov_spp=aov_spp, depth_m=depth_m, veil=veil, light=light,
                       sun_shading=sun_shading)
@@ -755,6 +753,8 @@ def render_pair(
                               max_depth=max_depth, seed=seed, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power,
                               denoise=denoise, denoiser=denoiser, veil=veil, depth_m=depth_m, top=top,
                               mesh_ratio=mesh_ratio, mesh_grazing_deg=mesh_grazing_deg, mesh_skirt=mesh_skirt)
+    settings["margin"] = 0.0  # the mesh ends with the picture
+    settings["shading"] = shading if "sun" in lights else None
     if keep_passes:
         settings["passes"] = {view: views[view]["passes"] for view in views}
     return PairRender(

@@ -102,6 +102,19 @@ def orientation_factor(light, normals: np.ndarray) -> np.ndarray:
     return out / np.maximum(up, 1e-300).astype(out.dtype)
 
 
+def pair_shading(light, disparity: np.ndarray, calib, right_disparity: np.ndarray | None = None):
+    """:func:`shading` of both views of a rectified pair: the left from its disparity, the right from
+    the right view's own (``right_disparity`` in the right view's pixels, holes filled; found from the
+    left one when omitted), with the right camera's principal point and the pair's ``doffs``."""
+    from aquastereo.geometry import fill_disparity_holes, right_view_disparity
+    from aquastereo.sample import Calibration
+
+    if right_disparity is None:
+        right_disparity = fill_disparity_holes(right_view_disparity(disparity, doffs=calib.doffs)[0])
+    right_rays = Calibration(calib.fx, calib.fy, calib.cx + calib.doffs, calib.cy, calib.baseline, calib.doffs)
+    return shading(light, disparity, calib), shading(light, right_disparity, right_rays)
+
+
 def shading(light, disparity: np.ndarray, calib) -> np.ndarray:
     """Per pixel of a view, :func:`orientation_factor` for its surface normal
     (:func:`aquastereo.geometry.surface_normals` of its disparity), H x W x 3 float32."""
