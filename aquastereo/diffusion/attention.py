@@ -40,10 +40,11 @@ def level_grid(latent_shape: tuple[int, int], tokens: int) -> tuple[int, int]:
 
 
 @lru_cache(maxsize=16)
-def epipolar_mask(rows: int, cols: int, band: int) -> torch.Tensor:
+def epipolar_mask(rows: int, cols: int, band: int, device: torch.device | str | None = None) -> torch.Tensor:
     """Which keys a right token may attend to: ``N x 2N`` booleans (N = rows x cols), its own view's N
-    tokens (all) and then the left's, those within ``band`` rows of the query's row."""
-    row = torch.arange(rows).repeat_interleave(cols)
+    tokens (all) and then the left's, those within ``band`` rows of the query's row (made on ``device``
+    and kept there: every step of every pair at that level uses it)."""
+    row = torch.arange(rows, device=device).repeat_interleave(cols)
     near = (row[:, None] - row[None, :]).abs() <= band
     return torch.cat([torch.ones_like(near), near], 1)
 
@@ -93,7 +94,7 @@ class CrossViewAttnProcessor:
                     raise ValueError("epipolar cross-view attention needs the latent shape: call set_latent_shape")
                 grid = level_grid(self.latent_shape, tokens)
             if self.band < grid[0] - 1:  # a band as tall as the level is the global form
-                mask = epipolar_mask(grid[0], grid[1], self.band).to(q.device)
+                mask = epipolar_mask(grid[0], grid[1], self.band, q.device)
         left = F.scaled_dot_product_attention(q[0::2], k[0::2], v[0::2])
         right = F.scaled_dot_product_attention(q[1::2], torch.cat([k[1::2], k[0::2]], 2),
                                                torch.cat([v[1::2], v[0::2]], 2), attn_mask=mask)

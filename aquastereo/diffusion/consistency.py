@@ -61,10 +61,10 @@ def _attend(f_ref: torch.Tensor, f_other: torch.Tensor, r_other: torch.Tensor, d
     c, h, w = f_ref.shape
     known = torch.isfinite(d_ref)
     dref = torch.nan_to_num(d_ref, nan=0.0)
-    base = torch.arange(w, dtype=torch.float32)[None, :] + dref
+    base = torch.arange(w, dtype=torch.float32, device=dref.device)[None, :] + dref
     fr = F.normalize(f_ref, dim=0)
     fo = F.normalize(f_other, dim=0)
-    rows = torch.arange(h)[:, None].expand(h, w)
+    rows = torch.arange(h, device=dref.device)[:, None].expand(h, w)
     scores, inside_all = [], []
     k_side = search_offsets(s.search_px, factor)
     tau = s.tau_px / factor  # in this level's pixels: exp(-|d_i - d_j| / tau) with both in image pixels
@@ -102,8 +102,8 @@ def modulate_residuals(residuals: list[torch.Tensor], left_disparity: np.ndarray
         h, w = r.shape[-2:]
         factor = image_size[0] // h
         if (h, w) not in cache:
-            cache[(h, w)] = (torch.from_numpy(latent_disparity(left_disparity, factor, (h, w))),
-                             torch.from_numpy(latent_disparity(right_disparity, factor, (h, w))))
+            cache[(h, w)] = (torch.from_numpy(latent_disparity(left_disparity, factor, (h, w))).to(r.device),
+                             torch.from_numpy(latent_disparity(right_disparity, factor, (h, w))).to(r.device))
         d_l, d_r = cache[(h, w)]
         rf = r.float()
         feats = F.avg_pool2d(rf, 3, stride=1, padding=1, count_include_pad=False)

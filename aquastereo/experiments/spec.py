@@ -242,7 +242,7 @@ def _check_items(datasets: dict, models: dict, inputs: dict, where: str) -> None
         if "generate" in d and not isinstance(d["generate"], dict):
             raise InputError(f"{_where(where, 'datasets', name, 'generate')}: expected a mapping of generate options")
         if "generate" in d:
-            from ..generate import GenerateConfig
+            from ..generate.config import GenerateConfig
 
             GenerateConfig.check_keys(d["generate"], _where(where, "datasets", name, "generate"))
         if "clean_of" in d and (d["clean_of"] not in datasets or "generate" not in datasets[d["clean_of"]]):

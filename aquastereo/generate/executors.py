@@ -23,7 +23,7 @@ _worker_source: dict[str, Any] = {}
 
 def make_labeler(spec: str):
     """The pseudo-ground-truth labeler for ``--pseudo-gt METHOD`` (a checkpoint file or sgbm[:options])."""
-    import hashlib
+    from ..io.store import sha256_file
     from types import SimpleNamespace
 
     from ..sources.pseudo import PseudoLabeler
@@ -39,7 +39,7 @@ def make_labeler(spec: str):
     path = Path(spec).expanduser()
     if path.is_file():
         record["checkpoint"] = str(path)
-        record["checkpoint_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        record["checkpoint_sha256"] = sha256_file(path)
     return PseudoLabeler(predict, record)
 
 

@@ -8,10 +8,10 @@ foreign file into a built model is :mod:`.models.foreign`. This module sits abov
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from ..errors import InputError
+from ..io.store import sha256_file
 from .checkpoint import save_checkpoint
 from .models.build import build_model
 from .models.config import ModelConfig
@@ -34,7 +34,7 @@ def import_official_igev(src: str | Path, out: str | Path) -> dict[str, object]:
                          f"(first keys: {', '.join(sorted(state)[:3])})")
     model = build_model(ModelConfig.from_dict({"variant": "igev"}), pretrained=False)
     load_strict(model, convert_official(state, src), "igev preset (official IGEV++)", src)
-    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    digest = sha256_file(src)
     meta = {"imported_from": str(src), "source_sha256": digest, "source_format": "official IGEV++ (IGEV-plusplus)",
             "official_keys": len(state), "mapped_keys": len(model.state_dict()),
             "input_range": "0..1 (the official code takes 0..255 and normalises inside; same transform)"}
@@ -54,7 +54,7 @@ def import_reference(preset_name: str, src: str | Path, out: str | Path) -> dict
     mapped, dropped = convert_reference(state, src)
     model = build_model(ModelConfig.from_dict({"preset": preset_name}), pretrained=False)
     load_strict(model, mapped, f"{preset_name} preset (the authors' AquaStereo)", src)
-    meta = {"imported_from": str(src), "source_sha256": hashlib.sha256(src.read_bytes()).hexdigest(),
+    meta = {"imported_from": str(src), "source_sha256": sha256_file(src),
             "source_format": "AquaStereo release (qz-wei/AquaStereo)", "source_keys": len(strip_module(state)),
             "mapped_keys": len(mapped), "dropped_keys": dropped,
             "aliases_dropped": sum(".norm3." in k for k in strip_module(state)),
