@@ -366,3 +366,38 @@ def test_rows_built_on_random_diffusion_weights_say_so_everywhere(tmp_path):
 
     rows = list(csv.reader(table.splitlines()))[1:]
     assert all(("RANDOM weights" in r[-1]) == (r[0] == "A" and r[1] == "ours") for r in rows)
+
+
+def test_the_recorded_generate_command_makes_the_same_run(tmp_path):
+    """The runner's recorded command, parsed by the real CLI, gives the run the spec's mapping gives:
+    a switch's false is its --no-x form, YAML's ``cross-view: on`` its named value."""
+    import dataclasses
+
+    from aquastereo.cli import build_parser
+    from aquastereo.experiments.runner import _as_flags
+    from aquastereo.generate import GenerateConfig
+
+    values = yaml.safe_load(f"""
+out: {tmp_path / 'ds'}
+source: procedural:32x48
+num: 2
+renderer: analytic
+water: II
+denoise: false
+verify: false
+sweep:
+  - "turbidity=1,2"
+""")
+    argv = _as_flags(values)
+    assert "--no-denoise" in argv and "--verify" not in argv
+    from_cli = GenerateConfig.from_args(build_parser().parse_args(["generate", *argv]))
+    from_spec = GenerateConfig.from_dict(values)
+    assert from_cli.denoise is False and from_cli.sweeps == ["turbidity=1,2"]
+    strip = lambda c: {k: v for k, v in dataclasses.asdict(c).items() if k != "command"}  # noqa: E731
+    assert strip(from_cli) == strip(from_spec)
+    # The refiner's switches (a run with them needs weights; their parse is what is recorded).
+    refiner = yaml.safe_load("lr-module: false\ncross-view: on\n")
+    assert refiner["cross-view"] is True
+    args = build_parser().parse_args(["generate", "--out", str(tmp_path / "x"), *_as_flags(refiner)])
+    assert args.lr_module is False and args.cross_view == "epipolar"
+    assert _as_flags({"lr-module": "on", "cross_view": False}) == ["--lr-module", "--cross-view", "off"]

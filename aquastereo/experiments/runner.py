@@ -475,17 +475,33 @@ class Runner:
         return out
 
 
+#: ``generate``'s switches, written ``--x`` / ``--no-x`` on the command line.
+SWITCHES = ("denoise", "lr_module")
+
+
 def _as_flags(values: dict[str, Any]) -> list[str]:
-    """A ``generate`` mapping as the command line that makes the same run (for the log and the record)."""
+    """A ``generate`` mapping as the command line that makes the same run (for the log and the record).
+
+    A switch's False is its ``--no-x`` form; ``cross-view`` on/off (YAML's ``on`` is True) is its named
+    value; a plain flag's False is its default and is left out.
+    """
     args = []
     for key, value in values.items():
-        flag = "--" + str(key).replace("_", "-")
-        if value is True:
+        name = str(key).replace("-", "_")
+        flag = "--" + name.replace("_", "-")
+        if name == "cross_view" and isinstance(value, bool):
+            args += [flag, "epipolar" if value else "off"]
+        elif name == "lr_module" and value in ("on", "off"):
+            args.append(flag if value == "on" else "--no-lr-module")
+        elif value is True:
             args.append(flag)
+        elif value is False:
+            if name in SWITCHES:
+                args.append("--no-" + flag[2:])
         elif isinstance(value, list):
             for v in value:
                 args += [flag, str(v)]
-        elif value is not False and value is not None:
+        elif value is not None:
             args += [flag, str(value)]
     return args
 
