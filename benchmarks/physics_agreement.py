@@ -9,7 +9,10 @@ convention the Mitsuba mesh has), by
 - Mitsuba with the veil path traced (``veil="volumetric"``: the sun through
   the sea surface at its true height), unbounded path length, no denoise,
 
-and compared over the left pixels where both see the same surface (full
+both with one wavelength per band (``spectral=None``: the raw passes' medium
+has one coefficient per band; the spectral factors multiply both renderers
+alike and ``benchmarks/spectral_witness.py`` checks them against a spectral
+path tracer), and compared over the left pixels where both see the same surface (full
 pixel coverage, ranges within 1 %): channel means of the direct part, the
 veil and the total, and the median per-pixel relative difference of the
 total after a 7 x 7 box filter, beside the Mitsuba image's own noise there
@@ -33,6 +36,7 @@ Prints a Markdown table; writes JSON, Markdown and a PNG plot to benchmarks/resu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -80,7 +84,9 @@ def compare(water: str, scale: float, spp: int) -> dict:
 
     src, left, right = _pair(scale)
     cond = WaterCondition(water_type=water, depth_m=5.0, turbidity=1.0, g=0.9, lights="sun")
-    optics = resolve_optics(cond)
+    # One wavelength per band on both sides: the raw passes' medium has one coefficient per band, and the
+    # spectral factors multiply both renderers alike (benchmarks/spectral_witness.py checks those).
+    optics = dataclasses.replace(resolve_optics(cond), spectral=None)
     light = in_water_light(cond, optics)
     t0 = time.perf_counter()
     halves = [render_pair(left, fill_disparity_holes(src.disparity), src.calibration, optics, spp=spp // 2,

@@ -1,6 +1,9 @@
 """The analytic renderer against closed forms and the shared light model."""
 
+import dataclasses
+
 import numpy as np
+import pytest
 
 from aquastereo.geometry import lr_consistency, ray_directions
 from aquastereo.io import linear_to_srgb, srgb_to_linear
@@ -12,17 +15,47 @@ from aquastereo.sources.motorcycle import load_motorcycle
 
 
 def test_pure_absorber_is_beer_lambert_exactly():
-    """Turbidity 0: no veil, and the surface's light falls as exp(-a r) (a = c), forward model or not."""
+    """Turbidity 0, one wavelength per band: no veil, and the surface's light falls as exp(-a r) (a = c),
+    forward model or not."""
     cal = Calibration(fx=50.0, fy=50.0, cx=15.5, cy=11.5, baseline=0.1)
     d = np.full((24, 32), 2.5, np.float32)  # z = 2 m
     tex = np.full((24, 32, 3), 0.5, np.float32)
     cond = WaterCondition(water_type="II", depth_m=3.0, turbidity=0.0)
-    optics = resolve_optics(cond)
+    optics = dataclasses.replace(resolve_optics(cond), spectral=None)
     for direct in ("forward", "beam"):
         r = render_pair_analytic(tex, tex, d, cal, optics, depth_m=3.0, direct=direct)
         want = 0.5 * np.asarray(optics.sun_at_depth) * np.exp(-np.asarray(optics.a) * r.left_range[..., None])
         np.testing.assert_allclose(r.left_linear, want, rtol=1e-5)
         assert np.all(r.veil == 0)
+
+
+@pytest.mark.parametrize("wall_m", [1.0, 4.0, 8.0])
+def test_a_pure_absorber_wall_takes_the_spectral_transmission(wall_m):
+    """A white wall through a steeply absorbing water (b = 0, a CDOM-like a(λ) given through custom IOPs):
+    the analytic direct ÷ J equals the band's spectral transmission ``∫ S E_d e^{-a r} / ∫ S E_d`` (E_d:
+    D65 through ``e^{-a z / mu_w}``), computed here from colour-science alone, within 2 % in every channel.
+    Measured 1.000-1.001; one coefficient per band gives 0.89 / 0.79 / 0.47 of it at 8 m."""
+    import colour
+
+    wl = np.arange(400.0, 701.0, 1.0)
+    a = 0.08 + 1.6 * np.exp(-0.014 * (wl - 400.0)) + 0.5 / (1.0 + np.exp(-(wl - 640.0) / 15.0))
+    cond = WaterCondition(water_type="custom", depth_m=4.0, sun_zenith_deg=30.0,
+                          custom_iops={"wavelength_nm": wl.tolist(), "a": a.tolist(), "b": [0.0] * len(wl)})
+    optics = resolve_optics(cond)
+    f = 40.0
+    cal = Calibration(fx=f, fy=f, cx=0.5, cy=0.5, baseline=0.1)  # a 2 x 2 view around the axis
+    d = np.full((2, 2), f * 0.1 / wall_m, np.float32)
+    tex = np.ones((2, 2, 3), np.float32)
+    r = render_pair_analytic(tex, tex, d, cal, optics, depth_m=4.0, sun_zenith_deg=30.0, shading="flat")
+    got = r.left_linear.reshape(-1, 3).mean(0) / np.asarray(optics.sun_at_depth)
+    shape = colour.SpectralShape(400, 700, 1)
+    sens = colour.MSDS_CAMERA_SENSITIVITIES[cond.camera].copy().align(shape)
+    ed = colour.SDS_ILLUMINANTS["D65"].copy().align(shape).values * np.exp(-a * 4.0 / np.cos(np.radians(30.0)))
+    rng = float(r.left_range.mean())
+    for band, label in enumerate(("red", "green", "blue")):
+        s_c = sens.values[:, list(sens.labels).index(label)]
+        want = np.trapezoid(s_c * ed * np.exp(-a * rng), wl) / np.trapezoid(s_c * ed, wl)
+        assert got[band] == pytest.approx(want, rel=0.02), (label, got[band] / want)
 
 
 def test_render_is_direct_plus_the_light_models_veil():
@@ -34,12 +67,13 @@ def test_render_is_direct_plus_the_light_models_veil():
     optics = resolve_optics(cond)
     light = in_water_light(cond, optics)
     r = render_pair_analytic(tex, tex, d, cal, optics, depth_m=3.0, light=light, direct="beam")
+    spectral = optics.spectral_factor("direct", r.left_range)
     dirs = ray_directions(24, 32, cal)
     from aquastereo.media.light import blocker_range
 
     veil = light.veil(dirs, r.left_range, blocker_range(r.left_range))
     direct = 0.5 * np.asarray(optics.sun_at_depth) * np.exp(-np.asarray(optics.c) * r.left_range[..., None])
-    np.testing.assert_allclose(r.left_linear, direct + veil, rtol=1e-5)
+    np.testing.assert_allclose(r.left_linear, direct * spectral + veil, rtol=1e-5)
     # With forward scattering the surface keeps more of its light than Beer-Lambert says.
     fwd = render_pair_analytic(tex, tex, d, cal, optics, depth_m=3.0, light=light)
     assert np.all(fwd.direct[0] >= r.direct[0] - 1e-7) and fwd.direct[0].mean() > 1.05 * r.direct[0].mean()

@@ -221,13 +221,14 @@ def test_single_scattering_equals_mitsuba_with_one_bounce():
 
 def _striped_view_in_ii(depth: np.ndarray):
     """A 30-degree view (as the Motorcycle's) of grey stripes at ``depth`` (H x W, m) in Jerlov II, 5 m down:
-    ``(calibration, disparity, texture, optics, light)``."""
+    ``(calibration, disparity, texture, optics, light)``. One wavelength per band (``spectral=None``):
+    the raw path-traced passes it is compared with have a medium of one coefficient per band."""
     h, w = depth.shape
     cal = Calibration(fx=60.0, fy=60.0, cx=(w - 1) / 2, cy=(h - 1) / 2, baseline=0.1)
     tex = np.full((h, w, 3), 0.4, np.float32)
     tex[::4] = 0.2
     cond = WaterCondition(water_type="II", depth_m=5.0)
-    opt = resolve_optics(cond)
+    opt = dataclasses.replace(resolve_optics(cond), spectral=None)
     return cal, (cal.fx * cal.baseline / depth).astype(np.float32), tex, opt, in_water_light(cond, opt)
 
 

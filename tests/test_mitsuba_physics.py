@@ -1,5 +1,7 @@
 """Scattering physics of the Mitsuba renderer, checked against closed-form expectations."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -138,7 +140,9 @@ def _ib_volpath_veil(cal, h, w, spp, wall_z=None):
     from aquastereo.render.mitsuba_render import medium_dict, sensor_dict, surface_dict
 
     select_variant()
-    optics = resolve_optics(WaterCondition(water_type="IB", depth_m=5.0, lights="sun"))
+    # one wavelength per band, as the path-traced medium has (its spectral factor is apart from this check)
+    optics = dataclasses.replace(resolve_optics(WaterCondition(water_type="IB", depth_m=5.0, lights="sun")),
+                                 spectral=None)
     light = light_for(optics, 5.0, 30.0)
     dirs = ray_directions(h, w, cal)
     scene = {"type": "scene", "integrator": {"type": "volpath", "max_depth": -1}, "water": medium_dict(optics),

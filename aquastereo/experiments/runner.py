@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import InputError
 from .spec import ABSENT_NETWORKS, INPUT, REF, Spec, input_names, refs
 
-CODE_VERSION = 11  # part of every step's hash: bumped when a step's meaning changes, so old caches are not reused (what each bump changed: CHANGELOG.md)
+CODE_VERSION = 12  # part of every step's hash: bumped when a step's meaning changes, so old caches are not reused (what each bump changed: CHANGELOG.md)
 
 
 def stable_hash(obj: Any) -> str:

@@ -12,7 +12,15 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 RGB = tuple[float, float, float]
+
+#: The ranges (m) at which the spectral factors are tabulated: uniform in log(1 + r) up to 400 m.
+SPECTRAL_RANGES_M = tuple(float(x) for x in np.expm1(np.linspace(0.0, np.log1p(400.0), 97)))
+#: The ranges (m) at which a record summarises the spectral factors.
+SPECTRAL_RECORD_RANGES_M = (1.0, 4.0, 8.0, 16.0)
+SPECTRAL_KINDS = ("direct", "scattered", "veil")
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,14 @@ class WaterOptics:
     sun_at_depth_jerlov, kd_jerlov: the same from the tabulated Jerlov Kd
         (Gordon's where the source has none, the user's own ``kd`` for custom
         IOPs): a cross-check, recorded beside the values used.
+    spectral: the band's light is a mix of wavelengths attenuated each at its
+        own c(λ); per kind ("direct": the unscattered light, "scattered": its
+        forward-scattered part, "veil": the path radiance), the factor by
+        which the spectral integral differs from the band coefficients, per
+        range of :data:`SPECTRAL_RANGES_M` (the veil's with a last row at
+        infinity): :func:`aquastereo.media.seathru.spectral_factors`.
+        Read with :meth:`spectral_factor`; None: one wavelength per band
+        (factors of 1), as for optics made by hand.
 
     How each band value is weighted is stated in :mod:`aquastereo.media.resolve`.
     """
@@ -73,8 +89,36 @@ class WaterOptics:
     iop_source: str = ""
     sun_at_depth_jerlov: RGB | None = None
     kd_jerlov: RGB | None = None
+    spectral: tuple[tuple[str, tuple[RGB, ...]], ...] | None = None
+
+    def spectral_factor(self, kind: str, ranges) -> np.ndarray:
+        """The spectral factor of ``kind`` at each range (m; any shape, inf for open water), (..., 3).
+
+        Interpolated in log(1 + r) on the logarithm of the factor; past the
+        last tabulated range the last value is held (the light it multiplies
+        is gone by then), but for the veil at infinity, which has its own row.
+        Non-finite ranges give the open-water veil factor, or 1 for the
+        direct and scattered kinds; without tables every factor is 1.
+        """
+        if kind not in SPECTRAL_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(SPECTRAL_KINDS)}, got {kind!r}")
+        r = np.asarray(ranges, dtype=np.float64)
+        if self.spectral is None:
+            return np.ones(r.shape + (3,))
+        table = np.log(np.asarray(dict(self.spectral)[kind], dtype=np.float64))
+        grid = np.log1p(np.asarray(SPECTRAL_RANGES_M))
+        finite = np.isfinite(r)
+        u = np.log1p(np.where(finite, np.clip(r, 0.0, None), 0.0))
+        out = np.stack([np.interp(u, grid, table[: len(grid), k]) for k in range(3)], axis=-1)
+        far = table[len(grid)] if kind == "veil" else np.zeros(3)
+        return np.exp(np.where(finite[..., None], out, far))
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         out["warnings"] = list(self.warnings)
+        if self.spectral is not None:  # a summary: the tables follow from the condition
+            ranges = np.asarray(SPECTRAL_RECORD_RANGES_M)
+            out["spectral"] = {"ranges_m": list(SPECTRAL_RECORD_RANGES_M), **{
+                kind: np.round(self.spectral_factor(kind, ranges), 4).tolist() for kind in SPECTRAL_KINDS}}
+            out["spectral"]["veil_open_water"] = np.round(self.spectral_factor("veil", np.inf), 4).tolist()
         return out

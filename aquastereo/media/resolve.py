@@ -18,6 +18,9 @@ Band weighting (stated once, used everywhere):
   (:mod:`aquastereo.media.seathru`) for a white target at
   :data:`REFERENCE_RANGE_M`; :func:`beta_d_at` and :func:`beta_b_at` give
   them at any range.
+- spectral: per range, how much the spectral integral along a ray differs
+  from the band coefficients, for the unscattered light, its forward-scattered
+  part and the veil (:func:`spectral_tables`); both renderers multiply by it.
 - b_inf: ``∫ S_c E b/c dλ / ∫ S_c D65 dλ``, in the units where a white
   Lambertian target lit by the surface daylight is 1: the Sea-thru band
   integral with an isotropic light field, an upper bound that ignores the
@@ -33,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from aquastereo.media import downwelling, seathru, spectra
+from aquastereo.media import downwelling, forward, seathru, spectra
 from aquastereo.media.condition import CUSTOM, WaterCondition
-from aquastereo.media.optics import WaterOptics
+from aquastereo.media.optics import SPECTRAL_KINDS, SPECTRAL_RANGES_M, WaterOptics
 
 #: The range (m) at which the reported beta_d and beta_b are taken.
 REFERENCE_RANGE_M = 1.0
@@ -102,6 +105,23 @@ def _b_shape(s: dict[str, Any]) -> np.ndarray:
     return s["b"] if np.any(s["b"] > 0) else s["b_ref"]
 
 
+def spectral_tables(cond: WaterCondition) -> tuple[tuple[str, tuple], ...]:
+    """The condition's spectral factors (:func:`aquastereo.media.seathru.spectral_factors`) as
+    ``WaterOptics.spectral``: the direct and scattered light weighted by the light at the camera, the
+    veil by the sun's light at depth (the light that scatters into it; the camera's light without sun)."""
+    s = _spectra(cond)
+    w = _weight(s)
+    veil_w = s["sensitivity"] * s["sun"][:, None] if "sun" in cond.lights else w
+    if not np.all(seathru.integrate(s["wavelength_nm"], veil_w) > 0):
+        veil_w = w
+    def scattered(a, b, ranges):
+        return forward.scattered_transmission(a, b, cond.g, ranges)
+
+    f = seathru.spectral_factors(s["wavelength_nm"], w, veil_w, s["a"], s["b"], s["c"], scattered,
+                                 np.asarray(SPECTRAL_RANGES_M))
+    return tuple((kind, tuple(_rgb(row) for row in f[kind])) for kind in SPECTRAL_KINDS)
+
+
 def beta_d_at(cond: WaterCondition, range_m) -> np.ndarray:
     """beta_D per band for a white target at each range (m), 1/m, shape (R, 3)."""
     s = _spectra(cond)
@@ -150,6 +170,7 @@ def _resolve(cond: WaterCondition) -> WaterOptics:
         beta_d_forward=_rgb(seathru.beta_d(wl, w, forward, REFERENCE_RANGE_M)[0]),
         reference_range_m=REFERENCE_RANGE_M,
         iop_source=s["source"],
+        spectral=spectral_tables(cond),
     )
 
 

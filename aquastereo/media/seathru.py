@@ -98,3 +98,53 @@ def b_inf(wl, sensor, light, b, c, reference_light) -> np.ndarray:
     """
     num = integrate(wl, backscatter_weight(sensor, light, b, c))
     return num / integrate(wl, sensor * reference_light[:, None])
+
+
+def spectral_factors(wl, weight, veil_weight, a, b, c, scattered_share, ranges) -> dict[str, np.ndarray]:
+    """How much the spectral integral along a ray differs from one coefficient per band, (R, 3) each.
+
+    A band's light is a mixture of wavelengths, each attenuated at its own
+    c(λ); the band (camera-weighted) coefficient treats it as one. Per band,
+    with ``<x> = ∫ w x dλ / ∫ w dλ`` (``weight`` w = S_c E: the light at the
+    camera seen by the band) and ``x̄ = <x>`` the band value:
+
+    - direct: the unscattered light of a white surface,
+      ``<exp(-c r)> / exp(-c̄ r)`` (= exp((c̄ - beta_D(r)) r), >= 1);
+    - scattered: its forward-scattered part, ``<S(a, b, r)> / S(ā, b̄, r)``
+      with ``scattered_share(a, b, ranges)`` -> (R, N) the forward-scattered share
+      of an extended surface's light for absorption and scattering arrays
+      (:func:`aquastereo.media.forward.scattered_transmission`; 1 where
+      nothing scatters);
+    - veil: the path radiance of a ray of length r,
+      ``<(b / c)(1 - exp(-c r))> / ((b̄ / c̄)(1 - exp(-c̄ r)))`` over
+      ``veil_weight`` (S_c times the light that scatters: the sun at depth),
+      with the last row (r = inf) the open water's ``<b / c> / (b̄ / c̄)``;
+      b̄, c̄ are the renderers' band values (over ``weight``). It is exact for
+      single scattering, and -> 1 as r -> 0 when the two weights agree.
+
+    ``ranges`` (R,) are finite and >= 0 but for the veil's, which also gives
+    a last row at infinity: the veil factor has shape (R + 1, 3).
+    Where a denominator vanishes (no scattering) the factor is 1.
+    """
+    r = np.atleast_1d(np.asarray(ranges, dtype=float))[:, None, None]     # (R, 1, 1)
+
+    def mean(w, x):  # <x> per band over w, x (R, N) or (N,) -> (R, 3)
+        x = np.broadcast_to(x, (r.shape[0], len(wl)))
+        return np.trapezoid(w[None] * x[:, :, None], wl, axis=1) / integrate(wl, w)[None, :]
+
+    def ratio(num, den):
+        return np.where(np.abs(den) > 1e-300, num / np.where(np.abs(den) > 1e-300, den, 1.0), 1.0)
+
+    rr = r[:, :, 0]                                                         # (R, 1)
+    cb = band_mean(wl, weight, c)
+    direct = ratio(mean(weight, np.exp(-c * rr)), np.exp(-cb * rr))
+    ab, bb = band_mean(wl, weight, a), band_mean(wl, weight, b)
+    scattered = ratio(mean(weight, scattered_share(a, b, r[:, 0, 0])), scattered_share(ab, bb, r[:, 0, 0]))
+    scattered = np.where(rr > 0, scattered, 1.0)
+    # The band values the renderers use are weighted by ``weight``; the veil's spectrum by ``veil_weight``.
+    omega = _safe_ratio(b, c)
+    omega_band = _safe_ratio(bb, cb)
+    veil = ratio(mean(veil_weight, omega * -np.expm1(-c * rr)), omega_band * -np.expm1(-cb * rr))
+    veil = np.where(rr > 0, veil, ratio(band_mean(wl, veil_weight, b), bb)[None, :])  # r -> 0: <b> / b̄
+    veil_inf = ratio(band_mean(wl, veil_weight, omega), omega_band)
+    return {"direct": direct, "scattered": scattered, "veil": np.vstack([veil, veil_inf[None, :]])}

@@ -13,7 +13,10 @@ Beer-Lambert exp(-c r) (``direct="beam"``); ``V`` is the path radiance of
 the sun's light scattered by the water along that ray, exact single
 scattering plus tabulated multiple scattering, which is the revised model's
 ``B_inf (1 - exp(-beta_B r))`` with ``B_inf`` and ``beta_B`` per view
-direction. Lighting follows the Mitsuba scene (see
+direction. Light is spectral along the ray: the band's unscattered light,
+its forward spread and its veil each carry the factor by which the spectral
+integral over the band differs from one coefficient per band at that range
+(``WaterOptics.spectral``). Lighting follows the Mitsuba scene (see
 :mod:`aquastereo.render.mitsuba_render`): the clean linear image is the
 surface radiance under daylight, scaled by the downwelling light left at the
 camera depth (``sun_at_depth``), times the surface's share of it by its
@@ -304,7 +307,8 @@ class AnalyticRender:
 
     ``direct`` and ``veil`` hold each view's direct signal and veil (2 x H x W x 3)
     so that benchmarks can compare them with the volumetric render's passes;
-    ``unscattered`` (2 x H x W x 3) the direct signal's unscattered part, ``J exp(-c r)``.
+    ``unscattered`` (2 x H x W x 3) the direct signal's unscattered part, ``J exp(-c r)`` (times the
+    spectral factor, :meth:`aquastereo.media.optics.WaterOptics.spectral_factor`).
     """
 
     left_linear: np.ndarray
@@ -415,7 +419,9 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
         for k, (albedo, range_m) in enumerate(((left_linear, r_left), (tex_right, r_right))):
             sig[k] += tensor(spot_radiance(np.asarray(albedo, dtype=np.float64), range_m,
                                            ray_directions(h, w, cals[k]), origins[k], calib.baseline, optics, spot_power))
-    direct_img = torch.exp(-tensor(optics.c) * ranges[..., None]) * sig
+    # The unscattered light, exp(-c r) per band times the spectral integral's factor at each range.
+    direct_img = (torch.exp(-tensor(optics.c) * ranges[..., None])
+                  * tensor(optics.spectral_factor("direct", np.stack([r_left, r_right]))) * sig)
     unscattered = direct_img.cpu().numpy().copy() if keep_unscattered else None
     if direct == "forward":
         # One spread for both views: it depends on the focal lengths, not on cx.
@@ -442,6 +448,7 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
         outs.append(veil_img.cpu().numpy())
         del veil_img
     settings = {"direct": direct, "margin": float(margin) if direct == "forward" else None,
+                "spectral": "band factors by range" if optics.spectral is not None else "one wavelength per band",
                 "shading": shading if "sun" in lights else None,
                 "forward_spread": ("per range layer; a nearer surface takes only the light scattered in front of it"
                                    if direct == "forward" else None),

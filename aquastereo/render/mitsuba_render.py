@@ -742,10 +742,11 @@ def render_pair(
               if sun_shading is not None else {"left": None, "right": None})
     images, unscattered = {}, {}
     for view in views:  # the first view resolves an "auto" denoiser for the second and the record
+        parts = unscattered_parts(textures[view], views[view]["range"], calib, view, optics, lights, spot_power,
+                                  shades[view])
         images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
-                                                denoise, denoiser, keep_passes)
-        unscattered[view] = unscattered_signal(textures[view], views[view]["range"], calib, view, optics, lights,
-                                               spot_power, shades[view])
+                                                denoise, denoiser, keep_passes, optics, parts)
+        unscattered[view] = _spectral_unscattered(parts, views[view]["range"], optics)
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -755,6 +756,9 @@ def render_pair(
                               mesh_ratio=mesh_ratio, mesh_grazing_deg=mesh_grazing_deg, mesh_skirt=mesh_skirt)
     settings["margin"] = 0.0  # the mesh ends with the picture
     settings["shading"] = shading if "sun" in lights else None
+    settings["spectral"] = (("band factors by range on the surface and spot passes' unscattered light, the surface "
+                             "pass's scattered light and the table veil; a path-traced veil keeps one wavelength "
+                             "per band") if optics.spectral is not None else "one wavelength per band")
     if keep_passes:
         settings["passes"] = {view: views[view]["passes"] for view in views}
     return PairRender(
@@ -778,7 +782,21 @@ def render_pair(
 def unscattered_signal(texture: np.ndarray, range_m: np.ndarray, calib: Calibration, view: str,
                        optics: WaterOptics, lights: str, spot_power: float,
                        sun_shading: np.ndarray | None = None) -> np.ndarray:
-    """The surface's light that reaches the camera unscattered, ``J exp(-c r)``, H x W x 3 float32.
+    """The surface's light that reaches the camera unscattered, ``J exp(-c r)`` times the spectral direct
+    factor (:meth:`aquastereo.media.optics.WaterOptics.spectral_factor`), H x W x 3 float32.
+
+    ``J`` is what the scene's emitters and BSDF give (:func:`unscattered_parts`). Pixels that see no
+    surface get 0.
+    """
+    parts = unscattered_parts(texture, range_m, calib, view, optics, lights, spot_power, sun_shading)
+    return _spectral_unscattered(parts, range_m, optics)
+
+
+def unscattered_parts(texture: np.ndarray, range_m: np.ndarray, calib: Calibration, view: str,
+                      optics: WaterOptics, lights: str, spot_power: float,
+                      sun_shading: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per radiance pass ("surface" for the sun, "spot" for the rig's lights), the light the scene sends
+    unscattered with one coefficient per band, ``J exp(-c r)``, H x W x 3 float64 (the medium's own).
 
     ``J`` is what the scene's emitters and BSDF give: the sun's ``texture * sun_at_depth`` (the surface
     pass's emission) and, under spots, :func:`aquastereo.render.analytic.spot_radiance` off the
@@ -791,17 +809,38 @@ def unscattered_signal(texture: np.ndarray, range_m: np.ndarray, calib: Calibrat
     h, w = range_m.shape
     seen = np.isfinite(range_m) & (range_m > 0)
     r = np.where(seen, range_m, 0.0)
-    signal = np.zeros((h, w, 3), dtype=np.float64)
+    beam = np.where(seen[..., None], np.exp(-np.asarray(optics.c) * r[..., None]), 0.0)
+    parts = {}
     if "sun" in lights:
         sun = np.asarray(texture, dtype=np.float64) * np.asarray(optics.sun_at_depth)
-        signal += sun if sun_shading is None else sun * sun_shading
+        parts["surface"] = (sun if sun_shading is None else sun * sun_shading) * beam
     if "spot" in lights:
         origin = np.array([calib.baseline if view == "right" else 0.0, 0.0, 0.0])
         albedo = np.clip(np.asarray(texture, dtype=np.float64), 0.0, MAX_REFLECTANCE)
-        signal += spot_radiance(albedo, r, ray_directions(h, w, view_calibration(calib, view)), origin,
-                                calib.baseline, optics, spot_power)
-    out = signal * np.exp(-np.asarray(optics.c) * r[..., None])
-    return np.where(seen[..., None], out, 0.0).astype(np.float32)
+        parts["spot"] = spot_radiance(albedo, r, ray_directions(h, w, view_calibration(calib, view)), origin,
+                                      calib.baseline, optics, spot_power) * beam
+    return parts
+
+
+def _spectral_unscattered(parts: dict[str, np.ndarray], range_m: np.ndarray, optics: WaterOptics) -> np.ndarray:
+    total = sum(parts.values()) if parts else np.zeros(range_m.shape + (3,))
+    return (total * optics.spectral_factor("direct", range_m)).astype(np.float32)
+
+
+def _spectral_pass(name: str, img: np.ndarray, range_m: np.ndarray, optics: WaterOptics,
+                   parts: dict[str, np.ndarray]) -> np.ndarray:
+    """A surface or spot pass, rendered with one coefficient per band, with the spectral integral's
+    factors: its unscattered part (``parts[name]``) times the direct factor at the pixel's range and, for
+    the sun's surface pass, the rest (the forward-scattered light) times the scattered factor. The spot
+    pass's rest also holds the spots' backscatter and keeps one coefficient per band."""
+    if optics.spectral is None or name not in parts:
+        return img
+    r = np.where(np.isfinite(range_m), range_m, np.inf)
+    u = parts[name]
+    out = img + u * (optics.spectral_factor("direct", r) - 1.0)
+    if name == "surface":
+        out = out + (img - u) * (optics.spectral_factor("scattered", r) - 1.0)
+    return out.astype(np.float32)
 
 
 def _pair_settings(variant: str, mesh, light: InWaterLight | None, calib: Calibration, *, lights: str, spp: int,
@@ -943,8 +982,11 @@ def _right_view_check(right: dict[str, Any], calib: Calibration, rendered_disp: 
 
 
 def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: Calibration, view: str, lights: str,
-                   veil: str, denoise: bool, denoiser: str, keep_passes: bool) -> tuple[np.ndarray, str]:
-    """One view's image: its passes (denoised, texture-guided but for a path-traced veil) plus the table veil.
+                   veil: str, denoise: bool, denoiser: str, keep_passes: bool, optics: WaterOptics | None = None,
+                   parts: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, str]:
+    """One view's image: its passes (denoised, texture-guided but for a path-traced veil; the surface and
+    spot passes with the spectral factors, :func:`_spectral_pass`, given ``optics`` and the
+    :func:`unscattered_parts`) plus the table veil (whose light model carries its own factor).
 
     Returns the image and the denoiser used (``denoiser`` resolved when it was "auto").
     """
@@ -956,6 +998,8 @@ def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: 
             img, denoiser = denoise_pass(img, view_out["range"], guide, denoiser)
             if keep_passes:
                 passes[name + "_denoised"] = img
+        if optics is not None and parts is not None:
+            img = _spectral_pass(name, img, view_out["range"], optics, parts)
         total += img
     if "sun" in lights and veil == "table":
         veil_img = table_veil(light, calib, view, view_out["range"], view_out["coverage"])

@@ -33,6 +33,22 @@ def _path_integral(k, r):
     return xp.where(small, xp.where(finite, rf, xp.inf), val)
 
 
+def _spectral_lookup(log_table: np.ndarray, r: torch.Tensor) -> torch.Tensor:
+    """A spectral factor (:meth:`aquastereo.media.optics.WaterOptics.spectral_factor`) on a tensor of
+    ranges (...,) -> (..., 3), in ``r``'s dtype and on its device: ``log_table`` holds the factor's log
+    per range of ``SPECTRAL_RANGES_M`` and a last row for non-finite ranges."""
+    from aquastereo.media.optics import SPECTRAL_RANGES_M
+
+    grid = torch.as_tensor(np.log1p(np.asarray(SPECTRAL_RANGES_M)), dtype=r.dtype, device=r.device)
+    table = _like(log_table, r)
+    finite = torch.isfinite(r)
+    u = torch.log1p(torch.where(finite, r, 0.0).clamp(min=0.0)).clamp(max=float(grid[-1]))
+    i = torch.searchsorted(grid, u.contiguous(), right=True).clamp(1, len(grid) - 1)
+    t = ((u - grid[i - 1]) / (grid[i] - grid[i - 1]))[..., None]
+    out = torch.lerp(table[i - 1], table[i], t)
+    return torch.exp(torch.where(finite[..., None], out, table[-1]))
+
+
 @contextmanager
 def one_cpu_thread(device: torch.device | str = "cpu"):
     """Run torch's CPU work inside on one thread (restored after): the same bits in every process.

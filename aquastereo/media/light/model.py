@@ -16,7 +16,7 @@ import torch
 from aquastereo.errors import InputError
 from aquastereo.media.condition import WaterCondition
 from aquastereo.media.optics import WaterOptics
-from .common import _like, _path_integral, _seed_of, _tensors, one_cpu_thread
+from .common import _like, _path_integral, _seed_of, _spectral_lookup, _tensors, one_cpu_thread
 from .open_water import open_water_field
 from .phase import hg_phase, sun_direction
 from .spread import SPREAD_EDGES_DEG, SPREAD_PHOTONS, SPREAD_RANGES_M, spread_for
@@ -40,6 +40,12 @@ class InWaterLight:
 
     Image units: a white Lambertian target under the surface daylight has
     radiance 1 (so the downwelling irradiance there is pi).
+
+    Spectral along the ray: the walks run per band; the forward spread
+    (``spread_before``) and the veil carry the optics' spectral factors
+    (:meth:`aquastereo.media.optics.WaterOptics.spectral_factor`), the spread
+    per source range, the veil per ray range; :meth:`beam_transmission` is the
+    unscattered light's ``exp(-c r)`` times the direct factor.
     """
 
     depth_m: float
@@ -56,6 +62,9 @@ class InWaterLight:
     photons: int
     paths: int
     seed: int
+    # log of the optics' spectral factors per SPECTRAL_RANGES_M (+ a row for open water), or None (1)
+    spectral_direct: np.ndarray | None = None
+    spectral_veil: np.ndarray | None = None
     _tables: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -164,6 +173,14 @@ class InWaterLight:
 
     def _veil_parts(self, dirs: torch.Tensor, r: torch.Tensor, blocker: torch.Tensor | None,
                     table: VeilTable) -> tuple[torch.Tensor, torch.Tensor]:
+        ss, ms = self._band_veil_parts(dirs, r, blocker, table)
+        if self.spectral_veil is None:
+            return ss, ms
+        f = _spectral_lookup(self.spectral_veil, r)
+        return ss * f, ms * f
+
+    def _band_veil_parts(self, dirs: torch.Tensor, r: torch.Tensor, blocker: torch.Tensor | None,
+                         table: VeilTable) -> tuple[torch.Tensor, torch.Tensor]:
         ss = self._single_scattering(dirs, r)
         if blocker is None:
             return ss, table.lookup(dirs, r)[0]
@@ -212,11 +229,12 @@ class InWaterLight:
     def direct_transmission(self, ranges: np.ndarray, model: str = "forward") -> np.ndarray:
         """Share of a surface's radiance reaching the camera over ``ranges`` (...,) -> (..., 3).
 
-        "beam": exp(-c r). "forward": that plus all the forward-scattered
+        "beam": exp(-c r) (times the spectral factor). "forward": that plus all the forward-scattered
         light of a uniform surface filling the view (the spread summed).
         """
         r = np.asarray(ranges, dtype=np.float64)
-        beam = np.exp(-self.c * r[..., None])
+        with one_cpu_thread():
+            beam = self.beam_transmission(torch.as_tensor(r)).numpy()
         if model == "beam":
             return beam
         if model != "forward":
@@ -224,6 +242,14 @@ class InWaterLight:
         total = self.spread.sum(axis=1)  # (R, 3)
         scattered = np.stack([np.interp(r, SPREAD_RANGES_M, total[:, k]) for k in range(3)], axis=-1)
         return beam + scattered
+
+    def beam_transmission(self, ranges: torch.Tensor) -> torch.Tensor:
+        """The unscattered share of a surface's light over ``ranges`` (...,) -> (..., 3): ``exp(-c r)``
+        per band times the spectral direct factor; in the ranges' dtype and on their device."""
+        beam = torch.exp(-_like(self.c, ranges) * ranges[..., None])
+        if self.spectral_direct is None:
+            return beam
+        return beam * _spectral_lookup(self.spectral_direct, ranges)
 
     def effective_beta_d(self, range_m: float = 1.0) -> np.ndarray:
         """-ln(T_forward(r)) / r per band (1/m)."""
@@ -247,6 +273,8 @@ class InWaterLight:
             "photons": int(self.photons),
             "veil_paths": int(self.paths),
             "seed": int(self.seed),
+            "spectral": ("range-dependent band factors from the spectral integral (media.seathru.spectral_factors)"
+                         if self.spectral_veil is not None else None),
         }
 
 
@@ -309,6 +337,12 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
             fields.append(field_)
         for band in range(3):
             before[..., band] = spreads[band].result()
+    spectral_direct = spectral_veil = None
+    if optics.spectral is not None:  # the spread of each source range, by the spectral factor of that range
+        before *= optics.spectral_factor("scattered", SPREAD_RANGES_M)[:, None, None, :]
+        tables = dict(optics.spectral)
+        spectral_veil = np.log(np.asarray(tables["veil"], dtype=np.float64))
+        spectral_direct = np.log(np.vstack([np.asarray(tables["direct"], dtype=np.float64), np.ones((1, 3))]))
     ed_cam = math.pi * np.asarray(optics.sun_at_depth, dtype=np.float64)
     scale = np.divide(ed_cam, ed, out=np.zeros(3), where=ed > 0)  # F, the irradiance just below the surface
     return InWaterLight(
@@ -316,7 +350,7 @@ def _light(optics: WaterOptics, depth_m: float, sun_zenith_deg: float, photons: 
         surface_irradiance=scale, ed_at_camera=ed_cam, ed_ratio=ed,
         diffuse_share=np.divide(ed_diffuse, ed, out=np.zeros(3), where=ed > 0),
         spread_before=before, photons=photons, paths=paths, seed=seed,
-        fields=tuple(fields),
+        fields=tuple(fields), spectral_direct=spectral_direct, spectral_veil=spectral_veil,
     )
 
 
