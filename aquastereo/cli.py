@@ -268,10 +268,10 @@ def _add_generate(sub) -> None:
                         "disparity, the in-water light field from the light model; default) or flat (every "
                         "surface as a horizontal plate facing up, as before)")
     p.add_argument("--scene-margin", type=float, default=None, metavar="X",
-                   help="the scene goes on past the picture: each border carried outwards by X of that side, "
-                        "and the world past it like its outer ring, so the water's forward scatter near the "
-                        "edges sees it (analytic; default 0.25; 0: the scene ends with the picture, as Mitsuba's "
-                        "mesh does)")
+                   help="the scene goes on past the picture, so the water's forward scatter near the edges "
+                        "sees it: analytic, each border carried outwards by X of that side and the world past it "
+                        "like its outer ring; mitsuba, any X > 0 carries the border out to the horizon (default "
+                        "0.25; 0: the scene ends with the picture)")
     p.add_argument("--renderer", choices=["mitsuba", "analytic"], default="mitsuba",
                    help="mitsuba (default): path traced through a participating medium; analytic: the revised "
                         "underwater image formation model with the same light model, fast")

@@ -2,8 +2,8 @@
 
 For each Jerlov type (sun only, 5 m, turbidity 1, g 0.9) the Middlebury
 Motorcycle pair is rendered, with the default data path's surface light (each
-surface lit by its orientation; the scene ending with the picture, the
-convention the Mitsuba mesh has), by
+surface lit by its orientation; the scene going on past the picture by the
+default margin, each renderer by its own convention), by
 
 - the analytic renderer (the shared light model, :mod:`aquastereo.media.light`), and
 - Mitsuba with the veil path traced (``veil="volumetric"``: the sun through
@@ -20,7 +20,11 @@ total after a 7 x 7 box filter, beside the Mitsuba image's own noise there
 converged). Then:
 
 - the data path (``veil="table"``, 16 spp, denoised): relative RMSE of the
-  total against the same path at high spp (its noise), and Break px;
+  total against the same path at high spp (its noise), its channel means
+  against the same pair with the sun path traced (its bias), and Break px;
+- the open water against a scene from plain Mitsuba dicts (no project scene
+  code): E_d at the camera and the horizontal pi B_inf / E_d
+  (:func:`open_water_witness`);
 - a 9C render's veil: how smooth it is (relative std of the veil after
   removing its smooth trend);
 - the field check: the far-field horizontal veil looking away from the sun
@@ -46,6 +50,8 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
+from aquastereo.generate.config import SCENE_MARGIN
 
 warnings.filterwarnings("ignore")
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -91,11 +97,12 @@ def compare(water: str, scale: float, spp: int) -> dict:
     t0 = time.perf_counter()
     halves = [render_pair(left, fill_disparity_holes(src.disparity), src.calibration, optics, spp=spp // 2,
                           denoise=False, veil="volumetric", depth_m=cond.depth_m, max_depth=-1, aov_spp=64,
-                          keep_passes=True, light=light, seed=seed, shading="orientation") for seed in (1, 2)]
+                          keep_passes=True, light=light, seed=seed, shading="orientation", margin=SCENE_MARGIN)
+              for seed in (1, 2)]
     t_m = time.perf_counter() - t0
     t0 = time.perf_counter()
     a = render_pair_analytic(left, right, src.disparity, src.calibration, optics, depth_m=cond.depth_m, light=light,
-                             shading="orientation")
+                             shading="orientation", margin=SCENE_MARGIN)
     t_a = time.perf_counter() - t0
     m = halves[0]
     same = ((m.left_coverage > 0.99) & (halves[1].left_coverage > 0.99)
@@ -124,8 +131,9 @@ def compare(water: str, scale: float, spp: int) -> dict:
 
 
 def data_path(water: str, scale: float, turbidity: float, ref_spp: int) -> dict:
-    """The default Mitsuba path (table veil, 16 spp, denoised): its noise against itself at ``ref_spp``
-    (raw), and the pair's Break px (its bias against the path-traced veil is in the agreement rows)."""
+    """The default Mitsuba path (table veil, 16 spp, denoised, spectral factors, default margin): its noise
+    against itself at ``ref_spp`` (raw), its bias (channel means) against the same pair with the sun path
+    traced through the sea surface (``veil="volumetric"``, raw, ``ref_spp``), and the pair's Break px."""
     from aquastereo.geometry import fill_disparity_holes, lr_consistency, seen_by_both
     from aquastereo.io import linear_to_srgb
     from aquastereo.media import WaterCondition, resolve_optics
@@ -139,18 +147,22 @@ def data_path(water: str, scale: float, turbidity: float, ref_spp: int) -> dict:
     d = fill_disparity_holes(src.disparity)
     t0 = time.perf_counter()
     fast = render_pair(left, d, src.calibration, optics, spp=16, denoise=True, depth_m=5.0, light=light, seed=2,
-                       shading="orientation")
+                       shading="orientation", margin=SCENE_MARGIN)
     t_fast = time.perf_counter() - t0
     ref = render_pair(left, d, src.calibration, optics, spp=ref_spp, denoise=False, depth_m=5.0, light=light, seed=3,
-                      shading="orientation")
+                      shading="orientation", margin=SCENE_MARGIN)
+    # the default path against the sun path traced through the sea surface (not against itself)
+    traced = render_pair(left, d, src.calibration, optics, spp=ref_spp, denoise=False, depth_m=5.0, light=light,
+                         seed=4, shading="orientation", margin=SCENE_MARGIN, veil="volumetric", max_depth=-1)
     ok = np.isfinite(ref.left_linear).all(axis=2) & (ref.left_coverage > 0.99)
     err = float(np.sqrt(np.mean((fast.left_linear[ok] - ref.left_linear[ok]) ** 2)) / np.mean(ref.left_linear[ok]))
+    bias = fast.left_linear[ok].mean(axis=0) / traced.left_linear[ok].mean(axis=0)
     gain = 0.9 / np.percentile(fast.left_linear.max(axis=2), 99.5)
     q = lambda x: np.round(linear_to_srgb(np.clip(x * gain, 0, None)) * 255) / 255  # noqa: E731
     valid = seen_by_both(src.disparity, fast.right_valid)
     lr = lr_consistency(q(fast.left_linear), q(fast.right_linear), src.disparity, valid)
     return {"water": water, "turbidity": turbidity, "rel_rmse_vs_ref": err, "ref_spp": ref_spp,
-            "break_px": lr.break_px, "seconds_16spp": t_fast}
+            "break_px": lr.break_px, "seconds_16spp": t_fast, "mean_over_traced": bias.tolist()}
 
 
 def veil_smoothness(water: str = "9C", scale: float = 0.25) -> dict:
@@ -171,6 +183,71 @@ def veil_smoothness(water: str = "9C", scale: float = 0.25) -> dict:
     flat = r.left_coverage > 0.99
     dev = np.abs(veil - trend)[flat] / np.maximum(trend[flat], 1e-12)
     return {"water": water, "median_rel_deviation": float(np.median(dev)), "mean_veil": veil[flat].mean(axis=0).tolist()}
+
+
+def open_water_witness(water: str, spp: int) -> dict:
+    """The open water against a scene written here from plain Mitsuba dicts (no project scene code):
+    water below a flat sea surface (a null-BSDF rectangle 20 km wide), the refracted sun as a directional
+    emitter, volpath with unbounded paths; world y up, the camera 5 m down. Measured there: the
+    downwelling irradiance (an irradiance meter facing up gives the scattered part, the beam's is
+    exp(-c z / mu) in closed form: a delta light is not hit by the meter's rays) and the horizontal
+    radiance looking away from the sun (a 6 deg camera); against the light model's E_d / E_d(0) and
+    pi B_inf / E_d. One wavelength per band on both sides (an RGB variant)."""
+    import dataclasses
+
+    import mitsuba as mi
+
+    from aquastereo.media import WaterCondition, resolve_optics
+    from aquastereo.media.light import in_water_light
+
+    depth = 5.0
+    cond = WaterCondition(water_type=water, depth_m=depth, turbidity=1.0, g=0.9, sun_zenith_deg=30.0, lights="sun")
+    optics = dataclasses.replace(resolve_optics(cond), spectral=None)
+    light = in_water_light(cond, optics)
+    c = np.asarray(optics.c, dtype=np.float64)
+    t = math.radians(cond.sun_zenith_deg)
+    mu = math.cos(t)
+    p = [0.0, -depth, 0.0]
+
+    def scene(sensor: dict) -> dict:
+        return {
+            "type": "scene", "integrator": {"type": "volpath", "max_depth": -1, "rr_depth": 1000},
+            "water": {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": (c / c.max()).tolist()},
+                      "scale": float(c.max()), "albedo": {"type": "rgb", "value": [float(v) for v in optics.albedo]},
+                      "phase": {"type": "hg", "g": float(optics.g)}},
+            "sea": {"type": "rectangle", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "water"},
+                    "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 0], target=[0, 1, 0], up=[0, 0, 1])
+                    @ mi.ScalarTransform4f().scale([1e4, 1e4, 1])},
+            # unit horizontal irradiance just below the surface
+            "sun": {"type": "directional", "direction": [0.0, -mu, math.sin(t)],
+                    "irradiance": {"type": "rgb", "value": [1.0 / mu] * 3}},
+            **sensor,
+        }
+
+    t0 = time.perf_counter()
+    film = {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
+    meter = {"plate": {"type": "rectangle", "interior": {"type": "ref", "id": "water"},
+                       "exterior": {"type": "ref", "id": "water"},
+                       "to_world": mi.ScalarTransform4f().look_at(origin=p, target=[0.0, 1.0 - depth, 0.0],
+                                                                  up=[0, 0, 1])
+                       @ mi.ScalarTransform4f().scale([0.005, 0.005, 1]),
+                       "sensor": {"type": "irradiancemeter", "medium": {"type": "ref", "id": "water"}, "film": film,
+                                  "sampler": {"type": "independent", "sample_count": spp * 64, "seed": 11}}}}
+    diffuse = np.array(mi.render(mi.load_dict(scene(meter)), spp=spp * 64)).reshape(-1)[:3].astype(np.float64)
+    ed = diffuse + np.exp(-c * depth / mu)
+    camera = {"camera": {"type": "perspective", "fov": 6.0, "medium": {"type": "ref", "id": "water"},
+                         "to_world": mi.ScalarTransform4f().look_at(origin=p, target=[0.0, -depth, 1.0], up=[0, 1, 0]),
+                         "film": dict(film, width=8, height=8),
+                         "sampler": {"type": "independent", "sample_count": spp, "seed": 12}}}
+    lh = np.array(mi.render(mi.load_dict(scene(camera)), spp=spp))[..., :3].astype(np.float64).reshape(-1, 3).mean(0)
+    seconds = time.perf_counter() - t0
+    model_ed = np.asarray(light.ed_ratio)
+    model_veil = math.pi * np.asarray(light.b_inf(np.array([0.0, 0.0, 1.0]))) / np.asarray(light.ed_at_camera)
+    witness_veil = math.pi * lh / ed
+    return {"water": water, "spp": spp, "witness_ed": ed.tolist(), "model_ed": model_ed.tolist(),
+            "ed_ratio": (model_ed / ed).tolist(), "witness_pi_binf_over_ed": witness_veil.tolist(),
+            "model_pi_binf_over_ed": model_veil.tolist(), "veil_ratio": (model_veil / witness_veil).tolist(),
+            "seconds": seconds}
 
 
 def tyler_check(spp: int = 1024) -> dict:
@@ -215,6 +292,7 @@ def main() -> None:
     p.add_argument("--types", default="I,IB,II,1C,3C")
     p.add_argument("--ref-spp", type=int, default=1024)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--witness-spp", type=int, default=4096, help="spp of the open-water witness camera")
     args = p.parse_args()
     import torch
 
@@ -232,6 +310,8 @@ def main() -> None:
     result["data_path"] = [data_path("II", small, 1.0, args.ref_spp), data_path("3C", small, 1.0, args.ref_spp),
                            data_path("II", small, 1.3, args.ref_spp)]
     print(f"  data path: {result['data_path']}", file=sys.stderr, flush=True)
+    result["open_water"] = [open_water_witness(wt, args.witness_spp) for wt in ("II", "3C")]
+    print(f"  open water: {result['open_water']}", file=sys.stderr, flush=True)
     result["veil_9c"] = veil_smoothness("9C", args.scale)
     result["tyler"] = tyler_check()
     print(f"  tyler: {result['tyler']}", file=sys.stderr, flush=True)
@@ -250,10 +330,18 @@ def main() -> None:
                      f"{f3(r['direct_ratio'])} | {f3(r['veil_ratio'])} | {f3(r['median_rel_diff_7x7'])} | "
                      f"{f3(r['witness_noise_7x7'])} | {f3(r['veil_share'])} |")
     lines += ["", f"Data path (table veil, 16 spp, denoised) vs itself raw at {args.ref_spp} spp, scale {small}:", "",
-              "| water | turbidity | rel. RMSE | Break px | s / pair |", "|---|---|---|---|---|"]
+              "| water | turbidity | rel. RMSE | mean ÷ sun path traced (R / G / B) | Break px | s / pair |",
+              "|---|---|---|---|---|---|"]
     for d in result["data_path"]:
-        lines.append(f"| {d['water']} | {d['turbidity']} | {d['rel_rmse_vs_ref']:.4f} | {d['break_px']:.2f} | "
-                     f"{d['seconds_16spp']:.1f} |")
+        lines.append(f"| {d['water']} | {d['turbidity']} | {d['rel_rmse_vs_ref']:.4f} | {f3(d['mean_over_traced'])} | "
+                     f"{d['break_px']:.2f} | {d['seconds_16spp']:.1f} |")
+    lines += ["", "Open water against a scene from plain Mitsuba dicts (sea surface, sun, volpath; no project scene "
+              f"code), 5 m, sun 30 deg, turbidity 1, g 0.9, one wavelength per band, {args.witness_spp} spp:", "",
+              "| water | E_d / E_d(0), witness | model ÷ witness | pi B_inf / E_d horizontal, witness | model ÷ witness |",
+              "|---|---|---|---|---|"]
+    for o in result["open_water"]:
+        lines.append(f"| {o['water']} | {f3(o['witness_ed'])} | {f3(o['ed_ratio'])} | "
+                     f"{f3(o['witness_pi_binf_over_ed'])} | {f3(o['veil_ratio'])} |")
     v = result["veil_9c"]
     lines += ["", f"9C veil (table): median deviation from its 15 x 15 local mean {v['median_rel_deviation']:.2e} (relative)."]
     t = result["tyler"]

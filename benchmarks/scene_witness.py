@@ -7,7 +7,10 @@ with the camera inside a homogeneous HG medium of the condition's resolved
 a, b and g, written here by hand (no project scene code), for two walls: one
 the size of the picture (the scene ends with the frame) and one 400 x 400 m
 (the world goes on). The analytic renderer's direct light over J, with
-``margin`` 0 / 0.25 / 0.5 / 1, is set beside both, at the centre (7 x 7
+``margin`` 0 / 0.1 / 0.25 / 0.5, and Mitsuba's surface pass (raw, the
+project's mesh and estimator), with margin 0 and the default, are set beside both,
+all with one wavelength per band (the witness's medium has one coefficient
+per band; ``benchmarks/spectral_witness.py`` checks the wavelength integral), at the centre (7 x 7
 median) and in the edge columns (middle third of the rows). Prints a
 Markdown table and writes ``benchmarks/results/scene_witness.{json,md}``.
 
@@ -17,6 +20,7 @@ Markdown table and writes ``benchmarks/results/scene_witness.{json,md}``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import platform
@@ -71,6 +75,20 @@ def _analytic(optics, depth_m: float, margin: float) -> np.ndarray:
     return r.direct[0] / (0.5 * np.asarray(optics.sun_at_depth))
 
 
+def _mitsuba(optics, depth_m: float, margin: float, spp: int) -> np.ndarray:
+    from aquastereo.media.light import light_for
+    from aquastereo.render.mitsuba_render import render_pair
+    from aquastereo.sample import Calibration
+
+    fx = (W / 2) / math.tan(math.radians(HFOV_DEG / 2))
+    cal = Calibration(fx, fx, W / 2 - 0.5, H / 2 - 0.5, 0.1, 0.0)
+    disp = np.full((H, W), fx * 0.1 / WALL_Z, np.float32)
+    tex = np.full((H, W, 3), 0.5, np.float32)
+    r = render_pair(tex, disp, cal, optics, spp=spp, denoise=False, depth_m=depth_m, keep_passes=True,
+                    light=light_for(optics, depth_m, 30.0), margin=margin, shading="flat", seed=7)
+    return r.settings["passes"]["left"]["surface"] / (0.5 * np.asarray(optics.sun_at_depth))
+
+
 def _probe(img: np.ndarray) -> dict[str, list[float]]:
     cy, cx = H // 2, W // 2
     centre = np.median(img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3), axis=0)
@@ -88,6 +106,7 @@ def main() -> None:
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "scene_witness"))
     args = p.parse_args()
     warnings.simplefilter("ignore")
+    from aquastereo.generate.config import SCENE_MARGIN
     from aquastereo.media import WaterCondition, resolve_optics
     from aquastereo.render.variant import select_variant
 
@@ -97,7 +116,8 @@ def main() -> None:
     results = {"machine": platform.processor() or platform.machine(), "variant": variant.variant, "spp": args.spp,
                "size": [H, W], "hfov_deg": HFOV_DEG, "wall_z_m": WALL_Z, "waters": {}}
     for water in args.types.split(","):
-        optics = resolve_optics(WaterCondition(water_type=water, depth_m=args.depth_m, turbidity=1.0, g=0.9))
+        optics = dataclasses.replace(resolve_optics(WaterCondition(water_type=water, depth_m=args.depth_m,
+                                                                   turbidity=1.0, g=0.9)), spectral=None)
         row = {}
         t0 = time.perf_counter()
         row["witness_frame"] = _probe(_witness(optics, half_x, half_y, args.spp, 1))
@@ -105,6 +125,8 @@ def main() -> None:
         row["witness_s"] = round(time.perf_counter() - t0, 1)
         for m in MARGINS:
             row[f"analytic_margin_{m:g}"] = _probe(_analytic(optics, args.depth_m, m))
+        for m in (0.0, SCENE_MARGIN):
+            row[f"mitsuba_margin_{m:g}"] = _probe(_mitsuba(optics, args.depth_m, m, min(args.spp, 256)))
         results["waters"][water] = row
     lines = [f"# The scene past the frame: a self-lit wall at {WALL_Z:g} m filling {HFOV_DEG:g} deg, "
              f"{W} x {H} px, depth {args.depth_m:g} m (Mitsuba {variant.variant}, {args.spp} spp)", "",

@@ -136,3 +136,34 @@ def test_bad_input():
         disparity_to_mesh(np.full((4, 4), np.nan, np.float32), CAL)
     with pytest.raises(InputError):
         disparity_to_mesh(np.ones((4, 4), np.float32), CAL, ratio=0.5)
+
+
+def test_the_margin_strip_continues_each_border_behind_it_and_outside_the_picture():
+    """The strip past the frame: every vertex on a border pixel's row or column, MARGIN_BEHIND behind that
+    pixel's depth, textured by it, outside the picture (but for the border pixels' own centres), and
+    every face towards the camera; margin 0 adds nothing."""
+    from aquastereo.render.mesh import MARGIN_BEHIND, MARGIN_HORIZON, with_margin
+
+    h, w = 6, 8
+    cal = Calibration(fx=10.0, fy=10.0, cx=3.5, cy=2.5, baseline=0.1)
+    disp = np.linspace(0.5, 1.0, w, dtype=np.float32)[None, :].repeat(h, axis=0)  # depth varies along rows
+    mesh = disparity_to_mesh(disp, cal)
+    n0, f0 = len(mesh.vertices), len(mesh.faces)
+    assert with_margin(disparity_to_mesh(disp, cal), disp, cal, 0.0).metadata["margin_faces"] == 0
+    out = with_margin(mesh, disp, cal, 0.25)
+    assert out.metadata["margin_faces"] == len(out.faces) - f0 > 0
+    v = np.asarray(out.vertices[n0:])
+    uv = np.asarray(out.visual.uv[n0:])
+    px = uv[:, 0] * w - 0.5  # the border pixel each vertex continues
+    py = (1.0 - uv[:, 1]) * h - 0.5
+    assert np.all(np.isin(np.round(px), [0, w - 1]) | np.isin(np.round(py), [0, h - 1]))
+    z_border = cal.fx * cal.baseline / disp[np.round(py).astype(int), np.round(px).astype(int)]
+    np.testing.assert_allclose(v[:, 2], MARGIN_BEHIND * z_border, rtol=1e-6)
+    x_img, y_img = v[:, 0] / v[:, 2] * cal.fx + cal.cx, v[:, 1] / v[:, 2] * cal.fy + cal.cy
+    e = 1e-6
+    inside = (x_img > e) & (x_img < w - 1 - e) & (y_img > e) & (y_img < h - 1 - e)
+    assert not inside.any()
+    assert x_img.max() == pytest.approx(w - 1 + MARGIN_HORIZON * w) and y_img.min() == pytest.approx(-MARGIN_HORIZON * h)
+    tri = np.asarray(out.vertices)[np.asarray(out.faces[f0:])]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(np.einsum("ij,ij->i", normal, tri.mean(axis=1)) < 0)

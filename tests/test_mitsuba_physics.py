@@ -186,3 +186,34 @@ def test_clear_water_veil_before_a_wall_matches_volpath():
     cal = Calibration(fx=w / (2 * 0.36), fy=w / (2 * 0.36), cx=(w - 1) / 2, cy=(h - 1) / 2, baseline=0.1)
     traced, model = _ib_volpath_veil(cal, h, w, 8192, wall_z=3.0)
     assert np.all(np.abs(traced / model - 1.0) < 0.10), traced / model
+
+
+def test_a_wall_past_the_frame_is_lit_to_its_edges_in_mitsuba_too():
+    """A uniform self-lit wall at 4 m filling a 40 x 30 deg view in 3C, one wavelength per band: with the
+    default margin Mitsuba's mesh goes on past the frame, and its surface pass agrees with the analytic
+    renderer's direct light at the centre within 6 % (measured 0.985-1.03; without the margin the
+    analytic is 1.35-1.6x Mitsuba's), and its edge column is >= 0.85 of its centre (measured 0.91-0.93;
+    0.53-0.56 without)."""
+    import math
+
+    from aquastereo.generate.config import SCENE_MARGIN
+    from aquastereo.media.light import light_for
+    from aquastereo.render.analytic import render_pair_analytic
+
+    w, h = 64, 48
+    fx = (w / 2) / math.tan(math.radians(20))
+    cal = Calibration(fx, fx, w / 2 - 0.5, h / 2 - 0.5, 0.1, 0.0)
+    disp = np.full((h, w), fx * 0.1 / 4.0, np.float32)
+    tex = np.full((h, w, 3), 0.5, np.float32)
+    optics = dataclasses.replace(resolve_optics(WaterCondition(water_type="3C", depth_m=5.0, turbidity=1.0, g=0.9)),
+                                 spectral=None)
+    light = light_for(optics, 5.0, 30.0)
+    a = render_pair_analytic(tex, tex, disp, cal, optics, depth_m=5.0, light=light, margin=SCENE_MARGIN,
+                             shading="flat").direct[0]
+    m = render_pair(tex, disp, cal, optics, spp=128, denoise=False, depth_m=5.0, light=light, keep_passes=True,
+                    margin=SCENE_MARGIN, shading="flat", seed=3).settings["passes"]["left"]["surface"]
+    centre = (slice(h // 2 - 4, h // 2 + 4), slice(w // 2 - 4, w // 2 + 4))
+    ratio = m[centre].reshape(-1, 3).mean(0) / a[centre].reshape(-1, 3).mean(0)
+    np.testing.assert_allclose(ratio, 1.0, atol=0.06)
+    edge = np.concatenate([m[h // 3: 2 * h // 3, 0], m[h // 3: 2 * h // 3, -1]]).mean(0)
+    assert np.all(edge / m[centre].reshape(-1, 3).mean(0) >= 0.85)

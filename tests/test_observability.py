@@ -216,14 +216,15 @@ def test_a_random_set_shows_its_scenes_and_no_shortcut(tmp_path):
     assert np.percentile(d, 90) > 8
 
 
-def test_scene_margin_needs_the_analytic_renderer_and_is_recorded(tmp_path):
-    out = tmp_path / "mitsuba"
-    r = run_in_process("generate", "--out", str(out), "--source", "procedural:24x32", "--num", "1",
-                       "--renderer", "mitsuba", "--scene-margin", "0.5")
-    assert r.returncode == 2 and "needs --renderer analytic" in r.stderr and not out.exists()
-    assert len(r.stderr.strip().splitlines()) == 1
+def test_scene_margin_is_recorded_by_both_renderers(tmp_path):
     from aquastereo.generate.config import SCENE_MARGIN
 
+    out = tmp_path / "mitsuba"
+    r = run_in_process("generate", "--out", str(out), "--source", "procedural:24x32", "--num", "1",
+                       "--renderer", "mitsuba", "--water", "II", "--spp", "4", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads(next(out.rglob("meta.json")).read_text())
+    assert meta["renderer"]["margin"] == SCENE_MARGIN and meta["renderer"]["margin_faces"] > 0
     for margin, want in ((None, SCENE_MARGIN), ("0", 0.0)):
         out = tmp_path / f"analytic-{margin}"
         extra = [] if margin is None else ["--scene-margin", margin]

@@ -237,19 +237,14 @@ class GenerateConfig:
             if not (np.isfinite(self.scene_margin) and 0 <= self.scene_margin <= MAX_SCENE_MARGIN):
                 raise InputError(f"--scene-margin must lie in 0-{MAX_SCENE_MARGIN:g} (a share of each side), "
                                  f"got {self.scene_margin:g}")
-            if self.renderer == "mitsuba" and self.scene_margin > 0:
-                raise InputError("--scene-margin > 0 needs --renderer analytic: the Mitsuba scene's mesh still ends "
-                                 "with the picture (give 0, or leave it out)")
         self.scene_policy()  # validates --range-m, --visibility, --hold
         self.base_condition()  # validates water type, depth, turbidity, lights
         self.sweep_grid()  # validates sweep params and values
 
     def margin(self) -> float:
-        """How far the scene goes on past each border (a share of that side): :data:`SCENE_MARGIN` for
-        the analytic renderer unless set; 0 for Mitsuba, whose mesh ends with the picture."""
-        if self.scene_margin is not None:
-            return float(self.scene_margin)
-        return SCENE_MARGIN if self.renderer == "analytic" else 0.0
+        """How far the scene goes on past each border (a share of that side): :data:`SCENE_MARGIN` unless
+        set. Mitsuba's mesh then goes on to the horizon (:func:`aquastereo.render.mesh.with_margin`)."""
+        return float(self.scene_margin) if self.scene_margin is not None else SCENE_MARGIN
 
     def scene_policy(self) -> ScenePolicy:
         """How each sample's metric range is chosen (:mod:`aquastereo.sources.scale`)."""

@@ -78,7 +78,7 @@ def _render_physical(config: GenerateConfig, src: StereoSample, cond: WaterCondi
         r = render_pair(left_lin, fill_disparity_holes(src.disparity), src.calibration, optics,
                         lights=cond.lights, sun_zenith_deg=cond.sun_zenith_deg, spot_power=cond.spot_power,
                         spp=config.spp, seed=render_seed, denoise=config.denoise, depth_m=cond.depth_m,
-                        veil=config.veil, right_linear=right_lin, shading=config.shading)
+                        veil=config.veil, right_linear=right_lin, shading=config.shading, margin=config.margin())
         timings = {f"render_{k}": float(v) for k, v in r.timings.items()}
         settings.update(r.settings)
         settings.pop("renderer", None)

@@ -280,3 +280,104 @@ def without_right_patch(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
                           process=False, validate=False)
     out.metadata.update({k: v for k, v in mesh.metadata.items() if not k.startswith(("left_faces", "right_patch"))})
     return out
+
+
+#: The scene past the frame sits this factor behind the border it continues, so that the right-view
+#: patch (:data:`PATCH_BEHIND` behind the background continued) still shows where both are.
+MARGIN_BEHIND = 1.03
+#: How far the strip goes past each border, in shares of that side (at a 40 deg view, ~80 deg off
+#: the axis): the scene to the horizon, as the analytic renderer's outer-ring mean has it.
+MARGIN_HORIZON = 8.0
+
+
+def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration, margin: float,
+                above_y: float | None = None) -> trimesh.Trimesh:
+    """The left mesh with the scene carried on past the picture: a strip outwards from each border.
+
+    With ``margin > 0`` each border pixel is continued outwards at its own depth,
+    :data:`MARGIN_BEHIND` behind, to :data:`MARGIN_HORIZON` of that side past the border (along the
+    rows or columns of pixels past it), and the corners by the corner pixel: the border carried
+    outwards, as the analytic renderer's spread replicates its border blocks by ``margin`` and goes
+    on past them with their outer ring's mean (so here ``margin`` only turns the strip on: the
+    strip repeats the border all the way). Every vertex of the strip takes the
+    texture of the border pixel it continues (its uv), so the strip needs no texture of its own and
+    is lit and emits as that pixel does. Seen from the left camera it lies outside the picture (but
+    for the border pixels' outer half); it sends the water its light, as the world around the
+    frame would. ``above_y``: no vertex rises above this y (the sea surface of a path-traced veil).
+
+    The strip's faces follow the left mesh's (before any right-view patch) and face the camera;
+    ``mesh.metadata["margin_faces"]`` counts them and ``mesh.metadata["margin"]`` is the share.
+    """
+    if not margin >= 0.0:
+        raise InputError(f"margin must be >= 0 (a share of each side), got {margin:g}")
+    h, w = disparity.shape
+    on = int(round(margin * w)) > 0 or int(round(margin * h)) > 0
+    mx, my = (MARGIN_HORIZON * w, MARGIN_HORIZON * h) if on else (0, 0)
+    mesh.metadata["margin"] = float(margin)
+    if not on:
+        mesh.metadata["margin_faces"] = 0
+        return mesh
+    points, valid = disparity_to_points(disparity, calib)
+    z = np.where(valid, points[..., 2], np.nan) * MARGIN_BEHIND
+
+    def lift(xs, ys, depth):  # pixel coordinates (past the picture too) at depths, in the left camera frame
+        return np.stack([(xs - calib.cx) * depth / calib.fx, (ys - calib.cy) * depth / calib.fy, depth], axis=-1)
+
+    verts, uvs, quads = [], [], []
+    count = 0
+
+    def strip(px, py, out_x, out_y):
+        """Quads from the border pixels (px, py) (in order along the border) to the points past it."""
+        nonlocal count
+        depth = z[py, px]
+        inner = lift(px.astype(float), py.astype(float), depth)
+        outer = lift(px + out_x, py + out_y, depth)
+        uv = np.stack([(px + 0.5) / w, 1.0 - (py + 0.5) / h], axis=1)
+        n = len(px)
+        verts.extend([inner, outer])
+        uvs.extend([uv, uv])
+        i = np.arange(n - 1)
+        ok = np.isfinite(depth[:-1]) & np.isfinite(depth[1:])
+        quads.append(np.stack([count + i, count + i + 1, count + n + i + 1, count + n + i], axis=1)[ok])
+        count += 2 * n
+
+    xs, ys = np.arange(w), np.arange(h)
+    if my:
+        strip(xs, np.zeros(w, int), 0.0, -my)
+        strip(xs, np.full(w, h - 1), 0.0, my)
+    if mx:
+        strip(np.zeros(h, int), ys, -mx, 0.0)
+        strip(np.full(h, w - 1), ys, mx, 0.0)
+    if mx and my:  # the corners: one quad each, at the corner pixel's depth
+        for cx_, cy_, sx, sy in ((0, 0, -1, -1), (w - 1, 0, 1, -1), (0, h - 1, -1, 1), (w - 1, h - 1, 1, 1)):
+            depth = z[cy_, cx_]
+            if not np.isfinite(depth):
+                continue
+            px = np.array([cx_, cx_ + sx * mx, cx_ + sx * mx, cx_], float)
+            py = np.array([cy_, cy_, cy_ + sy * my, cy_ + sy * my], float)
+            verts.append(lift(px, py, np.full(4, depth)))
+            uvs.append(np.tile([(cx_ + 0.5) / w, 1.0 - (cy_ + 0.5) / h], (4, 1)))
+            quads.append(np.array([[count, count + 1, count + 2, count + 3]]))
+            count += 4
+    v = np.concatenate(verts)
+    if above_y is not None:
+        v[:, 1] = np.maximum(v[:, 1], above_y)
+    q = np.concatenate(quads)
+    tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    # Towards the camera: the normal against the ray to the face's centre (Mitsuba's emitters are one-sided).
+    a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
+    away = np.einsum("ij,ij->i", np.cross(b - a, c - a), (a + b + c) / 3.0) > 0
+    tris[away] = tris[away][:, ::-1]
+    area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    tris = tris[area > 0]
+    n0 = len(mesh.vertices)
+    out = trimesh.Trimesh(vertices=np.concatenate([mesh.vertices, v]),
+                          faces=np.concatenate([mesh.faces, tris + n0]),
+                          visual=trimesh.visual.TextureVisuals(uv=np.concatenate([mesh.visual.uv, np.concatenate(uvs)])),
+                          process=False, validate=False)
+    out.metadata.update(mesh.metadata)
+    if "pixel_yx" in mesh.metadata:
+        border = np.round(np.concatenate(uvs) * [w, -h] + [-0.5, h - 0.5]).astype(int)[:, ::-1]
+        out.metadata["pixel_yx"] = np.concatenate([mesh.metadata["pixel_yx"], border])
+    out.metadata["margin_faces"] = int(len(tris))
+    return out

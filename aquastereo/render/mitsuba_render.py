@@ -113,7 +113,7 @@ from ..media.optics import WaterOptics
 from ..sample import Calibration
 from ..progress import report
 from .denoise import denoise_pass
-from .mesh import disparity_to_mesh, right_view_patch, with_right_patch, without_right_patch
+from .mesh import disparity_to_mesh, right_view_patch, with_margin, with_right_patch, without_right_patch
 from .surface_light import SurfaceLight, render_surface_light, vectorised_variant
 from .variant import select_variant
 
@@ -646,6 +646,7 @@ def render_pair(
     denoiser: str = "auto",
     right_linear: np.ndarray | None = None,
     shading: str = "flat",
+    margin: float = 0.0,
 ) -> PairRender:
     """Render the left and right views of the lifted left disparity through the water.
 
@@ -679,6 +680,9 @@ def render_pair(
         shading: "flat" (the sun's light at depth on every surface as on a horizontal plate) or
             "orientation" (by each surface's normal: the left mesh's from the left disparity, the
             right patch's from the right view's; see :func:`aquastereo.render.analytic.render_pair_analytic`).
+        margin: how far the scene goes on past each border, as a share of that side
+            (:func:`~aquastereo.render.mesh.with_margin`: the border carried outwards, as the analytic
+            renderer's spread has it; 0 ends the mesh with the picture).
 
     Returns:
         :class:`PairRender`.
@@ -695,6 +699,9 @@ def render_pair(
 
     t0 = time.perf_counter()
     mesh = disparity_to_mesh(disparity, calib, ratio=mesh_ratio, grazing_deg=mesh_grazing_deg, skirt=mesh_skirt)
+    sea = veil == "volumetric" and "sun" in lights
+    mesh = with_margin(mesh, disparity, calib, margin,
+                       above_y=-max(depth_m, MIN_SURFACE_DEPTH_M) + 0.01 if sea else None)
     texture = left_linear
     if right_linear is not None:
         right_linear = np.asarray(right_linear, dtype=np.float32)
@@ -704,7 +711,7 @@ def render_pair(
         if patch is not None:  # one mesh over a two-image atlas: the left image, then the right
             mesh = with_right_patch(mesh, patch)
             texture = np.concatenate([left_linear, right_linear], axis=1)
-    if veil == "volumetric" and "sun" in lights:
+    if sea:
         surface_y(mesh, depth_m)  # refuses a scene that rises above the sea surface
     top = float(-np.min(mesh.vertices[:, 1])) if len(mesh.vertices) else 0.0
     points, valid = disparity_to_points(disparity, calib)
@@ -754,7 +761,8 @@ def render_pair(
                               max_depth=max_depth, seed=seed, sun_zenith_deg=sun_zenith_deg, spot_power=spot_power,
                               denoise=denoise, denoiser=denoiser, veil=veil, depth_m=depth_m, top=top,
                               mesh_ratio=mesh_ratio, mesh_grazing_deg=mesh_grazing_deg, mesh_skirt=mesh_skirt)
-    settings["margin"] = 0.0  # the mesh ends with the picture
+    settings["margin"] = float(margin)
+    settings["margin_faces"] = int(mesh.metadata.get("margin_faces", 0))
     settings["shading"] = shading if "sun" in lights else None
     settings["spectral"] = (("band factors by range on the surface and spot passes' unscattered light, the surface "
                              "pass's scattered light and the table veil; a path-traced veil keeps one wavelength "
