@@ -149,9 +149,12 @@ def test_lr_mask_is_an_absolute_confidence_and_its_ranges_are_in_image_pixels():
     torch.manual_seed(1)
     h, w = 8, 32
     flat = torch.ones(2, 6, h, w)  # every candidate looks the same and has the same prior
+    flat[0] = 2.0  # the left residual differs from the right's: a mask above 0 would pull the right towards 2
     d_img = np.full((h * 2, w * 2), 8.0, np.float32)
     (out,), mean = modulate_residuals([flat], d_img, d_img, (h * 2, w * 2), LRSettings(lam=1.0))
-    assert mean == pytest.approx(0.0, abs=1e-6) and torch.equal(out, flat)
+    assert mean == pytest.approx(0.0, abs=1e-6)
+    assert torch.equal(out[0], flat[0])  # the left view is never changed
+    torch.testing.assert_close(out[1], flat[1], atol=1e-5, rtol=0)
     s = LRSettings()
     assert [search_offsets(s.search_px, f) for f in (8, 16, 32, 64)] == [3, 2, 1, 1]  # +-24 image px, at least 1
 
@@ -406,3 +409,15 @@ def test_a_single_file_sd_checkpoint_in_the_original_layout_loads_offline(tmp_pa
         a, b = getattr(folder, part).state_dict(), getattr(one, part).state_dict()
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), part
     assert one.record["sd"] == str(single)
+
+
+def test_the_latent_shape_lives_only_while_a_pair_is_refined():
+    from aquastereo.diffusion.attention import CrossViewAttnProcessor, latent_shape
+
+    procs = [CrossViewAttnProcessor(2), CrossViewAttnProcessor(None)]
+    with latent_shape(procs, (6, 10)):
+        assert all(p.latent_shape == (6, 10) for p in procs)
+    assert all(p.latent_shape is None for p in procs)
+    with pytest.raises(RuntimeError), latent_shape(procs, (4, 4)):
+        raise RuntimeError("a refine that fails")
+    assert all(p.latent_shape is None for p in procs)

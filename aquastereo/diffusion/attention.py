@@ -16,12 +16,14 @@ epipolar form passes a boolean mask, so it saves no arithmetic on a dense
 kernel (the mask is what changes the result, not the cost).
 
 The tokens of a transformer block carry no shape, so the processors are
-told the latent size of the pair being refined (:func:`set_latent_shape`),
+told the latent size of the pair being refined (:func:`latent_shape`),
 and each level's grid follows from its token count (the UNet halves each
 side, rounding up, at every down block).
 """
 
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 from functools import lru_cache
 
@@ -91,7 +93,7 @@ class CrossViewAttnProcessor:
         if self.band is not None:
             if grid is None:
                 if self.latent_shape is None:
-                    raise ValueError("epipolar cross-view attention needs the latent shape: call set_latent_shape")
+                    raise ValueError("epipolar cross-view attention needs the latent shape: refine inside latent_shape()")
                 grid = level_grid(self.latent_shape, tokens)
             if self.band < grid[0] - 1:  # a band as tall as the level is the global form
                 mask = epipolar_mask(grid[0], grid[1], self.band, q.device)
@@ -120,7 +122,17 @@ def install_cross_view(unet, band: int | None = None) -> list[CrossViewAttnProce
     return mine
 
 
-def set_latent_shape(processors: list[CrossViewAttnProcessor], shape: tuple[int, int]) -> None:
-    """Tell the processors the latent (h, w) of the pair about to be refined."""
+def set_latent_shape(processors: list[CrossViewAttnProcessor], shape: tuple[int, int] | None) -> None:
+    """Tell the processors the latent (h, w) of the pair about to be refined (None: no pair)."""
     for p in processors:
-        p.latent_shape = (int(shape[0]), int(shape[1]))
+        p.latent_shape = None if shape is None else (int(shape[0]), int(shape[1]))
+
+
+@contextmanager
+def latent_shape(processors: list[CrossViewAttnProcessor], shape: tuple[int, int]):
+    """The processors know the latent (h, w) of one pair inside, and none after (no state outlives it)."""
+    set_latent_shape(processors, shape)
+    try:
+        yield
+    finally:
+        set_latent_shape(processors, None)

@@ -94,17 +94,23 @@ def _attend(f_ref: torch.Tensor, f_other: torch.Tensor, r_other: torch.Tensor, d
 
 
 def modulate_residuals(residuals: list[torch.Tensor], left_disparity: np.ndarray, right_disparity: np.ndarray,
-                       image_size: tuple[int, int], settings: LRSettings) -> tuple[list[torch.Tensor], float]:
-    """Tie each pair's right residual to the left's (see the module docstring); returns them and the mean mask."""
+                       image_size: tuple[int, int], settings: LRSettings,
+                       cache: dict | None = None) -> tuple[list[torch.Tensor], float]:
+    """Tie each pair's right residual to the left's (see the module docstring); returns them and the mean mask.
+
+    ``cache``: a dict the caller keeps for one pair's denoising steps, holding each level's latent
+    disparities (they depend on the pair and the level, not on the step); None: made for this call.
+    """
     out, means = [], []
-    cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+    cache = {} if cache is None else cache
     for r in residuals:
         h, w = r.shape[-2:]
         factor = image_size[0] // h
-        if (h, w) not in cache:
-            cache[(h, w)] = (torch.from_numpy(latent_disparity(left_disparity, factor, (h, w))).to(r.device),
-                             torch.from_numpy(latent_disparity(right_disparity, factor, (h, w))).to(r.device))
-        d_l, d_r = cache[(h, w)]
+        key = (h, w, str(r.device))
+        if key not in cache:
+            cache[key] = (torch.from_numpy(latent_disparity(left_disparity, factor, (h, w))).to(r.device),
+                          torch.from_numpy(latent_disparity(right_disparity, factor, (h, w))).to(r.device))
+        d_l, d_r = cache[key]
         rf = r.float()
         feats = F.avg_pool2d(rf, 3, stride=1, padding=1, count_include_pad=False)
         new = rf.clone()

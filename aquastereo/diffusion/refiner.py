@@ -101,15 +101,15 @@ class Refiner:
                                                s.noise == "shared", s.noise_warp)
         noise = torch.cat([noise_l, noise_r]).to(dev)
         cross = self._install_attention()
-        if cross:
-            from .attention import set_latent_shape
+        from .attention import latent_shape
 
-            set_latent_shape(cross, (lh, lw))
+        shape = latent_shape(cross, (lh, lw))  # the processors know this pair's latent size while it is refined
+        lr_cache: dict = {}  # the LR module's latent disparities of this pair, per level
         sched = c.scheduler
         sched.set_timesteps(s.steps, device=dev)
         timesteps = sched.timesteps
         scaling = getattr(c.vae.config, "scaling_factor", 0.18215)
-        with torch.no_grad():
+        with shape, torch.no_grad():
             if s.mode == "hybrid":
                 start = s.steps - int(s.steps * s.strength)
                 timesteps = timesteps[start:]
@@ -129,7 +129,7 @@ class Refiner:
                 down, mid = c.controlnet(zin, t, encoder_hidden_states=text, controlnet_cond=cond,
                                          conditioning_scale=s.control_scale, return_dict=False)
                 if s.lr_module:
-                    res, m = modulate_residuals(list(down) + [mid], dl, dr, (H, W), s.lr)
+                    res, m = modulate_residuals(list(down) + [mid], dl, dr, (H, W), s.lr, lr_cache)
                     down, mid = res[:-1], res[-1]
                     masks.append(m)
                 eps = c.unet(zin, t, encoder_hidden_states=text, down_block_additional_residuals=down,
