@@ -12,7 +12,9 @@ import os
 import sys
 import warnings
 
+from .diffusion.settings import CROSS_VIEWS, MODES, NOISE_WARPS, NOISES
 from .errors import InputError, RunError
+from .render.choices import SHADINGS, VEILS
 from .versions import aquastereo_version
 
 
@@ -263,7 +265,7 @@ def _add_generate(sub) -> None:
     p.add_argument("--observable-margin", type=float, default=None, metavar="X",
                    help="a pixel is observable where its direct signal adds at least X times the camera's floor "
                         "(max of one 8-bit code and the noise) in a band, in both views (default 2)")
-    p.add_argument("--shading", choices=["orientation", "flat"], default="orientation",
+    p.add_argument("--shading", choices=list(SHADINGS), default=SHADINGS[0],
                    help="how the sun's light at depth falls on each surface: by its orientation (normals from the "
                         "disparity, the in-water light field from the light model; default) or flat (every "
                         "surface as a horizontal plate facing up, as before)")
@@ -288,7 +290,7 @@ def _add_generate(sub) -> None:
                         "samples are moved to .damaged/ and rendered again")
     p.add_argument("--denoise", action=_Switch, default=True,
                    help="denoise the path-traced passes (default); --no-denoise: keep them as rendered")
-    p.add_argument("--veil", choices=["table", "volumetric"], default="table",
+    p.add_argument("--veil", choices=list(VEILS), default=VEILS[0],
                    help="mitsuba: the veil from the shared light model (default, noise-free) or path traced "
                         "through the sea surface at --depth-m (the slow witness)")
     p.add_argument("--exposure", default="auto", help="'auto' or a linear gain for the 8-bit images")
@@ -301,19 +303,19 @@ def _add_generate(sub) -> None:
     d.add_argument("--sd-config", default=None, metavar="DIR", help="configs for a single-file --sd")
     d.add_argument("--controlnet", default=None, metavar="CN_PATH", help="control_v11f1p_sd15_depth folder or file")
     d.add_argument("--controlnet-config", default=None, metavar="DIR", help="config for a single-file --controlnet")
-    d.add_argument("--mode", choices=["hybrid", "diffusion"], default=None,
+    d.add_argument("--mode", choices=list(MODES), default=None,
                    help="hybrid (default): refine the physical render; diffusion: the paper's text + depth pipeline")
     d.add_argument("--strength", type=float, default=None, help="hybrid img2img strength in (0, 1] (default 0.35)")
     d.add_argument("--steps", type=int, default=None, help="DDIM steps (default 50)")
     d.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default 7.5)")
-    d.add_argument("--noise", choices=["shared", "independent"], default=None,
+    d.add_argument("--noise", choices=list(NOISES), default=None,
                    help="shared (default): the right view's noise is the left's warped by the disparity")
-    d.add_argument("--noise-warp", choices=["integral", "bilinear"], default=None,
+    d.add_argument("--noise-warp", choices=list(NOISE_WARPS), default=None,
                    help="how the shared noise follows the disparity: integral (default; stays white noise) or "
                         "bilinear (the older warp: neighbours correlate at fractional disparities)")
     d.add_argument("--lr-module", action=_Switch, legacy_values=True, default=None,
                    help="the LR-consistency module (default on); --no-lr-module for the ablation")
-    d.add_argument("--cross-view", choices=["epipolar", "global", "off", "on"], default=None,
+    d.add_argument("--cross-view", choices=[*CROSS_VIEWS, "on"], default=None,
                    help="cross-view attention: the right view also attends to the left's tokens, on its own rows "
                         "(epipolar, default; 'on' is the same) or everywhere (global); off for the ablation")
     d.add_argument("--epipolar-band", type=int, default=None, metavar="ROWS",

@@ -43,7 +43,9 @@ import warnings
 import numpy as np
 import torch
 
-WARPS = ("integral", "bilinear")
+from .settings import NOISE_WARPS
+
+WARPS = NOISE_WARPS
 
 
 def latent_disparity(disparity: np.ndarray, factor: int, shape: tuple[int, int], min_share: float = 0.5) -> np.ndarray:

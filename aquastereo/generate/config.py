@@ -16,6 +16,7 @@ import numpy as np
 from ..diffusion.settings import RefineSettings
 from ..errors import InputError
 from ..media import WaterCondition, get_prompt, parse_sweep
+from ..render.choices import SHADINGS, VEILS
 from ..sources.scale import ScenePolicy
 
 
@@ -213,8 +214,8 @@ class GenerateConfig:
             raise InputError(f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
         if self.ray_address and self.executor != "ray":
             raise InputError("--ray-address names a Ray cluster: it needs --executor ray")
-        if self.veil not in ("table", "volumetric"):
-            raise InputError(f"--veil must be 'table' or 'volumetric', got {self.veil!r}")
+        if self.veil not in VEILS:
+            raise InputError(f"--veil must be one of {', '.join(VEILS)}, got {self.veil!r}")
         if self.veil == "volumetric" and self.renderer != "mitsuba":
             raise InputError("--veil volumetric path-traces the veil: it needs --renderer mitsuba")
         if not (0 < self.scale <= 4):
@@ -231,8 +232,8 @@ class GenerateConfig:
         if self.observable_margin is not None and not (self.observable_margin >= 0 and
                                                        np.isfinite(self.observable_margin)):
             raise InputError(f"--observable-margin must be a number >= 0, got {self.observable_margin:g}")
-        if self.shading not in ("flat", "orientation"):
-            raise InputError(f"--shading must be 'orientation' or 'flat', got {self.shading!r}")
+        if self.shading not in SHADINGS:
+            raise InputError(f"--shading must be one of {', '.join(SHADINGS)}, got {self.shading!r}")
         if self.scene_margin is not None:
             if not (np.isfinite(self.scene_margin) and 0 <= self.scene_margin <= MAX_SCENE_MARGIN):
                 raise InputError(f"--scene-margin must lie in 0-{MAX_SCENE_MARGIN:g} (a share of each side), "

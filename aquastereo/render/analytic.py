@@ -53,6 +53,7 @@ from ..media.light import (
 from ..media.optics import WaterOptics
 from ..sample import Calibration
 from ..progress import report
+from .choices import SHADINGS
 
 
 def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, origin: np.ndarray, baseline: float,
@@ -73,8 +74,6 @@ def spot_radiance(albedo: np.ndarray, range_m: np.ndarray, dirs: np.ndarray, ori
 
 #: The forward-scattered light is spread at a resolution whose longer side is at most this (px).
 SPREAD_MAX_SIDE = 192
-#: How the sun's light at depth falls on a surface: as on a horizontal plate, or by its orientation.
-SHADINGS = ("flat", "orientation")
 #: Range layers transformed per batched FFT call of the spread (bounds its temporaries).
 SPREAD_LAYER_CHUNK = 8
 #: Pixels per band in which the spread's per-pixel work is done (bounds its temporaries).

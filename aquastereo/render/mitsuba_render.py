@@ -112,6 +112,7 @@ from ..media.light import SPOT_BEAM_DEG, SPOT_CUTOFF_DEG, InWaterLight, blocker_
 from ..media.optics import WaterOptics
 from ..sample import Calibration
 from ..progress import report
+from .choices import SHADINGS, VEILS
 from .denoise import denoise_pass
 from .mesh import disparity_to_mesh, right_view_patch, with_margin, with_right_patch, without_right_patch
 from .surface_light import SurfaceLight, render_surface_light, vectorised_variant
@@ -121,7 +122,6 @@ LIGHTS = ("sun", "sun+spot", "spot")
 
 #: Camera near clip (m); Mitsuba's depth AOV counts from it, corrected below.
 NEAR_CLIP = 1e-3
-VEILS = ("table", "volumetric")
 #: The sea surface is never put closer to the cameras than this (m).
 MIN_SURFACE_DEPTH_M = 1e-3
 #: Half-size of the water-surface rectangle (m).
@@ -688,8 +688,6 @@ def render_pair(
         :class:`PairRender`.
     """
     t_start = time.perf_counter()
-    from .analytic import SHADINGS
-
     if shading not in SHADINGS:
         raise InputError(f"shading must be one of {', '.join(SHADINGS)}, got {shading!r}")
     disparity, left_linear = _checked_pair(left_linear, disparity, calib, lights, veil, spp)
