@@ -63,6 +63,57 @@ def _witness(optics, half_x: float, half_y: float, spp: int, seed: int) -> np.nd
     return np.array(mi.render(mi.load_dict(scene), spp=spp))[..., :3].astype(np.float64)
 
 
+def _veil_witness(optics, depth_m: float, half_x: float | None, spp: int, seed: int) -> np.ndarray:
+    """The veil before a black wall (``half_x``: its half-width; None: open water), lit by the sun
+    through a flat sea surface, from plain dicts (world y up, the camera ``depth_m`` down looking along
+    +z, the sun 30 deg in water from behind it); the wall ends just below the surface."""
+    import mitsuba as mi
+
+    c = [float(v) for v in optics.c]
+    t = math.radians(30.0)
+    scene = {
+        "type": "scene", "integrator": {"type": "volpath", "max_depth": -1, "rr_depth": 64},
+        "water": {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": [v / max(c) for v in c]},
+                  "scale": max(c), "albedo": {"type": "rgb", "value": [float(v) for v in optics.albedo]},
+                  "phase": {"type": "hg", "g": float(optics.g)}},
+        "sea": {"type": "rectangle", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "water"},
+                "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 0], target=[0, 1, 0], up=[0, 0, 1])
+                @ mi.ScalarTransform4f().scale([1e4, 1e4, 1])},
+        "sun": {"type": "directional", "direction": [0.0, -math.cos(t), math.sin(t)],
+                "irradiance": {"type": "rgb", "value": [1.0 / math.cos(t)] * 3}},
+        "camera": {"type": "perspective", "fov": HFOV_DEG, "fov_axis": "x", "medium": {"type": "ref", "id": "water"},
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, -depth_m, 0], target=[0, -depth_m, 1],
+                                                              up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"},
+                            "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": spp, "seed": seed}},
+    }
+    if half_x is not None:
+        half_y = half_x * H / W
+        top = min(half_y, depth_m - 0.01)  # up to just below the sea surface
+        bottom = half_y
+        scene["wall"] = {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0, 0, 0]}},
+                         "exterior": {"type": "ref", "id": "water"},
+                         "to_world": mi.ScalarTransform4f().translate([0, -depth_m + (top - bottom) / 2, WALL_Z])
+                         @ mi.ScalarTransform4f().rotate([0, 1, 0], 180)
+                         @ mi.ScalarTransform4f().scale([half_x, (top + bottom) / 2, 1])}
+    return np.array(mi.render(mi.load_dict(scene), spp=spp))[..., :3].astype(np.float64)
+
+
+def _analytic_veil(optics, depth_m: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The light model's veil before the wall (as both renderers take it, with ``margin``) and in open water."""
+    from aquastereo.geometry import depth_to_range, ray_directions
+    from aquastereo.media.light import blocker_range, light_for
+    from aquastereo.sample import Calibration
+
+    fx = (W / 2) / math.tan(math.radians(HFOV_DEG / 2))
+    cal = Calibration(fx, fx, W / 2 - 0.5, H / 2 - 0.5, 0.1, 0.0)
+    light = light_for(optics, depth_m, 30.0)
+    dirs = ray_directions(H, W, cal)
+    r = depth_to_range(np.full((H, W), WALL_Z), cal)
+    return light.veil(dirs, r, blocker_range(r), margin=margin), light.veil(dirs, np.full((H, W), np.inf))
+
+
 def _analytic(optics, depth_m: float, margin: float) -> np.ndarray:
     from aquastereo.render.analytic import render_pair_analytic
     from aquastereo.sample import Calibration
@@ -87,6 +138,11 @@ def _mitsuba(optics, depth_m: float, margin: float, spp: int) -> np.ndarray:
     r = render_pair(tex, disp, cal, optics, spp=spp, denoise=False, depth_m=depth_m, keep_passes=True,
                     light=light_for(optics, depth_m, 30.0), margin=margin, shading="flat", seed=7)
     return r.settings["passes"]["left"]["surface"] / (0.5 * np.asarray(optics.sun_at_depth))
+
+
+def _centre(img: np.ndarray) -> np.ndarray:
+    cy, cx = H // 2, W // 2
+    return np.median(img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3), axis=0)
 
 
 def _probe(img: np.ndarray) -> dict[str, list[float]]:
@@ -128,6 +184,16 @@ def main() -> None:
         for m in (0.0, SCENE_MARGIN):
             row[f"mitsuba_margin_{m:g}"] = _probe(_mitsuba(optics, args.depth_m, m, min(args.spp, 256)))
         results["waters"][water] = row
+        # The veil before a black wall, over open water's: frame-sized and extended, witness and model.
+        veil_spp = max(args.spp // 2, 64)
+        open_w = _centre(_veil_witness(optics, args.depth_m, None, veil_spp, 5))
+        veil = {"witness_frame": _centre(_veil_witness(optics, args.depth_m, half_x, veil_spp, 6)) / open_w,
+                "witness_extended": _centre(_veil_witness(optics, args.depth_m, 200.0, veil_spp, 7)) / open_w}
+        for m in (0.0, SCENE_MARGIN):
+            near, far = _analytic_veil(optics, args.depth_m, m)
+            veil[f"light_model_margin_{m:g}"] = _centre(near) / _centre(far)
+        results["veil"] = results.get("veil", {})
+        results["veil"][water] = {k: v.round(4).tolist() for k, v in veil.items()}
     lines = [f"# The scene past the frame: a self-lit wall at {WALL_Z:g} m filling {HFOV_DEG:g} deg, "
              f"{W} x {H} px, depth {args.depth_m:g} m (Mitsuba {variant.variant}, {args.spp} spp)", "",
              "Direct light (unscattered + forward-scattered) over the wall's radiance, R / G / B.", "",
@@ -141,6 +207,13 @@ def main() -> None:
             rel = np.array(probe["centre"]) / ext
             lines.append(f"| {water} | {name.replace('_', ' ')} | {fmt(probe['centre'])} | {fmt(probe['edge'])} | "
                          f"{fmt(probe['edge_over_centre'])} | {fmt(rel)} |")
+    lines += ["", "The veil before a black wall at the same place (lit by the sun through a flat sea surface, 30 deg "
+              "in water, from behind the camera), over the open water's, at the centre (7 x 7 median):", "",
+              "| water | scene | veil / B_inf | / extended witness |", "|---|---|---|---|"]
+    for water, v in results["veil"].items():
+        ext = np.array(v["witness_extended"])
+        for name, val in v.items():
+            lines.append(f"| {water} | {name.replace('_', ' ')} | {fmt(val)} | {fmt(np.array(val) / ext)} |")
     lines += ["", f"Machine: {results['machine']}; witness time per water (two renders): "
               + ", ".join(f"{w} {r['witness_s']} s" for w, r in results["waters"].items())]
     md = "\n".join(lines) + "\n"

@@ -433,7 +433,8 @@ def _render_light(left_linear, tex_right, r_left, r_right, right_valid, calib, r
         spots = (tensor(spot_veil(dirs, range_m, origins[k], calib.baseline, spot_power, np.asarray(optics.c),
                                   np.asarray(optics.b), optics.g)) if "spot" in lights else None)
         dirs = tensor(dirs)  # the float64 rays are not kept through the veil
-        veil_img = (light.veil_tensor(dirs, ranges[k], tensor(blocker_range(range_m))) if "sun" in lights
+        veil_img = (light.veil_tensor(dirs, ranges[k], tensor(blocker_range(range_m)), margin=margin)
+                    if "sun" in lights
                     else torch.zeros((h, w, 3), device=dev))
         del dirs
         if spots is not None:

@@ -47,6 +47,7 @@ import trimesh
 
 from ..errors import InputError
 from ..geometry import disparity_to_points
+from ..media.light.veil import SCENE_HORIZON
 from ..sample import Calibration
 
 
@@ -285,9 +286,9 @@ def without_right_patch(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
 #: The scene past the frame sits this factor behind the border it continues, so that the right-view
 #: patch (:data:`PATCH_BEHIND` behind the background continued) still shows where both are.
 MARGIN_BEHIND = 1.03
-#: How far the strip goes past each border, in shares of that side (at a 40 deg view, ~80 deg off
-#: the axis): the scene to the horizon, as the analytic renderer's outer-ring mean has it.
-MARGIN_HORIZON = 8.0
+#: How far the strip goes past each border, in shares of that side: the scene to the horizon, as the
+#: analytic renderer's outer-ring mean and the light model's veil (its scene's extent) have it.
+MARGIN_HORIZON = SCENE_HORIZON
 
 
 def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration, margin: float,
@@ -303,7 +304,8 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
     texture of the border pixel it continues (its uv), so the strip needs no texture of its own and
     is lit and emits as that pixel does. Seen from the left camera it lies outside the picture (but
     for the border pixels' outer half); it sends the water its light, as the world around the
-    frame would. ``above_y``: no vertex rises above this y (the sea surface of a path-traced veil).
+    frame would. ``above_y``: the strip past the top ends where it meets this y (the sea surface of a
+    path-traced veil), as the wall it continues would.
 
     The strip's faces follow the left mesh's (before any right-view patch) and face the camera;
     ``mesh.metadata["margin_faces"]`` counts them and ``mesh.metadata["margin"]`` is the share.
@@ -326,12 +328,18 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
     verts, uvs, quads = [], [], []
     count = 0
 
+    def below(py, depth):  # a row past the top held where it meets the plane y = above_y (the sea surface)
+        if above_y is None:
+            return py
+        with np.errstate(invalid="ignore"):
+            return np.maximum(py, calib.cy + above_y * calib.fy / depth)
+
     def strip(px, py, out_x, out_y):
         """Quads from the border pixels (px, py) (in order along the border) to the points past it."""
         nonlocal count
         depth = z[py, px]
         inner = lift(px.astype(float), py.astype(float), depth)
-        outer = lift(px + out_x, py + out_y, depth)
+        outer = lift(px + out_x, below(py + out_y, depth), depth)
         uv = np.stack([(px + 0.5) / w, 1.0 - (py + 0.5) / h], axis=1)
         n = len(px)
         verts.extend([inner, outer])
@@ -354,14 +362,12 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
             if not np.isfinite(depth):
                 continue
             px = np.array([cx_, cx_ + sx * mx, cx_ + sx * mx, cx_], float)
-            py = np.array([cy_, cy_, cy_ + sy * my, cy_ + sy * my], float)
+            py = below(np.array([cy_, cy_, cy_ + sy * my, cy_ + sy * my], float), np.full(4, depth))
             verts.append(lift(px, py, np.full(4, depth)))
             uvs.append(np.tile([(cx_ + 0.5) / w, 1.0 - (cy_ + 0.5) / h], (4, 1)))
             quads.append(np.array([[count, count + 1, count + 2, count + 3]]))
             count += 4
     v = np.concatenate(verts)
-    if above_y is not None:
-        v[:, 1] = np.maximum(v[:, 1], above_y)
     q = np.concatenate(quads)
     tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
     # Towards the camera: the normal against the ray to the face's centre (Mitsuba's emitters are one-sided).

@@ -605,18 +605,20 @@ def right_view_consistency(left_disparity: np.ndarray, right_disparity: np.ndarr
     return out
 
 
-def table_veil(light: InWaterLight, calib: Calibration, view: str, range_m: np.ndarray, coverage: np.ndarray) -> np.ndarray:
-    """The light model's veil for one view's pixels, H x W x 3 (mixed pixels: by coverage, open water beyond)."""
+def table_veil(light: InWaterLight, calib: Calibration, view: str, range_m: np.ndarray, coverage: np.ndarray,
+               margin: float = 0.0) -> np.ndarray:
+    """The light model's veil for one view's pixels, H x W x 3 (mixed pixels: by coverage, open water beyond);
+    ``margin > 0``: the scene goes on past the view, as the mesh's strip has it."""
     h, w = range_m.shape
     dirs = ray_directions(h, w, view_calibration(calib, view))
     r = np.where(np.isfinite(range_m), range_m, np.inf)
-    near = light.veil(dirs, r, blocker_range(r))
+    near = light.veil(dirs, r, blocker_range(r), margin=margin)
     cov = np.clip(np.nan_to_num(coverage, nan=0.0), 0.0, 1.0)
     mixed = cov < 1.0
     out = near.astype(np.float32)
     if mixed.any():  # the open water beyond, where some of the pixel sees past the scene
         # read from the whole view's table (its block of directions is also the scene's extent)
-        ss, ms = light.veil_parts(dirs[mixed], np.full(int(mixed.sum()), np.inf), table=light.table_for(dirs))
+        ss, ms = light.veil_parts(dirs[mixed], np.full(int(mixed.sum()), np.inf), table=light.table_for(dirs, margin))
         far = ss + ms
         c = cov[mixed][:, None]
         out[mixed] = (c * near[mixed] + (1.0 - c) * far).astype(np.float32)
@@ -750,7 +752,7 @@ def render_pair(
         parts = unscattered_parts(textures[view], views[view]["range"], calib, view, optics, lights, spot_power,
                                   shades[view])
         images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
-                                                denoise, denoiser, keep_passes, optics, parts)
+                                                denoise, denoiser, keep_passes, optics, parts, margin)
         unscattered[view] = _spectral_unscattered(parts, views[view]["range"], optics)
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
@@ -989,7 +991,7 @@ def _right_view_check(right: dict[str, Any], calib: Calibration, rendered_disp: 
 
 def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: Calibration, view: str, lights: str,
                    veil: str, denoise: bool, denoiser: str, keep_passes: bool, optics: WaterOptics | None = None,
-                   parts: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, str]:
+                   parts: dict[str, np.ndarray] | None = None, margin: float = 0.0) -> tuple[np.ndarray, str]:
     """One view's image: its passes (denoised, texture-guided but for a path-traced veil; the surface and
     spot passes with the spectral factors, :func:`_spectral_pass`, given ``optics`` and the
     :func:`unscattered_parts`) plus the table veil (whose light model carries its own factor).
@@ -1008,7 +1010,7 @@ def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: 
             img = _spectral_pass(name, img, view_out["range"], optics, parts)
         total += img
     if "sun" in lights and veil == "table":
-        veil_img = table_veil(light, calib, view, view_out["range"], view_out["coverage"])
+        veil_img = table_veil(light, calib, view, view_out["range"], view_out["coverage"], margin)
         passes["veil"] = veil_img
         total += veil_img
     return total.astype(np.float32), denoiser

@@ -20,7 +20,7 @@ from .common import _like, _path_integral, _seed_of, _spectral_lookup, _tensors,
 from .open_water import open_water_field
 from .phase import hg_phase, sun_direction
 from .spread import SPREAD_EDGES_DEG, SPREAD_PHOTONS, SPREAD_RANGES_M, spread_for
-from .veil import VEIL_GRID, VEIL_PATHS, VEIL_RANGES_M, VeilTable, multiple_scattering_veil
+from .veil import VEIL_GRID, VEIL_PATHS, VEIL_RANGES_M, VeilTable, multiple_scattering_veil, scene_extent
 
 
 #: Photons per band of the open-water walk, and of the (cached, unit-attenuation) forward-spread walk.
@@ -88,13 +88,17 @@ class InWaterLight:
 
     # -- the veil -------------------------------------------------------------------------------
 
-    def veil_table(self, tan_x_max: float, tan_y_min: float, tan_y_max: float) -> VeilTable:
-        """The multiple-scattering veil over a block of view directions (cached; seeded by the block)."""
-        # The block is also the extent of the scene the table assumes (a surface lifted from the
-        # picture ends with it), so it is kept as given, to a thousandth.
+    def veil_table(self, tan_x_max: float, tan_y_min: float, tan_y_max: float, margin: float = 0.0) -> VeilTable:
+        """The multiple-scattering veil over a block of view directions (cached; seeded by the block).
+
+        The scene the table assumes is the block itself (a surface lifted from the picture ends with
+        it) or, with ``margin > 0``, the block widened to the horizon (:func:`.veil.scene_extent`).
+        """
+        # The block is kept as given, to a thousandth.
         q = 1e-3
         key = (round(max(tan_x_max, 0.0) / q) * q, round(tan_y_min / q) * q, round(tan_y_max / q) * q)
-        if key not in self._tables:
+        extent = scene_extent(*key, margin)
+        if (key, extent) not in self._tables:
             nx = VEIL_GRID[0] if key[0] > 0 else 1
             ny = VEIL_GRID[1] if key[2] > key[1] else 1
             tan_x = np.linspace(0.0, key[0], nx)
@@ -105,23 +109,24 @@ class InWaterLight:
             for band in range(3):  # each band its own stream, the same in every condition
                 rng = np.random.default_rng([self.seed, band, *(int(round(k / q)) + 100_000 for k in key)])
                 ms = multiple_scattering_veil(grid.reshape(-1, 3), VEIL_RANGES_M, self.paths, rng,
-                                              self.fields[band], key)
+                                              self.fields[band], extent)
                 values[..., band] = ms.reshape(ny, nx, -1) * self.surface_irradiance[band]
-            self._tables[key] = VeilTable(tan_x, tan_y, np.concatenate([VEIL_RANGES_M, [np.inf]]), values)
-        return self._tables[key]
+            self._tables[key, extent] = VeilTable(tan_x, tan_y, np.concatenate([VEIL_RANGES_M, [np.inf]]), values)
+        return self._tables[key, extent]
 
-    def table_for(self, dirs: np.ndarray | torch.Tensor) -> VeilTable:
+    def table_for(self, dirs: np.ndarray | torch.Tensor, margin: float = 0.0) -> VeilTable:
         """The veil table covering the view directions ``dirs`` (..., 3), all looking forward (z > 0).
 
         The block of directions is also taken as the extent of the scene
-        (a surface lifted from the picture ends with it): ask with a whole
-        view's rays, not one.
+        (a surface lifted from the picture ends with it; with ``margin > 0``
+        the scene goes on past it to the horizon): ask with a whole view's
+        rays, not one.
         """
         if not bool((dirs[..., 2] > 1e-6).all()):
             raise InputError("the veil is tabulated for forward-looking cameras (every ray with z > 0)")
         tx = abs(dirs[..., 0]) / dirs[..., 2]
         ty = dirs[..., 1] / dirs[..., 2]
-        return self.veil_table(float(tx.max()), float(ty.min()), float(ty.max()))
+        return self.veil_table(float(tx.max()), float(ty.min()), float(ty.max()), margin)
 
     def single_scattering(self, dirs: np.ndarray, ranges: np.ndarray) -> np.ndarray:
         """The sun's beam scattered once into each view ray, exactly, (..., 3) (NumPy; see :meth:`veil_tensor`).
@@ -193,20 +198,22 @@ class InWaterLight:
         ms = v_big - torch.where(closed[..., None], torch.exp(-_like(self.c, dirs) * r0[..., None]) * v_rest, 0.0)
         return ss, ms.clamp(min=0.0)
 
-    def veil(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None) -> np.ndarray:
+    def veil(self, dirs: np.ndarray, ranges: np.ndarray, blocker_ranges: np.ndarray | None = None,
+             margin: float = 0.0) -> np.ndarray:
         """Path radiance (the veil) along view rays, (..., 3), image units (NumPy, float64; see :meth:`veil_parts`)."""
         with one_cpu_thread():
-            return self.veil_tensor(*_tensors(dirs, ranges, blocker_ranges)).numpy()
+            return self.veil_tensor(*_tensors(dirs, ranges, blocker_ranges), margin=margin).numpy()
 
     def veil_tensor(self, dirs: torch.Tensor, ranges: torch.Tensor,
-                    blocker_ranges: torch.Tensor | None = None) -> torch.Tensor:
+                    blocker_ranges: torch.Tensor | None = None, margin: float = 0.0) -> torch.Tensor:
         """:meth:`veil` on tensors, in their dtype and on their device.
 
         An image (H x W x 3 ``dirs``) is evaluated in row bands of about
         :data:`VEIL_BAND_PIXELS` pixels, all reading the whole view's table,
-        so that the temporaries scale with the band, not the image.
+        so that the temporaries scale with the band, not the image. ``margin > 0``: the scene goes on past
+        the view (:meth:`table_for`).
         """
-        table = self.table_for(dirs)
+        table = self.table_for(dirs, margin)
         if dirs.ndim != 3 or dirs.shape[0] * dirs.shape[1] <= VEIL_BAND_PIXELS:
             ss, ms = self._veil_parts(dirs, ranges, blocker_ranges, table)
             return ss + ms

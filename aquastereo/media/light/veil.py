@@ -22,6 +22,21 @@ VEIL_PATHS = 1 << 10
 #: directions asked for (in tan(x/z) and tan(y/z), camera frame).
 VEIL_GRID = (5, 5)
 
+#: The scene past the frame, when a renderer has one, goes on this many times the view's width and
+#: height past each border (at a 40 deg view, ~80 deg off the axis): to the horizon, for the veil's
+#: shading as for the Mitsuba mesh's strip (``render.mesh.with_margin``).
+SCENE_HORIZON = 8.0
+
+
+def scene_extent(tan_x_max: float, tan_y_min: float, tan_y_max: float, margin: float) -> tuple[float, float, float]:
+    """The scene's extent in tangents for a view block: the block itself (margin 0: the scene ends with
+    the picture), or the block widened by :data:`SCENE_HORIZON` of its width and height past each side."""
+    if not margin > 0:
+        return tan_x_max, tan_y_min, tan_y_max
+    tall = tan_y_max - tan_y_min
+    return (tan_x_max * (1.0 + 2.0 * SCENE_HORIZON), tan_y_min - SCENE_HORIZON * tall,
+            tan_y_max + SCENE_HORIZON * tall)
+
 
 #: Ranges (m) of a veil table; the table also holds open water (inf).
 VEIL_RANGES_M = np.array([0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 64.0])
