@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -93,14 +94,16 @@ class Check:
             torch.cuda.empty_cache()
             torch.cuda.reset_peak_memory_stats()
 
-    def peak_mb(self) -> float | None:
+    def memory(self) -> dict[str, float]:
+        """The step's peak device memory since :meth:`reset_memory` on CUDA (``peak_mb``); on the CPU only
+        the process's peak resident size so far can be read (``process_peak_rss_mb``), not the step's."""
         if self.device.startswith("cuda"):
             import torch
 
-            return round(torch.cuda.max_memory_allocated() / 2**20, 1)
+            return {"peak_mb": round(torch.cuda.max_memory_allocated() / 2**20, 1)}
         import resource
 
-        return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # process RSS on the CPU
+        return {"process_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
 
 
 def _short(r: dict) -> str:
@@ -193,7 +196,8 @@ def mitsuba(chk: Check) -> list[dict]:
                          "sample_s": round(float(timings.get("total_s", float("nan"))), 2),
                          "mi_render_s": round(float(timings.get("render_mi_render", float("nan"))), 2),
                          "light_model_s": round(float(timings.get("render_light", float("nan"))), 2),
-                         "mean_left": round(means[variant], 4), "ok": True})
+                         "mean_left": round(means[variant], 4),
+                         "ok": bool(math.isfinite(means[variant]) and 0.0 < means[variant] < 1.0)})
     if len(means) == 2:
         a, b = means["llvm_ad_rgb"], means["cuda_ad_rgb"]
         rel = abs(a - b) / max(a, 1e-6)
@@ -259,7 +263,7 @@ def matcher(chk: Check, official: str | None) -> list[dict]:
             sec, out = _timed(chk, fwd, 3)
             first = time.perf_counter() - t - 3 * sec
             row = {"what": f"matcher {name} {h}x{w}, {iters} iters", "forward_s": round(sec, 4),
-                   "first_call_s": round(first, 2), "peak_mb": chk.peak_mb(), "ok": bool(torch.isfinite(out).all())}
+                   "first_call_s": round(first, 2), **chk.memory(), "ok": bool(torch.isfinite(out).all())}
             if base is None:
                 base = out
             else:
@@ -293,6 +297,13 @@ def _official(chk: Check, path: str, ours, size, iters) -> list[dict]:
 # --- 4. training and distillation steps ----------------------------------------------------------
 
 
+def _trained(summary: dict, steps: int) -> bool:
+    """A run did what it says: every step taken, finite metrics, and its final weights written."""
+    metrics = summary.get("metrics") or {}
+    finite = all(math.isfinite(float(v)) for v in metrics.values() if isinstance(v, (int, float)))
+    return bool(summary.get("steps") == steps and finite and Path(summary["final"]).is_file())
+
+
 def training(chk: Check) -> list[dict]:
     import torch
 
@@ -312,10 +323,10 @@ def training(chk: Check) -> list[dict]:
                                      "log_every": 1, "save_every": 1000, "device": chk.device})
         chk.reset_memory()
         t = time.perf_counter()
-        train(cfg, progress=False)
+        summary = train(cfg, progress=False)
         dt = time.perf_counter() - t
         rows.append({"what": f"train {steps} steps, batch {batch}, {h}x{w}", "samples_per_s": round(steps * batch / dt, 2),
-                     "seconds": round(dt, 2), "peak_mb": chk.peak_mb(), "ok": True})
+                     "seconds": round(dt, 2), **chk.memory(), "ok": _trained(summary, steps)})
         store = f"{tmp}/uw"
         rc = cli(["generate", "--out", store, "--source", f"procedural:{h}x{w}", "--renderer", "analytic", "--num", "2",
                   "--water", "3C", "--no-progress"])
@@ -328,11 +339,11 @@ def training(chk: Check) -> list[dict]:
                                         "workers": 0, "log_every": 1, "save_every": 1000, "device": chk.device})
         chk.reset_memory()
         t = time.perf_counter()
-        distill(dcfg, progress=False)
+        summary = distill(dcfg, progress=False)
         dt = time.perf_counter() - t
         rows.append({"what": f"distill {steps} steps, batch {batch}, k 2, {h}x{w}",
                      "samples_per_s": round(steps * batch / dt, 2), "seconds": round(dt, 2),
-                     "peak_mb": chk.peak_mb(), "ok": True})
+                     **chk.memory(), "ok": _trained(summary, steps)})
     return rows
 
 
@@ -358,7 +369,7 @@ def refiner(chk: Check) -> list[dict]:
         sec, out = _timed(chk, lambda: ref.refine(s.left, s.right, s.disparity, d_right, "reef", seed=0), 1)
     ok = bool(np.isfinite(out.left).all() and np.isfinite(out.right).all())
     return [{"what": f"refine one pair, tiny RANDOM weights, {h}x{w}, {steps} steps at 0.5", "seconds": round(sec, 3),
-             "peak_mb": chk.peak_mb(), "ok": ok}]
+             **chk.memory(), "ok": ok}]
 
 
 # --- report ------------------------------------------------------------------------------------
