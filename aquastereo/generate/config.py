@@ -57,6 +57,13 @@ _FIELD_TYPES = {"num": int, "seed": int, "spp": int, "workers": int, "max_attemp
                 "out": str, "source": str, "shading": str, "exposure": str, "range_m": str, "visibility": str}
 
 
+def _refuse_refiner_flags(given: list[str]) -> None:
+    """Refiner flags on a run without the refiner: one line naming them (none given: nothing)."""
+    if given:
+        raise InputError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the diffusion "
+                         "refiner, which this command does not run: add --refine diffusion (or drop them)")
+
+
 def _coerce(value: Any, kind: type, key: str, where: str) -> Any:
     """``value`` as ``kind``, or one line naming the key."""
     flag = key.replace("_", "-")
@@ -162,9 +169,7 @@ class GenerateConfig:
         if "refine" not in d:  # a refiner flag given at its default value is still ignored: refuse it
             given = [f"--{k.replace('_', '-')}" for k in (*DIFFUSION_FLAGS, "max_break_px", "max_attempts")
                      if k in d]
-            if given:
-                raise InputError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the diffusion "
-                                 "refiner, which this command does not run: add --refine diffusion (or drop them)")
+            _refuse_refiner_flags(given)
         if d.pop("no_denoise", False):
             d["denoise"] = False
         sweeps = d.pop("sweep", None)
@@ -261,9 +266,7 @@ class GenerateConfig:
                 given.append("--max-break-px")
             if self.max_attempts != 3:
                 given.append("--max-attempts")
-            if given:
-                raise InputError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the diffusion "
-                                 "refiner, which this command does not run: add --refine diffusion (or drop them)")
+            _refuse_refiner_flags(given)
             return
         if self.max_break_px is not None and not self.max_break_px >= 0:
             raise InputError(f"--max-break-px must be >= 0, got {self.max_break_px}")

@@ -18,6 +18,7 @@ import yaml
 from torch import nn
 
 from ..errors import InputError
+from .models.foreign import load_weights_into  # noqa: F401  (the one loader of a full checkpoint, re-exported)
 
 FORMAT = "aquastereo-matcher-v1"
 
@@ -76,13 +77,6 @@ def read_checkpoint_config(path: str | Path) -> dict[str, Any]:
     if not isinstance(doc, dict) or not isinstance(doc.get("model"), dict):
         raise InputError(f"checkpoint config {cfg} has no 'model' mapping")
     return doc
-
-
-def load_weights_into(model: nn.Module, path: str | Path) -> None:
-    """Load a full matcher checkpoint's tensors into ``model`` (see :func:`.models.foreign.load_weights_into`)."""
-    from .models.foreign import load_weights_into as load
-
-    load(model, path)
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict[str, Any]]:

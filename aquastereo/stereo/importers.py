@@ -52,12 +52,13 @@ def import_reference(preset_name: str, src: str | Path, out: str | Path) -> dict
     if why:
         raise InputError(why)
     mapped, dropped = convert_reference(state, src)
+    bare = strip_module(state)  # the keys as the release names them, without DataParallel's prefix
     model = build_model(ModelConfig.from_dict({"preset": preset_name}), pretrained=False)
     load_strict(model, mapped, f"{preset_name} preset (the authors' AquaStereo)", src)
     meta = {"imported_from": str(src), "source_sha256": sha256_file(src),
-            "source_format": "AquaStereo release (qz-wei/AquaStereo)", "source_keys": len(strip_module(state)),
+            "source_format": "AquaStereo release (qz-wei/AquaStereo)", "source_keys": len(bare),
             "mapped_keys": len(mapped), "dropped_keys": dropped,
-            "aliases_dropped": sum(".norm3." in k for k in strip_module(state)),
+            "aliases_dropped": sum(".norm3." in k for k in bare),
             "input_range": "0..1 (the authors' code takes 0..255 and normalises inside; same transform)"}
     paths = save_checkpoint(out, model, meta=meta)
     return {"checkpoint": str(paths[0]), "config": str(paths[1]), **meta}
