@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import platform
 import time
@@ -29,6 +28,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _machine import write_results
 
 W, H, HFOV_DEG, WALL_Z = 96, 72, 40.0, 4.0
 MARGINS = (0.0, 0.1, 0.25, 0.5)
@@ -216,12 +216,7 @@ def main() -> None:
             lines.append(f"| {water} | {name.replace('_', ' ')} | {fmt(val)} | {fmt(np.array(val) / ext)} |")
     lines += ["", f"Machine: {results['machine']}; witness time per water (two renders): "
               + ", ".join(f"{w} {r['witness_s']} s" for w, r in results["waters"].items())]
-    md = "\n".join(lines) + "\n"
-    print(md)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(results, indent=2) + "\n")
-    out.with_suffix(".md").write_text(md)
+    write_results(args.out, results, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

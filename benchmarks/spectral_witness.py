@@ -29,7 +29,6 @@ Prints a Markdown table, writes ``benchmarks/results/spectral_witness.{json,md}`
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import time
@@ -37,6 +36,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _machine import write_results
 
 W, H, HFOV_DEG = 48, 36, 40.0
 WALLS_M = (4.0, 8.0)
@@ -174,12 +174,7 @@ def main() -> None:
                      f"| {fmt(spec / np.array(row['rgb_witness']))} |")
     lines += ["", f"Machine: {results['machine']}; spectral witness time per render: "
               + ", ".join(f"{r['water']} {r['wall_m']:g} m {r['spectral_witness_s']} s" for r in results["rows"])]
-    md = "\n".join(lines) + "\n"
-    print(md)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(results, indent=2) + "\n")
-    out.with_suffix(".md").write_text(md)
+    write_results(args.out, results, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from aquastereo.media.phase import sample_hg_cos
+from aquastereo.media.walk import scatter_cosine, tally_nodes
 
 #: Optical-depth grid of the tally: nodes every TAU_STEP from 0 to TAU_MAX.
 TAU_STEP, TAU_MAX = 0.05, 40.0
@@ -59,16 +59,11 @@ def order_tally(g: float, mu_w: float, photons: int = PHOTONS) -> np.ndarray:
     for k in range(MAX_ORDERS):
         if len(tau) == 0:
             break
-        cos_t = sample_hg_cos(g, rng.random(len(tau)))
-        phi = 2.0 * math.pi * rng.random(len(tau))
-        mu = np.clip(mu * cos_t + np.sqrt(np.maximum(0.0, (1 - mu * mu) * (1 - cos_t * cos_t))) * np.cos(phi), -1, 1)
+        mu = scatter_cosine(mu, g, rng)
         new = tau + mu * rng.exponential(1.0, len(tau))
         first = np.floor(tau / TAU_STEP).astype(np.int64) + 1              # nodes with tau < node <= new
         last = np.minimum(np.floor(new / TAU_STEP).astype(np.int64), n_nodes - 1)
-        crossing = (new > tau) & (last >= first)
-        row = k * (n_nodes + 1)
-        diff += np.bincount(np.concatenate([row + first[crossing], row + last[crossing] + 1]),
-                            weights=np.repeat([1.0, -1.0], int(crossing.sum())), minlength=len(diff))
+        tally_nodes(diff, k * (n_nodes + 1), first, last, (new > tau) & (last >= first))
         keep = (new >= 0.0) & (new <= TAU_MAX + WALK_BELOW)   # out through the surface, or far below the grid
         tau, mu = new[keep], mu[keep]
     return np.cumsum(diff.reshape(MAX_ORDERS, n_nodes + 1), axis=1)[:, :n_nodes] / photons

@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from aquastereo.media.phase import sample_hg_cos
+from aquastereo.media.walk import scatter_cosine, tally_nodes
 
 #: Optical-depth grid of the tally: nodes every TAU_STEP from 0 to TAU_MAX.
 TAU_STEP, TAU_MAX = 0.05, 30.0
@@ -54,16 +54,11 @@ def first_crossing_tally(g: float, photons: int = PHOTONS) -> np.ndarray:
     for k in range(MAX_ORDERS):
         if len(tau) == 0:
             break
-        cos_t = sample_hg_cos(g, rng.random(len(tau)))
-        phi = 2.0 * math.pi * rng.random(len(tau))
-        mu = np.clip(mu * cos_t + np.sqrt(np.maximum(0.0, (1 - mu * mu) * (1 - cos_t * cos_t))) * np.cos(phi), -1, 1)
+        mu = scatter_cosine(mu, g, rng)
         new = tau + mu * rng.exponential(1.0, len(tau))
         first = np.floor(front / TAU_STEP).astype(np.int64) + 1            # nodes with front < node <= new
         last = np.minimum(np.floor(new / TAU_STEP).astype(np.int64), n_nodes - 1)
-        crossing = last >= first
-        row = k * (n_nodes + 1)
-        diff += np.bincount(np.concatenate([row + first[crossing], row + last[crossing] + 1]),
-                            weights=np.repeat([1.0, -1.0], int(crossing.sum())), minlength=len(diff))
+        tally_nodes(diff, k * (n_nodes + 1), first, last, last >= first)
         front = np.maximum(front, new)
         keep = front <= TAU_MAX                                            # past the grid: nothing left to score
         tau, mu, front = new[keep], mu[keep], front[keep]
