@@ -11,7 +11,7 @@ the size of the picture (the scene ends with the frame) and one 400 x 400 m
 project's mesh and estimator), with margin 0 and the default, are set beside both,
 all with one wavelength per band (the witness's medium has one coefficient
 per band; ``benchmarks/spectral_witness.py`` checks the wavelength integral), at the centre (7 x 7
-median) and in the edge columns (middle third of the rows). Prints a
+mean) and in the edge columns (middle third of the rows). Prints a
 Markdown table and writes ``benchmarks/results/scene_witness.{json,md}``.
 
     python benchmarks/scene_witness.py [--spp 1024] [--types II,3C]
@@ -141,13 +141,15 @@ def _mitsuba(optics, depth_m: float, margin: float, spp: int) -> np.ndarray:
 
 
 def _centre(img: np.ndarray) -> np.ndarray:
+    """The 7 x 7 centre's mean: a path-traced veil's noise is skewed (rare bright paths), so its median
+    sits below its expectation and would read the witness low."""
     cy, cx = H // 2, W // 2
-    return np.median(img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3), axis=0)
+    return img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3).mean(axis=0)
 
 
 def _probe(img: np.ndarray) -> dict[str, list[float]]:
     cy, cx = H // 2, W // 2
-    centre = np.median(img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3), axis=0)
+    centre = img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3).mean(axis=0)
     rows = slice(H // 3, 2 * H // 3)
     edge = np.concatenate([img[rows, 0], img[rows, -1]]).mean(axis=0)
     return {"centre": centre.round(4).tolist(), "edge": edge.round(4).tolist(),
@@ -208,7 +210,7 @@ def main() -> None:
             lines.append(f"| {water} | {name.replace('_', ' ')} | {fmt(probe['centre'])} | {fmt(probe['edge'])} | "
                          f"{fmt(probe['edge_over_centre'])} | {fmt(rel)} |")
     lines += ["", "The veil before a black wall at the same place (lit by the sun through a flat sea surface, 30 deg "
-              "in water, from behind the camera), over the open water's, at the centre (7 x 7 median):", "",
+              "in water, from behind the camera), over the open water's, at the centre (7 x 7 mean):", "",
               "| water | scene | veil / B_inf | / extended witness |", "|---|---|---|---|"]
     for water, v in results["veil"].items():
         ext = np.array(v["witness_extended"])

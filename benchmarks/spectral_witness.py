@@ -6,7 +6,7 @@ camera, ``L(λ)`` (daylight taken to the depth: ``light`` of
 ``media.resolve.spectral_iops``). What reaches the camera is its light,
 unscattered and forward-scattered, and no veil. Three estimates of that
 light over the band's own wall radiance ``∫ S_c L dλ``, at the centre
-(7 x 7 median), per band:
+(7 x 7 mean), per band:
 
 - **spectral witness**: Mitsuba's ``volpath`` in a spectral variant, the
   camera inside a homogeneous HG medium whose ``sigma_t`` and ``albedo`` are
@@ -70,7 +70,7 @@ def _scene(mi, medium: dict, radiance: dict, film: dict, wall_z: float, spp: int
 
 def _centre(img: np.ndarray) -> np.ndarray:
     cy, cx = H // 2, W // 2
-    return np.median(img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3), axis=0)
+    return img[cy - 3: cy + 4, cx - 3: cx + 4].reshape(-1, 3).mean(axis=0)  # the mean: path-traced noise is skewed
 
 
 def _spectral_witness(s: dict, wall_z: float, spp: int, variant: str) -> np.ndarray:
