@@ -126,20 +126,20 @@ def spectral_factors(wl, weight, veil_weight, a, b, c, scattered_share, ranges) 
     a last row at infinity: the veil factor has shape (R + 1, 3).
     Where a denominator vanishes (no scattering) the factor is 1.
     """
-    r = np.atleast_1d(np.asarray(ranges, dtype=float))[:, None, None]     # (R, 1, 1)
+    r = np.atleast_1d(np.asarray(ranges, dtype=float))
+    rr = r[:, None]                                                         # (R, 1)
 
     def mean(w, x):  # <x> per band over w, x (R, N) or (N,) -> (R, 3)
-        x = np.broadcast_to(x, (r.shape[0], len(wl)))
+        x = np.broadcast_to(x, (len(r), len(wl)))
         return np.trapezoid(w[None] * x[:, :, None], wl, axis=1) / integrate(wl, w)[None, :]
 
     def ratio(num, den):
         return np.where(np.abs(den) > 1e-300, num / np.where(np.abs(den) > 1e-300, den, 1.0), 1.0)
 
-    rr = r[:, :, 0]                                                         # (R, 1)
     cb = band_mean(wl, weight, c)
-    direct = ratio(mean(weight, np.exp(-c * rr)), np.exp(-cb * rr))
+    direct = ratio(direct_transmission(wl, weight, c, r), np.exp(-cb * rr))
     ab, bb = band_mean(wl, weight, a), band_mean(wl, weight, b)
-    scattered = ratio(mean(weight, scattered_share(a, b, r[:, 0, 0])), scattered_share(ab, bb, r[:, 0, 0]))
+    scattered = ratio(mean(weight, scattered_share(a, b, r)), scattered_share(ab, bb, r))
     scattered = np.where(rr > 0, scattered, 1.0)
     # The band values the renderers use are weighted by ``weight``; the veil's spectrum by ``veil_weight``.
     omega = _safe_ratio(b, c)

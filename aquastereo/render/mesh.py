@@ -325,7 +325,7 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
     def lift(xs, ys, depth):  # pixel coordinates (past the picture too) at depths, in the left camera frame
         return np.stack([(xs - calib.cx) * depth / calib.fx, (ys - calib.cy) * depth / calib.fy, depth], axis=-1)
 
-    verts, uvs, quads = [], [], []
+    verts, uvs, pixels, quads = [], [], [], []
     count = 0
 
     def below(py, depth):  # a row past the top held where it meets the plane y = above_y (the sea surface)
@@ -344,6 +344,7 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
         n = len(px)
         verts.extend([inner, outer])
         uvs.extend([uv, uv])
+        pixels.extend([np.stack([py, px], axis=1)] * 2)
         i = np.arange(n - 1)
         ok = np.isfinite(depth[:-1]) & np.isfinite(depth[1:])
         quads.append(np.stack([count + i, count + i + 1, count + n + i + 1, count + n + i], axis=1)[ok])
@@ -365,6 +366,7 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
             py = below(np.array([cy_, cy_, cy_ + sy * my, cy_ + sy * my], float), np.full(4, depth))
             verts.append(lift(px, py, np.full(4, depth)))
             uvs.append(np.tile([(cx_ + 0.5) / w, 1.0 - (cy_ + 0.5) / h], (4, 1)))
+            pixels.append(np.tile([cy_, cx_], (4, 1)))
             quads.append(np.array([[count, count + 1, count + 2, count + 3]]))
             count += 4
     v = np.concatenate(verts)
@@ -382,8 +384,7 @@ def with_margin(mesh: trimesh.Trimesh, disparity: np.ndarray, calib: Calibration
                           visual=trimesh.visual.TextureVisuals(uv=np.concatenate([mesh.visual.uv, np.concatenate(uvs)])),
                           process=False, validate=False)
     out.metadata.update(mesh.metadata)
-    if "pixel_yx" in mesh.metadata:
-        border = np.round(np.concatenate(uvs) * [w, -h] + [-0.5, h - 0.5]).astype(int)[:, ::-1]
-        out.metadata["pixel_yx"] = np.concatenate([mesh.metadata["pixel_yx"], border])
+    if "pixel_yx" in mesh.metadata:  # each strip vertex's pixel: the border pixel it continues
+        out.metadata["pixel_yx"] = np.concatenate([mesh.metadata["pixel_yx"], *pixels])
     out.metadata["margin_faces"] = int(len(tris))
     return out

@@ -751,9 +751,11 @@ def render_pair(
     for view in views:  # the first view resolves an "auto" denoiser for the second and the record
         parts = unscattered_parts(textures[view], views[view]["range"], calib, view, optics, lights, spot_power,
                                   shades[view])
+        factors = _spectral_factors(views[view]["range"], optics)
         images[view], denoiser = _assemble_view(views[view], textures[view], light, calib, view, lights, veil,
-                                                denoise, denoiser, keep_passes, optics, parts, margin)
-        unscattered[view] = _spectral_unscattered(parts, views[view]["range"], optics)
+                                                denoise, denoiser, keep_passes, parts, factors, margin)
+        total = sum(parts.values()) if parts else np.zeros(textures[view].shape)
+        unscattered[view] = (total * factors["direct"] if factors else total).astype(np.float32)
     timings["denoise"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
 
@@ -787,19 +789,6 @@ def render_pair(
     )
 
 
-def unscattered_signal(texture: np.ndarray, range_m: np.ndarray, calib: Calibration, view: str,
-                       optics: WaterOptics, lights: str, spot_power: float,
-                       sun_shading: np.ndarray | None = None) -> np.ndarray:
-    """The surface's light that reaches the camera unscattered, ``J exp(-c r)`` times the spectral direct
-    factor (:meth:`aquastereo.media.optics.WaterOptics.spectral_factor`), H x W x 3 float32.
-
-    ``J`` is what the scene's emitters and BSDF give (:func:`unscattered_parts`). Pixels that see no
-    surface get 0.
-    """
-    parts = unscattered_parts(texture, range_m, calib, view, optics, lights, spot_power, sun_shading)
-    return _spectral_unscattered(parts, range_m, optics)
-
-
 def unscattered_parts(texture: np.ndarray, range_m: np.ndarray, calib: Calibration, view: str,
                       optics: WaterOptics, lights: str, spot_power: float,
                       sun_shading: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -830,24 +819,27 @@ def unscattered_parts(texture: np.ndarray, range_m: np.ndarray, calib: Calibrati
     return parts
 
 
-def _spectral_unscattered(parts: dict[str, np.ndarray], range_m: np.ndarray, optics: WaterOptics) -> np.ndarray:
-    total = sum(parts.values()) if parts else np.zeros(range_m.shape + (3,))
-    return (total * optics.spectral_factor("direct", range_m)).astype(np.float32)
+def _spectral_factors(range_m: np.ndarray, optics: WaterOptics) -> dict[str, np.ndarray] | None:
+    """The optics' spectral factors at each pixel's range, H x W x 3 ("direct", "scattered"; pixels
+    without a surface: 1), read once per view; None without spectral tables."""
+    if optics.spectral is None:
+        return None
+    r = np.where(np.isfinite(range_m), range_m, np.inf)
+    return {kind: optics.spectral_factor(kind, r) for kind in ("direct", "scattered")}
 
 
-def _spectral_pass(name: str, img: np.ndarray, range_m: np.ndarray, optics: WaterOptics,
-                   parts: dict[str, np.ndarray]) -> np.ndarray:
+def _spectral_pass(name: str, img: np.ndarray, parts: dict[str, np.ndarray],
+                   factors: dict[str, np.ndarray] | None) -> np.ndarray:
     """A surface or spot pass, rendered with one coefficient per band, with the spectral integral's
     factors: its unscattered part (``parts[name]``) times the direct factor at the pixel's range and, for
     the sun's surface pass, the rest (the forward-scattered light) times the scattered factor. The spot
     pass's rest also holds the spots' backscatter and keeps one coefficient per band."""
-    if optics.spectral is None or name not in parts:
+    if factors is None or name not in parts:
         return img
-    r = np.where(np.isfinite(range_m), range_m, np.inf)
     u = parts[name]
-    out = img + u * (optics.spectral_factor("direct", r) - 1.0)
+    out = img + u * (factors["direct"] - 1.0)
     if name == "surface":
-        out = out + (img - u) * (optics.spectral_factor("scattered", r) - 1.0)
+        out = out + (img - u) * (factors["scattered"] - 1.0)
     return out.astype(np.float32)
 
 
@@ -990,11 +982,11 @@ def _right_view_check(right: dict[str, Any], calib: Calibration, rendered_disp: 
 
 
 def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: Calibration, view: str, lights: str,
-                   veil: str, denoise: bool, denoiser: str, keep_passes: bool, optics: WaterOptics | None = None,
-                   parts: dict[str, np.ndarray] | None = None, margin: float = 0.0) -> tuple[np.ndarray, str]:
+                   veil: str, denoise: bool, denoiser: str, keep_passes: bool, parts: dict[str, np.ndarray],
+                   factors: dict[str, np.ndarray] | None, margin: float) -> tuple[np.ndarray, str]:
     """One view's image: its passes (denoised, texture-guided but for a path-traced veil; the surface and
-    spot passes with the spectral factors, :func:`_spectral_pass`, given ``optics`` and the
-    :func:`unscattered_parts`) plus the table veil (whose light model carries its own factor).
+    spot passes with the spectral ``factors``, :func:`_spectral_pass`, from the :func:`unscattered_parts`)
+    plus the table veil (whose light model carries its own factor).
 
     Returns the image and the denoiser used (``denoiser`` resolved when it was "auto").
     """
@@ -1006,8 +998,7 @@ def _assemble_view(view_out: dict[str, Any], texture: np.ndarray, light, calib: 
             img, denoiser = denoise_pass(img, view_out["range"], guide, denoiser)
             if keep_passes:
                 passes[name + "_denoised"] = img
-        if optics is not None and parts is not None:
-            img = _spectral_pass(name, img, view_out["range"], optics, parts)
+        img = _spectral_pass(name, img, parts, factors)
         total += img
     if "sun" in lights and veil == "table":
         veil_img = table_veil(light, calib, view, view_out["range"], view_out["coverage"], margin)

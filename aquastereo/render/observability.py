@@ -23,7 +23,7 @@ left view and its match (``x - d``, rounded) is observable in the right.
 Both renderers hand over ``D`` from their own surfaces and ranges: the
 analytic renderer its direct term before the forward spread is added,
 Mitsuba ``J exp(-c r)`` at the ranges it rendered
-(:func:`aquastereo.render.mitsuba_render.unscattered_signal`; its passes hold
+(:func:`aquastereo.render.mitsuba_render.unscattered_parts`, times the spectral direct factor; its passes hold
 that part mixed with the forward-scattered light).
 """
 
